@@ -1,0 +1,40 @@
+# imu-gateway's default configuration. Every key can also be given as a flag
+# (`imu-gateway run --help`); flags override this file.
+
+# Byte source. Leave unset to run on the built-in simulated IMU ("sim").
+# Examples: /dev/rfcomm0,115200   tcp:192.168.4.1:2000   udpin:0.0.0.0:5760   file:flight.bin
+# source: sim
+
+# Wire protocol: 1 = raw 12-bit ADC counts (the device's default), 2 = ASCII floats.
+protocol: 1
+# Protocol-1 field variant: auto (detect from the stream), 9 (no frame counter) or 10 (with counter).
+frame_variant: auto
+
+# Sensor board: ts1, ts2 (shipped) or a path to a board YAML file.
+board: ts2
+# Accelerometer g-select range set on the board: 1.5g, 2g, 4g or 6g.
+accel_range: 4g
+# Nominal sample rate of the IMU, Hz per channel.
+rate_hz: 510
+
+# Attitude estimator.
+estimator: angular-kalman
+
+# MAVLink identity. component: vehicle (component 1, a helicopter QGroundControl
+# shows) or imu (component 200, MAV_TYPE_IMU, to sit beside a real autopilot).
+sysid: 1
+component: vehicle
+
+# Where MAVLink goes, mavutil syntax: udpout:HOST:PORT, udpin:HOST:PORT, tlog:PATH.
+outputs:
+  - udpout:127.0.0.1:14550
+
+# Messages per second. They are sent on the sample clock (every N-th sample).
+# 0 turns a message off.
+message_rates_hz:
+  HEARTBEAT: 1
+  SYS_STATUS: 1
+  ATTITUDE: 50
+  RAW_IMU: 10
+  SCALED_IMU: 10
+  HIGHRES_IMU: 10

@@ -1,0 +1,228 @@
+"""Sensor boards: their calibration tables, mounting, and counts → SI.
+
+A board file (YAML, see ``config/ts1.yaml``) holds, per axis,
+``value = k * (volts - bias_v)`` for the gyro and for each accelerometer
+g-select range, the ADC reference, and the mounting that maps board
+channels to body FRD axes. :class:`Calibration` is one board at one range,
+reduced to six multiply-adds per frame.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import yaml
+
+CHANNELS = ("ax", "ay", "az", "wx", "wy", "wz")
+AXES = ("x", "y", "z")
+ACCEL_RANGES = ("1.5g", "2g", "4g", "6g")
+SHIPPED_BOARDS = ("ts1", "ts2")
+STANDARD_GRAVITY_MS2 = 9.80665
+
+
+class BoardError(ValueError):
+    """A board file that cannot be used, with the reason and the file named."""
+
+
+@dataclass(frozen=True)
+class AxisCalibration:
+    """``value = k * (volts - bias_v)``: g for the accelerometer, °/s for the gyro."""
+
+    bias_v: float
+    k: float
+
+
+@dataclass(frozen=True)
+class Board:
+    name: str
+    source: str
+    path: str
+    vref_v: float
+    adc_bits: int
+    accel: dict[str, tuple[AxisCalibration, AxisCalibration, AxisCalibration]]
+    gyro: tuple[AxisCalibration, AxisCalibration, AxisCalibration]
+    # mounting[i] = (board axis index, sign) feeding body axis i
+    mounting: tuple[tuple[int, int], tuple[int, int], tuple[int, int]] = ((0, 1), (1, 1), (2, 1))
+
+    def calibration(self, accel_range: str) -> "Calibration":
+        if accel_range not in self.accel:
+            have = ", ".join(self.accel) or "none"
+            raise BoardError(
+                f"board {self.name} ({self.path}): accelerometer range {accel_range!r} "
+                f"is not calibrated in this file (it has: {have})"
+            )
+        return Calibration(self, accel_range)
+
+    @property
+    def mounting_matrix(self) -> np.ndarray:
+        """3×3 signed permutation: body = M @ board."""
+        m = np.zeros((3, 3))
+        for body_axis, (board_axis, sign) in enumerate(self.mounting):
+            m[body_axis, board_axis] = sign
+        return m
+
+
+class Calibration:
+    """One board at one accelerometer range: raw counts → body-frame g and °/s.
+
+    The per-frame path (:meth:`apply`) is six scalar multiply-adds with the
+    mounting folded in: a numpy version of the same (kept as
+    :meth:`apply_reference` and checked against it in the tests) costs
+    ~10 µs a frame in array set-up, this ~1 µs.
+    """
+
+    def __init__(self, board: Board, accel_range: str) -> None:
+        self.board = board
+        self.accel_range = accel_range
+        self.volts_per_count = board.vref_v / (1 << board.adc_bits)
+        axes = board.accel[accel_range] + board.gyro
+        self.bias_v = np.array([a.bias_v for a in axes])
+        self.k = np.array([a.k for a in axes])
+        src, scale, offset = [], [], []
+        for group in (0, 3):
+            for board_axis, sign in board.mounting:
+                ch = group + board_axis
+                src.append(ch)
+                scale.append(sign * self.k[ch] * self.volts_per_count)
+                offset.append(sign * self.k[ch] * self.bias_v[ch])
+        self._src = tuple(src)
+        self._scale = tuple(float(s) for s in scale)
+        self._offset = tuple(float(o) for o in offset)
+
+    def apply(self, counts: Sequence[int]) -> tuple[float, float, float, float, float, float]:
+        """Counts (ax..wz, board order) → (ax, ay, az in g; wx, wy, wz in °/s), body FRD."""
+        s0, s1, s2, s3, s4, s5 = self._src
+        k0, k1, k2, k3, k4, k5 = self._scale
+        o0, o1, o2, o3, o4, o5 = self._offset
+        return (
+            counts[s0] * k0 - o0, counts[s1] * k1 - o1, counts[s2] * k2 - o2,
+            counts[s3] * k3 - o3, counts[s4] * k4 - o4, counts[s5] * k5 - o5,
+        )
+
+    def apply_values(self, values: Sequence[float]) -> tuple[float, ...]:
+        """Protocol-2 values, calibrated on board (g, °/s, board axes) → body FRD."""
+        out = []
+        for group in (0, 3):
+            for board_axis, sign in self.board.mounting:
+                out.append(sign * values[group + board_axis])
+        return tuple(out)
+
+    def apply_reference(self, counts: np.ndarray) -> np.ndarray:
+        """The same as :meth:`apply` in matrix form, for N×6 arrays of counts."""
+        volts = np.asarray(counts, dtype=float) * self.volts_per_count
+        board_units = self.k * (volts - self.bias_v)
+        m = self.board.mounting_matrix
+        return np.hstack([board_units[..., :3] @ m.T, board_units[..., 3:] @ m.T])
+
+    def counts_from_body(self, accel_g: np.ndarray, rate_dps: np.ndarray) -> np.ndarray:
+        """Inverse calibration (N×3 body g and °/s → N×6 counts), for the simulator.
+
+        Rounds to the nearest count and clips to the ADC's range, as the real
+        converter does.
+        """
+        m = self.board.mounting_matrix
+        board_units = np.hstack([np.asarray(accel_g) @ m, np.asarray(rate_dps) @ m])
+        volts = board_units / self.k + self.bias_v
+        full_scale = (1 << self.board.adc_bits) - 1
+        return np.clip(np.rint(volts / self.volts_per_count), 0, full_scale).astype(np.int64)
+
+
+def _axis(entry: Any, where: str, k_key: str) -> AxisCalibration:
+    if not isinstance(entry, dict) or "bias_v" not in entry or k_key not in entry:
+        raise BoardError(f"{where}: expected {{bias_v: VOLTS, {k_key}: NUMBER}}, got {entry!r}")
+    try:
+        bias, k = float(entry["bias_v"]), float(entry[k_key])
+    except (TypeError, ValueError):
+        raise BoardError(f"{where}: bias_v and {k_key} must be numbers, got {entry!r}") from None
+    if not (math.isfinite(bias) and math.isfinite(k)) or k == 0:
+        raise BoardError(f"{where}: bias_v and {k_key} must be finite and k non-zero, got {entry!r}")
+    return AxisCalibration(bias, k)
+
+
+def _triple(entry: Any, where: str, k_key: str) -> tuple[AxisCalibration, ...]:
+    if not isinstance(entry, dict):
+        raise BoardError(f"{where}: expected a mapping with x, y and z, got {entry!r}")
+    missing = [a for a in AXES if a not in entry]
+    if missing:
+        raise BoardError(f"{where}: axis {', '.join(missing)} missing")
+    return tuple(_axis(entry[a], f"{where}.{a}", k_key) for a in AXES)
+
+
+def _mounting(entry: Any, where: str) -> tuple[tuple[int, int], ...]:
+    if entry is None:
+        return ((0, 1), (1, 1), (2, 1))
+    if not isinstance(entry, dict) or set(entry) != set(AXES):
+        raise BoardError(f"{where}: expected {{x: +x, y: +y, z: +z}} (body axis: signed board axis), got {entry!r}")
+    out = []
+    for body_axis in AXES:
+        text = str(entry[body_axis]).strip()
+        sign = -1 if text.startswith("-") else 1
+        name = text.lstrip("+-")
+        if name not in AXES:
+            raise BoardError(f"{where}.{body_axis}: {text!r} is not one of +x, -x, +y, -y, +z, -z")
+        out.append((AXES.index(name), sign))
+    if sorted(a for a, _ in out) != [0, 1, 2]:
+        raise BoardError(f"{where}: each board axis must be used once, got {entry!r}")
+    return tuple(out)
+
+
+def board_from_dict(data: Any, path: str) -> Board:
+    """Validate a parsed board file; every error names the file and the key."""
+    if not isinstance(data, dict):
+        raise BoardError(f"board file {path}: expected a mapping at the top level")
+    for key in ("name", "source", "accel", "gyro"):
+        if key not in data:
+            raise BoardError(f"board file {path}: key {key!r} missing")
+    accel = data["accel"]
+    if not isinstance(accel, dict) or not accel:
+        raise BoardError(f"board file {path}: 'accel' must map ranges ({', '.join(ACCEL_RANGES)}) to axes")
+    ranges = {}
+    for rng, entry in accel.items():
+        if str(rng) not in ACCEL_RANGES:
+            raise BoardError(f"board file {path}: accel range {rng!r} is not one of {', '.join(ACCEL_RANGES)}")
+        ranges[str(rng)] = _triple(entry, f"board file {path}: accel.{rng}", "k_g_per_v")
+    try:
+        vref = float(data.get("vref_v", 3.3))
+        bits = int(data.get("adc_bits", 12))
+    except (TypeError, ValueError):
+        raise BoardError(f"board file {path}: vref_v and adc_bits must be numbers") from None
+    return Board(
+        name=str(data["name"]),
+        source=str(data["source"]).strip(),
+        path=path,
+        vref_v=vref,
+        adc_bits=bits,
+        accel=ranges,
+        gyro=_triple(data["gyro"], f"board file {path}: gyro", "k_dps_per_v"),
+        mounting=_mounting(data.get("mounting"), f"board file {path}: mounting"),
+    )
+
+
+def load_board(name_or_path: str) -> Board:
+    """``ts1``/``ts2`` (shipped in ``config/``) or the path of a board YAML file."""
+    if name_or_path.lower() in SHIPPED_BOARDS:
+        ref = resources.files("gateway") / "config" / f"{name_or_path.lower()}.yaml"
+        text, path = ref.read_text(encoding="utf-8"), f"config/{name_or_path.lower()}.yaml"
+    else:
+        p = Path(name_or_path)
+        if not p.is_file():
+            raise BoardError(
+                f"unknown board {name_or_path!r}: not one of {', '.join(SHIPPED_BOARDS)} and no such file"
+            )
+        try:
+            text = p.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise BoardError(f"board file {p}: {exc.strerror}") from None
+        path = str(p)
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" line {mark.line + 1}" if mark else ""
+        raise BoardError(f"board file {path}{where}: not valid YAML ({getattr(exc, 'problem', exc)})") from None
+    return board_from_dict(data, path)

@@ -1,0 +1,38 @@
+"""Bytes arriving as UDP datagrams (``udpin:HOST:PORT``), as a WiFi serial bridge sends them."""
+
+from __future__ import annotations
+
+import select
+import socket
+
+from gateway.links.base import LinkError
+
+
+class UdpInLink:
+    at_end = False
+    reconnects = 0
+
+    def __init__(self, host: str, port: int) -> None:
+        self.name = f"udpin:{host}:{port}"
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self._sock.bind((host, port))
+        except OSError as exc:
+            self._sock.close()
+            raise LinkError(f"{self.name}: cannot listen ({exc.strerror or exc})") from None
+        self._sock.setblocking(False)
+
+    def read(self, timeout_s: float) -> bytes:
+        ready, _, _ = select.select([self._sock], [], [], timeout_s)
+        chunks = []
+        while ready:
+            try:
+                chunks.append(self._sock.recv(65536))
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                break
+        return b"".join(chunks)
+
+    def close(self) -> None:
+        self._sock.close()

@@ -1,0 +1,49 @@
+"""The gateway's data path: frame decoder → sample clock → calibration → estimator → publisher."""
+
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+from fusion.boards import Calibration
+from fusion.estimators.base import Attitude, Estimator
+from gateway.clock import SampleClock
+from gateway.framing import Protocol1Decoder, Protocol2Decoder, RawFrame
+from gateway.mavlink.publisher import Publisher
+
+# (t_s, counts or None, calibrated sample, attitude) for each sample, e.g. for export or scoring
+SampleTap = Callable[[float, "Sequence[int] | None", Sequence[float], Attitude], None]
+
+
+class Pipeline:
+    """Each stage is a plain object with one job; this only wires them in order."""
+
+    def __init__(self, decoder: Protocol1Decoder | Protocol2Decoder, clock: SampleClock,
+                 calibration: Calibration, estimator: Estimator, publisher: Publisher | None,
+                 tap: SampleTap | None = None) -> None:
+        self.decoder = decoder
+        self.clock = clock
+        self.calibration = calibration
+        self.estimator = estimator
+        self.publisher = publisher
+        self.tap = tap
+
+    def feed(self, data: bytes, arrival_s: float | None = None) -> int:
+        """Bytes from the link (arrival time on the monotonic clock, live only) → samples out."""
+        frames = self.decoder.feed(data)
+        stamp, estimate = self.clock.stamp, self.estimator.update
+        publish = self.publisher.on_sample if self.publisher is not None else None
+        tap = self.tap
+        for frame in frames:
+            if type(frame) is RawFrame:
+                counts, counter = frame.counts, frame.counter
+                sample = self.calibration.apply(counts)
+            else:
+                counts, counter = None, None
+                sample = self.calibration.apply_values(frame.values)
+            t_s, dt_s = stamp(counter, arrival_s)
+            attitude = estimate(sample, dt_s)
+            if publish is not None:
+                publish(t_s, counts, sample, attitude)
+            if tap is not None:
+                tap(t_s, counts, sample, attitude)
+        return len(frames)

@@ -1,0 +1,156 @@
+"""A simulated IMU on a helicopter: truth, sensor errors, and the bytes the board would send.
+
+Motion is a sum of sines per Euler angle (so rates are exact derivatives),
+yaw turns, manoeuvre acceleration in NED, rotor and tail vibration, gyro
+bias with a random walk, white noise, then the inverse of a board
+calibration and 12-bit quantisation. Generated in blocks so a one-hour
+flight streams; the same seed always gives the same flight.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from fusion.boards import Calibration
+from fusion.frames import body_rates, specific_force_body
+from gateway.framing import encode_protocol1
+
+_RAD = math.pi / 180.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """What the simulated flight does; every amplitude with its unit."""
+
+    name: str
+    roll_amp_deg: float = 10.0
+    pitch_amp_deg: float = 8.0
+    motion_freqs_hz: tuple[float, ...] = (0.05, 0.13, 0.31)
+    yaw_rate_amp_dps: float = 20.0
+    yaw_freq_hz: float = 0.02
+    manoeuvre_amp_g: float = 0.05
+    manoeuvre_freqs_hz: tuple[float, ...] = (0.07, 0.21)
+    # (frequency Hz, amplitude g) of sinusoidal vibration on each accelerometer axis
+    vibration_g: tuple[tuple[float, float], ...] = ((40.0, 0.2), (200.0, 0.1))
+    vibration_gyro_dps: float = 1.0
+    gyro_bias_dps: float = 3.0
+    gyro_bias_walk_dps_per_sqrt_s: float = 0.02
+    accel_noise_g: float = 0.01
+    gyro_noise_dps: float = 0.5
+
+
+SCENARIOS: dict[str, Scenario] = {
+    s.name: s for s in (
+        Scenario("flight"),
+        Scenario("still", roll_amp_deg=0.0, pitch_amp_deg=0.0, yaw_rate_amp_dps=0.0,
+                 manoeuvre_amp_g=0.0, vibration_g=(), vibration_gyro_dps=0.0),
+        Scenario("bench", roll_amp_deg=20.0, pitch_amp_deg=10.0, motion_freqs_hz=(0.1, 0.23, 0.41),
+                 yaw_rate_amp_dps=0.0, manoeuvre_amp_g=0.0, vibration_g=((40.0, 0.02),),
+                 vibration_gyro_dps=0.2),
+        Scenario("hover", roll_amp_deg=5.0, pitch_amp_deg=5.0, manoeuvre_amp_g=0.1,
+                 vibration_g=((40.0, 0.4), (200.0, 0.3))),
+        Scenario("aggressive", roll_amp_deg=30.0, pitch_amp_deg=20.0, motion_freqs_hz=(0.1, 0.3, 0.7),
+                 yaw_rate_amp_dps=60.0, yaw_freq_hz=0.05, manoeuvre_amp_g=0.3,
+                 vibration_g=((40.0, 0.4), (200.0, 0.3))),
+    )
+}
+
+
+class SimBlock(NamedTuple):
+    """Consecutive samples of a simulated flight (N rows)."""
+
+    t_s: np.ndarray            # N, IMU clock
+    euler_rad: np.ndarray      # N×3 true roll, pitch, yaw
+    body_rate_rads: np.ndarray  # N×3 true body rates
+    gyro_bias_dps: np.ndarray  # N×3 true gyro bias (body axes)
+    counts: np.ndarray         # N×6 what the ADCs read
+    counters: np.ndarray       # N frame counters (mod 256)
+
+
+@dataclass
+class _Sines:
+    """Σ aᵢ sin(2π fᵢ t + φᵢ) with its derivative."""
+
+    amps: np.ndarray
+    freqs: np.ndarray
+    phases: np.ndarray
+
+    def value(self, t: np.ndarray) -> np.ndarray:
+        return (self.amps * np.sin(2 * np.pi * self.freqs * t[:, None] + self.phases)).sum(axis=1)
+
+    def rate(self, t: np.ndarray) -> np.ndarray:
+        w = 2 * np.pi * self.freqs
+        return (self.amps * w * np.cos(w * t[:, None] + self.phases)).sum(axis=1)
+
+
+def _sines(rng: np.random.Generator, amp: float, freqs: tuple[float, ...]) -> _Sines:
+    f = np.array(freqs, dtype=float) * rng.uniform(0.8, 1.25, len(freqs))
+    # split the amplitude so the peak stays near ``amp``
+    a = np.full(len(freqs), amp / max(len(freqs), 1))
+    return _Sines(a, f, rng.uniform(0, 2 * np.pi, len(freqs)))
+
+
+@dataclass
+class FlightSimulator:
+    """Generates a flight block by block; keeps its truth."""
+
+    scenario: Scenario
+    calibration: Calibration
+    rate_hz: float = 510.0
+    seed: int = 0
+    _index: int = field(default=0, init=False)
+
+    def __post_init__(self) -> None:
+        s, rng = self.scenario, np.random.default_rng(self.seed)
+        self._rng = rng
+        self._roll = _sines(rng, s.roll_amp_deg * _RAD, s.motion_freqs_hz)
+        self._pitch = _sines(rng, s.pitch_amp_deg * _RAD, s.motion_freqs_hz)
+        # yaw rate is a sine; yaw its integral
+        self._yaw_rate = _Sines(np.array([s.yaw_rate_amp_dps * _RAD]), np.array([s.yaw_freq_hz]),
+                                rng.uniform(0, 2 * np.pi, 1))
+        self._accel = [_sines(rng, s.manoeuvre_amp_g, s.manoeuvre_freqs_hz) for _ in range(3)]
+        self._vib_phase = rng.uniform(0, 2 * np.pi, (3, max(len(s.vibration_g), 1)))
+        self._bias_dps = rng.uniform(-1, 1, 3) * s.gyro_bias_dps
+
+    def _yaw(self, t: np.ndarray) -> np.ndarray:
+        y = self._yaw_rate
+        w = 2 * np.pi * y.freqs
+        if not y.amps.any():
+            return np.zeros(len(t))
+        return (-(y.amps / w) * (np.cos(w * t[:, None] + y.phases) - np.cos(y.phases))).sum(axis=1)
+
+    def next_block(self, n: int) -> SimBlock:
+        s, rng = self.scenario, self._rng
+        idx = np.arange(self._index, self._index + n)
+        self._index += n
+        t = idx / self.rate_hz
+        roll, pitch, yaw = self._roll.value(t), self._pitch.value(t), self._yaw(t)
+        rates = body_rates(roll, pitch, self._roll.rate(t), self._pitch.rate(t), self._yaw_rate.value(t))
+        accel_ned = np.stack([a.value(t) for a in self._accel], axis=1)
+        accel_g = specific_force_body(roll, pitch, yaw, accel_ned)
+        for j, (freq, amp) in enumerate(s.vibration_g):
+            accel_g += amp * np.sin(2 * np.pi * freq * t[:, None] + self._vib_phase[:, j])
+        accel_g += rng.normal(0.0, s.accel_noise_g, (n, 3)) if s.accel_noise_g else 0.0
+
+        walk = rng.normal(0.0, s.gyro_bias_walk_dps_per_sqrt_s / math.sqrt(self.rate_hz), (n, 3))
+        bias = self._bias_dps + np.cumsum(walk, axis=0)
+        self._bias_dps = bias[-1].copy()
+        gyro_dps = rates / _RAD + bias
+        if s.vibration_gyro_dps and s.vibration_g:
+            gyro_dps += s.vibration_gyro_dps * np.sin(2 * np.pi * s.vibration_g[0][0] * t[:, None]
+                                                      + self._vib_phase[:, 0])
+        gyro_dps += rng.normal(0.0, s.gyro_noise_dps, (n, 3)) if s.gyro_noise_dps else 0.0
+        counts = self.calibration.counts_from_body(accel_g, gyro_dps)
+        return SimBlock(t, np.stack([roll, pitch, yaw], axis=1), rates, bias, counts, idx % 256)
+
+
+def encode_block(block: SimBlock, with_counter: bool = True) -> bytes:
+    """The block as protocol-1 bytes, as the board sends them."""
+    counts = block.counts.tolist()
+    if with_counter:
+        return b"".join(encode_protocol1(c, k) for c, k in zip(counts, block.counters.tolist()))
+    return b"".join(encode_protocol1(c) for c in counts)
