@@ -1,0 +1,58 @@
+"""Configuration: shipped defaults ← file ← flags, and one clear line for every mistake."""
+
+from __future__ import annotations
+
+import pytest
+
+from gateway.config import ConfigError, load_config
+
+
+def write(tmp_path, text):
+    path = tmp_path / "gw.yaml"
+    path.write_text(text)
+    return str(path)
+
+
+def test_defaults_are_the_simulator_to_qgroundcontrol():
+    cfg = load_config(None, {})
+    assert cfg.source is None
+    assert cfg.outputs == ["udpout:127.0.0.1:14550"]
+    assert (cfg.board, cfg.accel_range, cfg.rate_hz, cfg.protocol) == ("ts2", "4g", 510.0, 1)
+    assert cfg.message_rates_hz["ATTITUDE"] == 50
+
+
+def test_file_overrides_defaults_and_flags_override_file(tmp_path):
+    path = write(tmp_path, "board: ts1\naccel_range: 2g\nrate_hz: 500\nmessage_rates_hz: {ATTITUDE: 25}\n"
+                           "outputs: [udpin:127.0.0.1:14560]\n")
+    cfg = load_config(path, {"accel_range": "6g", "outputs": None})
+    assert cfg.board == "ts1" and cfg.rate_hz == 500 and cfg.accel_range == "6g"
+    assert cfg.outputs == ["udpin:127.0.0.1:14560"]
+    assert cfg.message_rates_hz["ATTITUDE"] == 25 and cfg.message_rates_hz["RAW_IMU"] == 10
+
+
+@pytest.mark.parametrize("text, message", [
+    ("rate_hz: [1,\n", "line 2: not valid YAML"),
+    ("rate_hz: fast\n", "rate_hz: expected a number from 1 to 10000, got 'fast'"),
+    ("sysid: 300\n", "sysid: expected a whole number from 1 to 255"),
+    ("accel_range: 3g\n", "accel_range: expected one of 1.5g, 2g, 4g, 6g"),
+    ("estimator: magic\n", "estimator: expected one of"),
+    ("boards: ts1\n", "unknown key 'boards'"),
+    ("message_rates_hz: {ATITUDE: 5}\n", "'ATITUDE' is not a message the gateway sends"),
+    ("message_rates_hz: {ATTITUDE: -1}\n", "ATTITUDE: expected Hz from 0 to 1000"),
+    ("- a\n- b\n", "expected a mapping"),
+])
+def test_mistakes_name_the_file_and_key(tmp_path, text, message):
+    path = write(tmp_path, text)
+    with pytest.raises(ConfigError, match=message) as info:
+        load_config(path, {})
+    assert path in str(info.value)
+
+
+def test_flag_mistakes_say_command_line():
+    with pytest.raises(ConfigError, match="command line: rate_hz"):
+        load_config(None, {"rate_hz": -5.0})
+
+
+def test_missing_file_is_reported():
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config("/nonexistent/gw.yaml", {})

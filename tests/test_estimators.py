@@ -1,0 +1,130 @@
+"""The report's estimator against filterpy, on a still board, and the report's ordering on a 1-DOF rig."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from filterpy.kalman import KalmanFilter
+
+from fusion.boards import load_board
+from fusion.estimators import make_estimator
+from fusion.estimators.angular_kalman import AngleRateKalman, AngularKalmanSettings
+from gateway.simulator import SCENARIOS, FlightSimulator
+
+RATE_HZ = 510.0
+DT = 1.0 / RATE_HZ
+
+
+def filterpy_reference(settings: AngularKalmanSettings, x0, dim_z: int) -> KalmanFilter:
+    kf = KalmanFilter(dim_x=2, dim_z=dim_z)
+    kf.x = np.array([[x0[0]], [x0[1]]])
+    kf.F = np.array([[1.0, DT], [0.0, 1.0]])
+    kf.H = np.eye(2) if dim_z == 2 else np.array([[0.0, 1.0]])
+    kf.P = np.eye(2) * settings.p0
+    kf.Q = np.diag([settings.q_angle_deg2, settings.q_rate_dps2])
+    kf.R = np.diag([settings.r_angle_deg2, settings.r_rate_dps2])[-dim_z:, -dim_z:]
+    return kf
+
+
+def measurements(n: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * DT
+    angle = 30 * np.sin(2 * np.pi * 0.3 * t)
+    rate = 30 * 2 * np.pi * 0.3 * np.cos(2 * np.pi * 0.3 * t)
+    return np.stack([angle + rng.normal(0, 1.5, n), rate + rng.normal(0, 8, n)], axis=1)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_angle_rate_filter_matches_filterpy(seed):
+    settings = AngularKalmanSettings()
+    z = measurements(3000, seed)
+    ours = AngleRateKalman(z[0, 0], z[0, 1], settings)
+    ref = filterpy_reference(settings, z[0], dim_z=2)
+    worst = 0.0
+    for angle, rate in z[1:]:
+        ours.step(angle, rate, DT)
+        ref.predict()
+        ref.update(np.array([[angle], [rate]]))
+        worst = max(worst, abs(ours.angle - ref.x[0, 0]), abs(ours.rate - ref.x[1, 0]),
+                    abs(ours.p00 - ref.P[0, 0]), abs(ours.p01 - ref.P[0, 1]), abs(ours.p11 - ref.P[1, 1]))
+    assert worst < 1e-9
+
+
+def test_rate_only_yaw_filter_matches_filterpy():
+    settings = AngularKalmanSettings()
+    z = measurements(3000, 7)
+    ours = AngleRateKalman(0.0, z[0, 1], settings)
+    ref = filterpy_reference(settings, (0.0, z[0, 1]), dim_z=1)
+    for rate in z[1:, 1]:
+        ours.step_rate_only(rate, DT)
+        ref.predict()
+        ref.update(np.array([[rate]]))
+        assert abs(ours.angle - ref.x[0, 0]) < 1e-9 and abs(ours.rate - ref.x[1, 0]) < 1e-9
+
+
+def test_covariance_is_propagated_with_the_transpose_not_the_inverse():
+    # the report's listing used Φ P Φ⁻¹; with P = I both give different p00 after one step
+    settings = AngularKalmanSettings(q_angle_deg2=0.0, q_rate_dps2=0.0, p0=1.0)
+    f = AngleRateKalman(0.0, 0.0, settings)
+    f._predict(0.5)
+    assert f.p00 == pytest.approx(1.0 + 0.25)   # Φ Φᵀ: 1 + dt²;  Φ Φ⁻¹ would give 1
+    assert f.p01 == pytest.approx(0.5)
+
+
+def _simulate(scenario: str, seconds: float, seed: int):
+    cal = load_board("ts2").calibration("4g")
+    block = FlightSimulator(SCENARIOS[scenario], cal, RATE_HZ, seed).next_block(int(seconds * RATE_HZ))
+    return block, [cal.apply(c) for c in block.counts.tolist()]
+
+
+def _tilt_rms_deg(name: str, block, samples, skip_s: float = 1.0) -> np.ndarray:
+    est = make_estimator(name)
+    out = np.array([est.update(s, DT)[:2] for s in samples])
+    err = np.degrees(out - block.euler_rad[:, :2])
+    err = (err + 180.0) % 360.0 - 180.0
+    return np.sqrt((err[int(skip_s * RATE_HZ):] ** 2).mean(axis=0))
+
+
+@pytest.mark.parametrize("tilt", [(10.0, -5.0), (-40.0, 25.0)])
+def test_still_board_converges_to_true_tilt(tilt):
+    cal = load_board("ts2").calibration("4g")
+    roll, pitch = np.radians(tilt)
+    accel = np.array([[math.sin(pitch), -math.cos(pitch) * math.sin(roll), -math.cos(pitch) * math.cos(roll)]])
+    rng = np.random.default_rng(3)
+    n = 2 * int(RATE_HZ)
+    counts = cal.counts_from_body(accel + rng.normal(0, 0.01, (n, 3)), rng.normal(0, 0.5, (n, 3)))
+    est = make_estimator("angular-kalman")
+    for c in counts.tolist():
+        att = est.update(cal.apply(c), DT)
+    assert math.degrees(att.roll_rad) == pytest.approx(tilt[0], abs=0.5)
+    assert math.degrees(att.pitch_rad) == pytest.approx(tilt[1], abs=0.5)
+
+
+def test_report_ordering_on_a_1dof_rig():
+    """Tables 6.9-6.10: gyro-only ≫ accelerometer-only > Kalman, on motion without manoeuvres."""
+    block, samples = _simulate("bench", 20.0, seed=4)
+    gyro = _tilt_rms_deg("gyro-only", block, samples)[0]
+    accel = _tilt_rms_deg("accel-only", block, samples)[0]
+    kalman = _tilt_rms_deg("angular-kalman", block, samples)[0]
+    assert gyro > 5 * accel
+    assert accel > kalman
+    assert kalman < 1.0
+
+
+def test_lost_frames_advance_the_filter_by_the_real_time_step():
+    # a filter told the true Δt across a 50-frame gap stays on a 20 °/s ramp
+    settings = AngularKalmanSettings()
+    f = AngleRateKalman(0.0, 20.0, settings)
+    t = 0.0
+    for k in range(1, 600):
+        dt = DT * (50 if k == 300 else 1)
+        t += dt
+        f.step(20.0 * t, 20.0, dt)
+    assert f.angle == pytest.approx(20.0 * t, abs=0.05)
+
+
+def test_unknown_estimator_names_the_choices():
+    with pytest.raises(ValueError, match="angular-kalman"):
+        make_estimator("madgwick-ish")
