@@ -3,29 +3,29 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import logging
-import os
 import signal
 import sys
 import threading
 import time
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
-from fusion.boards import ACCEL_RANGES, BoardError, load_board
-from fusion.estimators import ESTIMATORS, make_estimator
+from fusion.boards import ACCEL_RANGES, BoardError, Calibration, load_board
+from fusion.estimators import ESTIMATORS
 from gateway import __version__
-from gateway.clock import SampleClock
-from gateway.config import COMPONENTS, ConfigError, GatewayConfig, load_config
-from gateway.framing import make_decoder
-from gateway.links import SOURCE_FORMS, LinkError, open_link
-from gateway.links.base import Link
-from gateway.links.file import FileLink
+from gateway.config import COMPONENTS, GatewayConfig, load_config
+from gateway.errors import UserError
+from gateway.links import SOURCE_FORMS, Link, open_link
 from gateway.mavlink.endpoints import Endpoint, EndpointError, open_endpoint
-from gateway.mavlink.publisher import DEFAULT_RATES_HZ, Identity, Publisher
-from gateway.pipeline import Pipeline
-from gateway.runner import run_live, run_replay, summary
+from gateway.pipeline import Pipeline, build_pipeline
+from gateway.runner import run_live, summary
 
 log = logging.getLogger("imu-gateway")
+
+# Offline commands, each a module with ``register(subparsers)`` that adds its
+# parser and sets ``func(args) -> exit status``.
+TOOL_MODULES: tuple[str, ...] = ("tools.replay",)
 
 _EPILOG_RUN = """\
 examples:
@@ -41,18 +41,8 @@ outputs: udpout:HOST:PORT (send; replies arrive on the same socket), udpin:HOST:
   (listen; send to whoever talks), tlog:PATH (MAVLink telemetry log, mavlogdump reads it).
 """
 
-_EPILOG_REPLAY = """\
-examples:
-  imu-gateway replay flight.bin                     real time to QGroundControl on this machine
-  imu-gateway replay flight.bin --speed 0 --out tlog:flight.tlog
-  imu-gateway replay flight.bin --board ts1 --accel-range 2g --speed 4
 
-PATH holds raw serial bytes exactly as the IMU sent them (cat /dev/rfcomm0 > flight.bin).
-Times come from the sample clock, so two replays of one file give the same tlog.
-"""
-
-
-def _pipeline_options(parser: argparse.ArgumentParser) -> None:
+def add_pipeline_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="FILE", help="YAML config file; flags override it")
     parser.add_argument("--board", metavar="ts1|ts2|PATH", help="sensor board calibration file (default ts2)")
     parser.add_argument("--accel-range", choices=ACCEL_RANGES,
@@ -87,35 +77,22 @@ def build_parser() -> argparse.ArgumentParser:
                          description="Run the gateway on a live source.", epilog=_EPILOG_RUN,
                          formatter_class=argparse.RawDescriptionHelpFormatter)
     run.add_argument("--source", metavar="SRC", help="byte source (default: sim, the simulated IMU)")
-    _pipeline_options(run)
+    add_pipeline_options(run)
+    run.set_defaults(func=_run)
 
-    replay = sub.add_parser("replay", help="replay a recorded file of raw IMU bytes",
-                            description="Replay a recording through the pipeline.", epilog=_EPILOG_REPLAY,
-                            formatter_class=argparse.RawDescriptionHelpFormatter)
-    replay.add_argument("path", metavar="PATH", help="file of raw serial bytes")
-    replay.add_argument("--speed", type=float, default=1.0, metavar="X",
-                        help="1 real time (default), 4 four times faster, 0 as fast as possible")
-    _pipeline_options(replay)
+    for module in TOOL_MODULES:
+        importlib.import_module(module).register(sub)
     return parser
 
 
-def _overrides(args: argparse.Namespace) -> dict[str, Any]:
+def config_overrides(args: argparse.Namespace) -> dict[str, Any]:
     keys = ("source", "board", "accel_range", "rate_hz", "protocol", "frame_variant", "estimator",
             "outputs", "sysid", "component")
     return {key: getattr(args, key, None) for key in keys}
 
 
-def _build(cfg: GatewayConfig, link: Link, endpoints: list[Endpoint], calibration, track_arrivals: bool,
-           epoch_us: int) -> Pipeline:
-    decoder = make_decoder(cfg.protocol, cfg.frame_variant)
-    rates = {**DEFAULT_RATES_HZ, **cfg.message_rates_hz}
-    publisher = Publisher(Identity.for_component(cfg.component, cfg.sysid), endpoints, cfg.rate_hz,
-                          rates, decoder.stats, epoch_us)
-    return Pipeline(decoder, SampleClock(cfg.rate_hz, track_arrivals), calibration,
-                    make_estimator(cfg.estimator), publisher)
-
-
-def _open_endpoints(urls: Sequence[str]) -> list[Endpoint]:
+def open_endpoints(urls: Sequence[str]) -> list[Endpoint]:
+    """All outputs, or none: one that cannot open closes the ones before it."""
     opened: list[Endpoint] = []
     try:
         for url in urls:
@@ -127,7 +104,8 @@ def _open_endpoints(urls: Sequence[str]) -> list[Endpoint]:
     return opened
 
 
-def _stop_on_signals() -> threading.Event:
+def stop_on_signals() -> threading.Event:
+    """SIGINT and SIGTERM set the event, so the loop ends between frames and files close whole."""
     stop = threading.Event()
 
     def handler(signum: int, _frame: Any) -> None:
@@ -139,44 +117,42 @@ def _stop_on_signals() -> threading.Event:
     return stop
 
 
-def _command(args: argparse.Namespace) -> int:
-    cfg = load_config(args.config, _overrides(args))
-    board = load_board(cfg.board)
-    calibration = board.calibration(cfg.accel_range)
-    if args.command == "run":
-        source = cfg.source or "sim"
-        if cfg.source is None:
-            log.info("no source configured: running on the built-in simulated IMU (sim)")
-        link = open_link(source, calibration, cfg.rate_hz)
-        epoch_us = int(time.time() * 1e6)
-    else:
-        link = FileLink(args.path, chunk_bytes=65536 if args.speed <= 0 else max(64, int(128 * args.speed)))
-        # the file's own time, not the wall clock: the same file gives the same tlog
-        epoch_us = int(os.stat(args.path).st_mtime) * 1_000_000
+Loop = Callable[[Link, Pipeline, Sequence[Endpoint], threading.Event], None]
+
+
+def serve(cfg: GatewayConfig, calibration: Calibration, link: Link, loop: Loop,
+          track_arrivals: bool, epoch_us: int) -> Pipeline:
+    """Open the outputs, build the pipeline, run ``loop`` until it ends or a signal; close everything."""
     try:
-        endpoints = _open_endpoints(cfg.outputs)
+        endpoints = open_endpoints(cfg.outputs)
     except EndpointError:
         link.close()
         raise
-    pipeline = _build(cfg, link, endpoints, calibration, track_arrivals=args.command == "run",
-                      epoch_us=epoch_us)
-    log.info("board %s at %s (%s), %s, %s -> %s", board.name, cfg.accel_range, board.path,
-             cfg.estimator, link.name, ", ".join(cfg.outputs) or "no outputs")
-    stop = _stop_on_signals()
+    pipeline = build_pipeline(cfg, calibration, endpoints, track_arrivals=track_arrivals, epoch_us=epoch_us)
+    log.info("board %s at %s (%s), %s, %s -> %s", calibration.board.name, cfg.accel_range,
+             calibration.board.path, cfg.estimator, link.name, ", ".join(cfg.outputs) or "no outputs")
     try:
-        if args.command == "run":
-            run_live(link, pipeline, endpoints, stop)
-        else:
-            run_replay(link, pipeline, endpoints, stop, args.speed)
+        loop(link, pipeline, endpoints, stop_on_signals())
     finally:
         link.close()
         for endpoint in endpoints:
             endpoint.close()
-    line = summary(pipeline.decoder.stats, pipeline.clock.t_s)
-    if args.command == "replay":
-        print(f"{args.path}: {line}")
-    else:
-        log.info("stopped: %s", line)
+    return pipeline
+
+
+def load_pipeline_config(args: argparse.Namespace) -> tuple[GatewayConfig, Calibration]:
+    """The merged config and the calibration it selects, from a command's flags."""
+    cfg = load_config(args.config, config_overrides(args))
+    return cfg, load_board(cfg.board).calibration(cfg.accel_range)
+
+
+def _run(args: argparse.Namespace) -> int:
+    cfg, calibration = load_pipeline_config(args)
+    if cfg.source is None:
+        log.info("no source configured: running on the built-in simulated IMU (sim)")
+    link = open_link(cfg.source or "sim", calibration, cfg.rate_hz)
+    pipeline = serve(cfg, calibration, link, run_live, track_arrivals=True, epoch_us=int(time.time() * 1e6))
+    log.info("stopped: %s", summary(pipeline.decoder.stats, pipeline.clock.t_s))
     return 0
 
 
@@ -185,12 +161,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     level = logging.WARNING if args.quiet else logging.DEBUG if args.verbose else logging.INFO
     logging.basicConfig(level=level, format="%(asctime)s imu-gateway %(levelname)s: %(message)s",
                         datefmt="%H:%M:%S")
-    if args.command == "replay" and args.speed < 0:
-        print("imu-gateway: error: --speed must be 0 (as fast as possible) or positive", file=sys.stderr)
-        return 2
     try:
-        return _command(args)
-    except (ConfigError, BoardError, LinkError, EndpointError) as exc:
+        return args.func(args)
+    except (UserError, BoardError) as exc:
         print(f"imu-gateway: error: {exc}", file=sys.stderr)
         return 2
 

@@ -17,12 +17,13 @@ import yaml
 
 from fusion.boards import ACCEL_RANGES
 from fusion.estimators import ESTIMATORS
+from gateway.errors import UserError
 from gateway.mavlink.publisher import PUBLISHED
 
 COMPONENTS = ("vehicle", "imu")
 
 
-class ConfigError(ValueError):
+class ConfigError(UserError):
     """A configuration value that cannot be used; the message names where it came from."""
 
 

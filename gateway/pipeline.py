@@ -5,10 +5,13 @@ from __future__ import annotations
 from typing import Callable, Sequence
 
 from fusion.boards import Calibration
+from fusion.estimators import make_estimator
 from fusion.estimators.base import Attitude, Estimator
 from gateway.clock import SampleClock
-from gateway.framing import Protocol1Decoder, Protocol2Decoder, RawFrame
-from gateway.mavlink.publisher import Publisher
+from gateway.config import GatewayConfig
+from gateway.framing import Protocol1Decoder, Protocol2Decoder, RawFrame, make_decoder
+from gateway.mavlink.endpoints import Endpoint
+from gateway.mavlink.publisher import DEFAULT_RATES_HZ, Identity, Publisher
 
 # (t_s, counts or None, calibrated sample, attitude) for each sample, e.g. for export or scoring
 SampleTap = Callable[[float, "Sequence[int] | None", Sequence[float], Attitude], None]
@@ -47,3 +50,15 @@ class Pipeline:
             if tap is not None:
                 tap(t_s, counts, sample, attitude)
         return len(frames)
+
+
+def build_pipeline(cfg: GatewayConfig, calibration: Calibration, endpoints: Sequence[Endpoint] | None,
+                   track_arrivals: bool = False, epoch_us: int = 0, tap: SampleTap | None = None) -> Pipeline:
+    """The pipeline a config describes; ``endpoints`` None for offline use with no publisher."""
+    decoder = make_decoder(cfg.protocol, cfg.frame_variant)
+    publisher = None
+    if endpoints is not None:
+        publisher = Publisher(Identity.for_component(cfg.component, cfg.sysid), endpoints, cfg.rate_hz,
+                              {**DEFAULT_RATES_HZ, **cfg.message_rates_hz}, decoder.stats, epoch_us)
+    return Pipeline(decoder, SampleClock(cfg.rate_hz, track_arrivals), calibration,
+                    make_estimator(cfg.estimator), publisher, tap)

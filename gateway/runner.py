@@ -55,7 +55,7 @@ def run_live(link: Link, pipeline: Pipeline, endpoints: Sequence[Endpoint], stop
 
 
 def run_replay(link: Link, pipeline: Pipeline, endpoints: Sequence[Endpoint], stop: threading.Event,
-               speed: float) -> None:
+               speed: float = 0.0) -> None:
     """A file through the pipeline; ``speed`` 1 is real time, 0 as fast as possible.
 
     Times come from the sample clock alone, so two replays of one file give

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from typing import Protocol
 
+from gateway.errors import UserError
 
-class LinkError(ValueError):
+
+class LinkError(UserError):
     """A source that cannot be opened, named with the reason."""
 
 

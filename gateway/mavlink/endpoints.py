@@ -14,6 +14,8 @@ import struct
 import time
 from typing import Protocol
 
+from gateway.errors import UserError
+
 log = logging.getLogger("imu-gateway")
 
 _TLOG_STAMP = struct.Struct(">Q")
@@ -21,7 +23,7 @@ _UDP_CLIENT_TIMEOUT_S = 10.0
 _MAX_DATAGRAM = 65535
 
 
-class EndpointError(ValueError):
+class EndpointError(UserError):
     """An output URL that does not parse or cannot be opened."""
 
 
