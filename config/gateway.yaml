@@ -34,7 +34,11 @@ outputs:
 message_rates_hz:
   HEARTBEAT: 1
   SYS_STATUS: 1
+  SYSTEM_TIME: 1
   ATTITUDE: 50
+  # QGroundControl stops reading ATTITUDE once a quaternion arrives: send one
+  # attitude form unless a tool of yours needs both.
+  ATTITUDE_QUATERNION: 0
   RAW_IMU: 10
   SCALED_IMU: 10
   HIGHRES_IMU: 10

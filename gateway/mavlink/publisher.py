@@ -1,15 +1,16 @@
-"""MAVLink 2 telemetry from samples: HEARTBEAT, SYS_STATUS, ATTITUDE, RAW_IMU, SCALED_IMU, HIGHRES_IMU.
+"""MAVLink 2 telemetry from samples, with message rates of their own on every link.
 
 Messages go out on the sample clock (every N-th sample), and their time
 fields are the sample clock's, so a replay's output is the same every
-time. Only messages that are due are encoded.
+time. A message is encoded once per sample it is due on, whatever the
+number of links due, and only when some link is due.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Callable, Sequence
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -18,13 +19,15 @@ from fusion.estimators.base import Attitude
 from gateway.framing import DecoderStats
 from gateway.mavlink.endpoints import Endpoint
 
-PUBLISHED = ("HEARTBEAT", "SYS_STATUS", "ATTITUDE", "RAW_IMU", "SCALED_IMU", "HIGHRES_IMU")
-DEFAULT_RATES_HZ = {"HEARTBEAT": 1.0, "SYS_STATUS": 1.0, "ATTITUDE": 50.0,
-                    "RAW_IMU": 10.0, "SCALED_IMU": 10.0, "HIGHRES_IMU": 10.0}
+DEFAULT_RATES_HZ = {"HEARTBEAT": 1.0, "SYS_STATUS": 1.0, "SYSTEM_TIME": 1.0, "ATTITUDE": 50.0,
+                    "ATTITUDE_QUATERNION": 0.0, "RAW_IMU": 10.0, "SCALED_IMU": 10.0, "HIGHRES_IMU": 10.0}
+PUBLISHED = tuple(DEFAULT_RATES_HZ)
+MESSAGE_IDS = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in PUBLISHED}
 
 _RAD = math.pi / 180.0
 _SENSORS = mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
 _HIGHRES_ACCEL_GYRO_FIELDS = 0b111111  # xacc..zgyro updated
+_NEVER = float("inf")
 
 
 @dataclass(frozen=True)
@@ -49,88 +52,178 @@ def _int16(x: float) -> int:
     return max(-32768, min(32767, int(round(x))))
 
 
+def quaternion_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """(w, x, y, z) of the ZYX rotation body → NED, as ATTITUDE_QUATERNION carries it."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+
+
+class LinkRates:
+    """One endpoint's message rates: defaults, then what its ground station asked for."""
+
+    def __init__(self, endpoint: Endpoint, defaults_hz: dict[str, float], sample_rate_hz: float) -> None:
+        self.endpoint = endpoint
+        self.defaults_hz = defaults_hz
+        self.sample_rate_hz = sample_rate_hz
+        self.rates_hz = dict(defaults_hz)
+        # samples between two sends; fractional, so 50 Hz from 510 Hz is 50 Hz, not 51
+        self.every: dict[str, float] = {}
+        self.next_index: dict[str, float] = {}
+        for name in defaults_hz:
+            self.set(name, None, 0)
+
+    def set(self, name: str, hz: float | None, now_index: int) -> None:
+        """``hz`` None restores the default; 0 stops the message."""
+        hz = self.defaults_hz[name] if hz is None else hz
+        self.rates_hz[name] = hz
+        if hz > 0:
+            self.every[name] = max(1.0, self.sample_rate_hz / hz)
+            self.next_index[name] = now_index
+        else:
+            self.every[name] = 0.0
+            self.next_index[name] = _NEVER
+
+
 class Publisher:
-    """Turns samples into MAVLink packets for every endpoint."""
+    """Turns samples into MAVLink packets, each link at its own rates."""
 
     def __init__(self, identity: Identity, endpoints: Sequence[Endpoint], sample_rate_hz: float,
                  rates_hz: dict[str, float], decoder_stats: DecoderStats, epoch_us: int = 0) -> None:
         self.identity = identity
-        self.endpoints = list(endpoints)
         self.stats = decoder_stats
         self.epoch_us = epoch_us
+        self.sample_rate_hz = sample_rate_hz
+        self.defaults_hz = {**DEFAULT_RATES_HZ, **rates_hz}
         self.mav = mavlink.MAVLink(None, srcSystem=identity.sysid, srcComponent=identity.compid)
+        self.links = [LinkRates(e, self.defaults_hz, sample_rate_hz) for e in endpoints]
         self.packets_sent = 0
-        # samples between two sends of each message; 0 = off
-        self.every = {name: (max(1, round(sample_rate_hz / hz)) if hz > 0 else 0)
-                      for name, hz in rates_hz.items()}
-        self._countdown = {name: 1 for name in self.every}
+        self.healthy = False
+        self._index = -1
+        self._next_due = 0.0
+        self._t_s = 0.0
+        self._counts: Sequence[int] | None = None
+        self._sample: Sequence[float] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        self._attitude = Attitude(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         self._last_frames = 0
         self._last_dropped = 0
-        self._t_s = 0.0
+        self._builders: dict[str, Callable[[], mavlink.MAVLink_message | None]] = {
+            "HEARTBEAT": self._heartbeat, "SYS_STATUS": self._sys_status, "SYSTEM_TIME": self._system_time,
+            "ATTITUDE": self._attitude_msg, "ATTITUDE_QUATERNION": self._attitude_quaternion,
+            "RAW_IMU": self._raw_imu, "SCALED_IMU": self._scaled_imu, "HIGHRES_IMU": self._highres_imu,
+        }
 
-    def _send(self, msg: mavlink.MAVLink_message) -> None:
+    @property
+    def time_us(self) -> int:
+        """The sample clock as a Unix time (µs), for tlog stamps and SYSTEM_TIME."""
+        return self.epoch_us + int(round(self._t_s * 1e6))
+
+    @property
+    def time_boot_ms(self) -> int:
+        return int(self._t_s * 1000)
+
+    def link_for(self, endpoint: Endpoint) -> LinkRates:
+        return next(link for link in self.links if link.endpoint is endpoint)
+
+    def set_rate(self, endpoint: Endpoint, name: str, hz: float | None) -> None:
+        self.link_for(endpoint).set(name, hz, self._index + 1)
+        self._next_due = min(self._next_due, self._index + 1)
+
+    def send(self, msg: mavlink.MAVLink_message, endpoints: Sequence[Endpoint] | None = None) -> None:
+        """Encode once and send to ``endpoints`` (all when None)."""
         packet = msg.pack(self.mav)
-        time_us = self.epoch_us + int(round(self._t_s * 1e6))
-        for endpoint in self.endpoints:
+        time_us = self.time_us
+        for endpoint in endpoints if endpoints is not None else [link.endpoint for link in self.links]:
             endpoint.send(packet, time_us)
         self.packets_sent += 1
 
-    def _due(self, name: str) -> bool:
-        every = self.every.get(name, 0)
-        if not every:
-            return False
-        left = self._countdown[name] - 1
-        if left:
-            self._countdown[name] = left
-            return False
-        self._countdown[name] = every
-        return True
+    def build(self, name: str) -> mavlink.MAVLink_message | None:
+        """The message ``name`` from the latest sample (None where there is nothing to say)."""
+        return self._builders[name]()
 
     def on_sample(self, t_s: float, counts: Sequence[int] | None, sample: Sequence[float],
                   attitude: Attitude) -> None:
         """One calibrated sample (body g, °/s) at IMU time ``t_s``; ``counts`` None for protocol 2."""
-        self._t_s = t_s
-        if self._due("HEARTBEAT"):
-            self._heartbeat(healthy=True)
-        if self._due("SYS_STATUS"):
-            self._sys_status(healthy=True)
-        if self._due("ATTITUDE"):
-            self._send(self.mav.attitude_encode(int(t_s * 1000), *attitude))
-        if self._due("RAW_IMU") and counts is not None:
-            ax, ay, az, wx, wy, wz = counts
-            self._send(self.mav.raw_imu_encode(int(t_s * 1e6), ax, ay, az, wx, wy, wz, 0, 0, 0))
-        if self._due("SCALED_IMU"):
-            ax, ay, az, wx, wy, wz = sample
-            mrad = 1000.0 * _RAD
-            self._send(self.mav.scaled_imu_encode(
-                int(t_s * 1000), _int16(ax * 1000), _int16(ay * 1000), _int16(az * 1000),
-                _int16(wx * mrad), _int16(wy * mrad), _int16(wz * mrad), 0, 0, 0))
-        if self._due("HIGHRES_IMU"):
-            ax, ay, az, wx, wy, wz = sample
-            g = STANDARD_GRAVITY_MS2
-            self._send(self.mav.highres_imu_encode(
-                int(t_s * 1e6), ax * g, ay * g, az * g, wx * _RAD, wy * _RAD, wz * _RAD,
-                0, 0, 0, 0, 0, 0, 0, _HIGHRES_ACCEL_GYRO_FIELDS))
+        self._index += 1
+        self._t_s, self._counts, self._sample, self._attitude = t_s, counts, sample, attitude
+        self.healthy = True
+        if self._index < self._next_due:
+            return
+        self._send_due(self._index)
+
+    def _send_due(self, index: int) -> None:
+        next_due = _NEVER
+        for name in PUBLISHED:
+            due = []
+            for link in self.links:
+                at = link.next_index[name]
+                if at <= index:
+                    due.append(link.endpoint)
+                    # from the schedule, not from now, so the mean rate is exact
+                    at = link.next_index[name] = max(at + link.every[name], index + 0.5)
+                next_due = min(next_due, at)
+            if due:
+                msg = self._builders[name]()
+                if msg is not None:
+                    self.send(msg, due)
+        self._next_due = next_due
 
     def on_idle(self, t_s: float) -> None:
         """No frames lately: heartbeat and status go on, reporting the sensors unhealthy."""
         self._t_s = t_s
-        self._heartbeat(healthy=False)
-        self._sys_status(healthy=False)
+        self.healthy = False
+        for name in ("HEARTBEAT", "SYS_STATUS", "SYSTEM_TIME"):
+            due = [link.endpoint for link in self.links if link.every[name]]
+            if due:
+                self.send(self._builders[name](), due)
 
-    def _heartbeat(self, healthy: bool) -> None:
+    def _heartbeat(self) -> mavlink.MAVLink_message:
         ident = self.identity
-        state = mavlink.MAV_STATE_ACTIVE if healthy else mavlink.MAV_STATE_CRITICAL
-        self._send(self.mav.heartbeat_encode(ident.mav_type, ident.autopilot, 0, 0, state))
+        state = mavlink.MAV_STATE_ACTIVE if self.healthy else mavlink.MAV_STATE_CRITICAL
+        return self.mav.heartbeat_encode(ident.mav_type, ident.autopilot, 0, 0, state)
 
-    def _sys_status(self, healthy: bool) -> None:
+    def _sys_status(self) -> mavlink.MAVLink_message:
         s = self.stats
         frames, dropped = s.frames - self._last_frames, s.dropped - self._last_dropped
         self._last_frames, self._last_dropped = s.frames, s.dropped
         drop_rate_cpct = int(10000 * dropped / (frames + dropped)) if frames + dropped else 0
-        self._send(self.mav.sys_status_encode(
-            _SENSORS, _SENSORS, _SENSORS if healthy else 0,
+        return self.mav.sys_status_encode(
+            _SENSORS, _SENSORS, _SENSORS if self.healthy else 0,
             0, 65535, -1, -1,                      # load, battery unknown
             drop_rate_cpct, min(s.errors, 65535),
             min(s.truncated, 65535), min(s.bad_escape, 65535),
-            min(s.bad_length, 65535), min(s.variant_mismatch + s.bad_text, 65535)))
+            min(s.bad_length, 65535), min(s.variant_mismatch + s.bad_text, 65535))
+
+    def _system_time(self) -> mavlink.MAVLink_message:
+        return self.mav.system_time_encode(self.time_us, self.time_boot_ms)
+
+    def _attitude_msg(self) -> mavlink.MAVLink_message:
+        return self.mav.attitude_encode(self.time_boot_ms, *self._attitude)
+
+    def _attitude_quaternion(self) -> mavlink.MAVLink_message:
+        a = self._attitude
+        w, x, y, z = quaternion_from_euler(a.roll_rad, a.pitch_rad, a.yaw_rad)
+        return self.mav.attitude_quaternion_encode(self.time_boot_ms, w, x, y, z, a.rollspeed_rads,
+                                                   a.pitchspeed_rads, a.yawspeed_rads)
+
+    def _raw_imu(self) -> mavlink.MAVLink_message | None:
+        if self._counts is None:
+            return None
+        ax, ay, az, wx, wy, wz = self._counts
+        return self.mav.raw_imu_encode(int(self._t_s * 1e6), ax, ay, az, wx, wy, wz, 0, 0, 0)
+
+    def _scaled_imu(self) -> mavlink.MAVLink_message:
+        ax, ay, az, wx, wy, wz = self._sample
+        mrad = 1000.0 * _RAD
+        return self.mav.scaled_imu_encode(
+            self.time_boot_ms, _int16(ax * 1000), _int16(ay * 1000), _int16(az * 1000),
+            _int16(wx * mrad), _int16(wy * mrad), _int16(wz * mrad), 0, 0, 0)
+
+    def _highres_imu(self) -> mavlink.MAVLink_message:
+        ax, ay, az, wx, wy, wz = self._sample
+        g = STANDARD_GRAVITY_MS2
+        return self.mav.highres_imu_encode(
+            int(self._t_s * 1e6), ax * g, ay * g, az * g, wx * _RAD, wy * _RAD, wz * _RAD,
+            0, 0, 0, 0, 0, 0, 0, _HIGHRES_ACCEL_GYRO_FIELDS)
