@@ -42,3 +42,17 @@ message_rates_hz:
   RAW_IMU: 10
   SCALED_IMU: 10
   HIGHRES_IMU: 10
+
+# Where PARAM_SET from a ground station persists (an overrides file, applied
+# at every start). Unset: next to --config FILE as FILE.params.yaml, or
+# ~/.config/imu-gateway/params.yaml without one.
+# params_file: imu-gateway.params.yaml
+
+# MAVLink 2 signing: a file holding a 32-byte secret (raw, or 64 hex digits).
+# Outgoing packets are signed; incoming writes (PARAM_SET, commands) must be
+# signed with the same key. Signing authenticates and stops replays; it does
+# not encrypt: anyone on the link can still read the telemetry.
+# signing_key: mavlink.key
+# With signing on, udpin/tcpin clients get telemetry only once they have sent
+# a correctly signed message, unless this is true.
+signing_unsigned_listeners: false

@@ -18,6 +18,8 @@ from gateway.config import COMPONENTS, GatewayConfig, load_config
 from gateway.errors import UserError
 from gateway.links import SOURCE_FORMS, Link, open_link
 from gateway.mavlink.endpoints import Endpoint, EndpointError, open_endpoint
+from gateway.mavlink.parameters import default_params_path
+from gateway.mavlink.service import build_service, load_signing_key
 from gateway.pipeline import Pipeline, build_pipeline
 from gateway.runner import run_live, summary
 
@@ -60,6 +62,13 @@ def add_pipeline_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sysid", type=int, metavar="N", help="MAVLink system id (default 1)")
     parser.add_argument("--component", choices=COMPONENTS,
                         help="vehicle: component 1, a helicopter (default); imu: component 200 beside an autopilot")
+    parser.add_argument("--params-file", metavar="FILE",
+                        help="where PARAM_SET persists (default: next to --config, or ~/.config/imu-gateway/)")
+    parser.add_argument("--signing-key", metavar="FILE",
+                        help="MAVLink 2 signing secret (32 bytes raw or 64 hex digits): sign what goes out, "
+                             "refuse unsigned writes")
+    parser.add_argument("--signing-unsigned-listeners", action="store_true", default=None,
+                        help="with --signing-key, send telemetry to udpin/tcpin clients that never signed")
     parser.add_argument("-v", "--verbose", action="store_true", help="log more")
     parser.add_argument("-q", "--quiet", action="store_true", help="log only warnings and errors")
 
@@ -87,7 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def config_overrides(args: argparse.Namespace) -> dict[str, Any]:
     keys = ("source", "board", "accel_range", "rate_hz", "protocol", "frame_variant", "estimator",
-            "outputs", "sysid", "component")
+            "outputs", "sysid", "component", "params_file", "signing_key", "signing_unsigned_listeners")
     return {key: getattr(args, key, None) for key in keys}
 
 
@@ -121,18 +130,31 @@ Loop = Callable[[Link, Pipeline, Sequence[Endpoint], threading.Event], None]
 
 
 def serve(cfg: GatewayConfig, calibration: Calibration, link: Link, loop: Loop,
-          track_arrivals: bool, epoch_us: int) -> Pipeline:
-    """Open the outputs, build the pipeline, run ``loop`` until it ends or a signal; close everything."""
+          track_arrivals: bool, epoch_us: int, config_path: str | None = None) -> Pipeline:
+    """Open the outputs, build the pipeline and its MAVLink service, run ``loop`` until it ends or a
+    signal; close everything."""
     try:
+        key = load_signing_key(cfg.signing_key) if cfg.signing_key else None
         endpoints = open_endpoints(cfg.outputs)
-    except EndpointError:
+    except UserError:
         link.close()
         raise
     pipeline = build_pipeline(cfg, calibration, endpoints, track_arrivals=track_arrivals, epoch_us=epoch_us)
+    try:
+        service = build_service(pipeline, endpoints, cfg.params_file or default_params_path(config_path),
+                                key, cfg.signing_unsigned_listeners)
+    except UserError:
+        link.close()
+        for endpoint in endpoints:
+            endpoint.close()
+        raise
+    log.info("%d MAVLink parameters (overrides: %s)%s", len(service.params), service.params.path,
+             ", signing on" if key else "")
     log.info("board %s at %s (%s), %s, %s -> %s", calibration.board.name, cfg.accel_range,
              calibration.board.path, cfg.estimator, link.name, ", ".join(cfg.outputs) or "no outputs")
     try:
-        loop(link, pipeline, endpoints, stop_on_signals())
+        # the service polls the endpoints and answers what arrives
+        loop(link, pipeline, [service], stop_on_signals())
     finally:
         link.close()
         for endpoint in endpoints:
@@ -151,7 +173,8 @@ def _run(args: argparse.Namespace) -> int:
     if cfg.source is None:
         log.info("no source configured: running on the built-in simulated IMU (sim)")
     link = open_link(cfg.source or "sim", calibration, cfg.rate_hz)
-    pipeline = serve(cfg, calibration, link, run_live, track_arrivals=True, epoch_us=int(time.time() * 1e6))
+    pipeline = serve(cfg, calibration, link, run_live, track_arrivals=True, epoch_us=int(time.time() * 1e6),
+                     config_path=args.config)
     log.info("stopped: %s", summary(pipeline.decoder.stats, pipeline.clock.t_s))
     return 0
 

@@ -40,6 +40,9 @@ class GatewayConfig:
     component: str
     outputs: list[str]
     message_rates_hz: dict[str, float] = field(default_factory=dict)
+    params_file: str | None = None
+    signing_key: str | None = None
+    signing_unsigned_listeners: bool = False
 
 
 def _read_yaml(text: str, where: str) -> dict[str, Any]:
@@ -134,6 +137,12 @@ def _validate(raw: dict[str, Any], origin: dict[str, str]) -> GatewayConfig:
             raise ConfigError(f"{origin.get('message_rates_hz', 'config')}: message_rates_hz: "
                               f"{name}: expected Hz from 0 to 1000, got {hz!r}")
         checked_rates[name] = float(hz)
+    for key in ("params_file", "signing_key"):
+        if raw.get(key) is not None and (not isinstance(raw[key], str) or not raw[key]):
+            raise fail(key, "a file path")
+    unsigned = raw.get("signing_unsigned_listeners", False)
+    if not isinstance(unsigned, bool):
+        raise fail("signing_unsigned_listeners", "true or false")
     return GatewayConfig(
         source=source,
         protocol=protocol,
@@ -146,4 +155,7 @@ def _validate(raw: dict[str, Any], origin: dict[str, str]) -> GatewayConfig:
         component=choice("component", COMPONENTS),
         outputs=list(outputs),
         message_rates_hz=checked_rates,
+        params_file=raw.get("params_file"),
+        signing_key=raw.get("signing_key"),
+        signing_unsigned_listeners=unsigned,
     )

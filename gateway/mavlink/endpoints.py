@@ -1,9 +1,10 @@
-"""Where MAVLink goes: ``udpout:``, ``udpin:`` and ``tlog:``, in mavutil's syntax.
+"""Where MAVLink goes: ``udpout:``, ``udpin:``, ``tcpin:`` and ``tlog:``, in mavutil's syntax.
 
-Each endpoint sends whole packets and hands back what arrived on it
-(``poll``), never blocking the per-frame path. A send that fails (no
-listener yet, network down) is counted, not raised: a ground station that
-comes and goes must not stop the gateway.
+Each endpoint sends whole packets and hands back what arrived on it, with
+the client it came from (``poll``), never blocking the per-frame path. A
+send that fails (no listener yet, a slow TCP client, network down) is
+counted, not raised: a ground station that comes and goes must not stop
+the gateway. Inbound sockets bind to 127.0.0.1 unless given an address.
 """
 
 from __future__ import annotations
@@ -12,15 +13,17 @@ import logging
 import socket
 import struct
 import time
-from typing import Protocol
+from typing import Hashable, Protocol
 
 from gateway.errors import UserError
 
 log = logging.getLogger("imu-gateway")
 
 _TLOG_STAMP = struct.Struct(">Q")
-_UDP_CLIENT_TIMEOUT_S = 10.0
+CLIENT_TIMEOUT_S = 10.0
 _MAX_DATAGRAM = 65535
+_TCP_BACKLOG_BYTES = 256 * 1024   # a client this far behind loses packets, whole ones
+_MAX_CLIENTS = 32
 
 
 class EndpointError(UserError):
@@ -30,9 +33,12 @@ class EndpointError(UserError):
 class Endpoint(Protocol):
     url: str
     send_errors: int
+    # with signing on, a listener that has not sent a good signature gets nothing
+    signed_listeners_only: bool
 
     def send(self, packet: bytes, time_us: int) -> None: ...
-    def poll(self) -> list[bytes]: ...
+    def poll(self) -> list[tuple[bytes, Hashable]]: ...
+    def trust(self, client: Hashable) -> None: ...
     def close(self) -> None: ...
 
 
@@ -44,6 +50,47 @@ def parse_host_port(text: str, what: str) -> tuple[str, int]:
     return host, int(port)
 
 
+def _listen_address(text: str, url: str) -> tuple[str, int]:
+    """``PORT`` alone listens on 127.0.0.1; ``HOST:PORT`` where asked."""
+    return ("127.0.0.1", int(text)) if text.isdigit() else parse_host_port(text, url)
+
+
+class _Clients:
+    """Peers heard from lately; with ``signed_only``, only those that proved the key."""
+
+    def __init__(self, url: str) -> None:
+        self.url = url
+        self.seen: dict[Hashable, float] = {}
+        self.trusted: set[Hashable] = set()
+        self.signed_listeners_only = False
+
+    def heard(self, client: Hashable, now: float) -> None:
+        if client not in self.seen:
+            if len(self.seen) >= _MAX_CLIENTS:
+                return
+            log.info("%s: client %s connected", self.url, _show(client))
+        self.seen[client] = now
+
+    def expire(self, now: float) -> list[Hashable]:
+        gone = [c for c, t in self.seen.items() if now - t > CLIENT_TIMEOUT_S]
+        for client in gone:
+            log.info("%s: client %s silent for %.0f s, dropped", self.url, _show(client), CLIENT_TIMEOUT_S)
+            del self.seen[client]
+            self.trusted.discard(client)
+        return gone
+
+    def listeners(self) -> list[Hashable]:
+        return [c for c in self.seen if c in self.trusted] if self.signed_listeners_only else list(self.seen)
+
+    def trust(self, client: Hashable) -> None:
+        if client in self.seen:
+            self.trusted.add(client)
+
+
+def _show(client: Hashable) -> str:
+    return f"{client[0]}:{client[1]}" if isinstance(client, tuple) else str(client)
+
+
 class _UdpEndpoint:
     def __init__(self, url: str) -> None:
         self.url = url
@@ -53,15 +100,16 @@ class _UdpEndpoint:
 
     def _recv_all(self) -> list[tuple[bytes, tuple[str, int]]]:
         got = []
-        while True:
+        while len(got) < 256:
             try:
                 got.append(self.sock.recvfrom(_MAX_DATAGRAM))
             except (BlockingIOError, InterruptedError):
-                return got
+                break
             except OSError:
                 # an ICMP "port unreachable" from an earlier send surfaces here
                 self.send_errors += 1
-                return got
+                break
+        return got
 
     def _sendto(self, packet: bytes, addr: tuple[str, int]) -> None:
         try:
@@ -76,11 +124,13 @@ class _UdpEndpoint:
 class UdpOut(_UdpEndpoint):
     """Sends to one ground station and takes its replies on the same bound socket."""
 
+    signed_listeners_only = False   # the user named this target
+
     def __init__(self, url: str, target: str) -> None:
-        self.target = parse_host_port(target, url)
+        host, port = parse_host_port(target, url)
         super().__init__(url)
         try:
-            self.target = socket.getaddrinfo(*self.target, socket.AF_INET, socket.SOCK_DGRAM)[0][4]
+            self.target = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0][4]
         except socket.gaierror as exc:
             self.close()
             raise EndpointError(f"{url}: cannot resolve host ({exc.strerror})") from None
@@ -90,43 +140,149 @@ class UdpOut(_UdpEndpoint):
     def send(self, packet: bytes, time_us: int) -> None:
         self._sendto(packet, self.target)
 
-    def poll(self) -> list[bytes]:
-        return [data for data, _ in self._recv_all()]
+    def poll(self) -> list[tuple[bytes, Hashable]]:
+        return self._recv_all()
+
+    def trust(self, client: Hashable) -> None:
+        pass
 
 
 class UdpIn(_UdpEndpoint):
     """Listens; sends to every client heard from in the last 10 s."""
 
     def __init__(self, url: str, address: str) -> None:
-        host, port = parse_host_port(address, url)
+        host, port = _listen_address(address, url)
         super().__init__(url)
         try:
             self.sock.bind((host, port))
         except OSError as exc:
             self.close()
             raise EndpointError(f"{url}: cannot listen ({exc.strerror})") from None
-        self.clients: dict[tuple[str, int], float] = {}
+        self.clients = _Clients(url)
+
+    @property
+    def signed_listeners_only(self) -> bool:
+        return self.clients.signed_listeners_only
+
+    @signed_listeners_only.setter
+    def signed_listeners_only(self, value: bool) -> None:
+        self.clients.signed_listeners_only = value
 
     def send(self, packet: bytes, time_us: int) -> None:
-        for addr in self.clients:
+        for addr in self.clients.listeners():
             self._sendto(packet, addr)
 
-    def poll(self) -> list[bytes]:
+    def poll(self) -> list[tuple[bytes, Hashable]]:
         now = time.monotonic()
         got = self._recv_all()
         for _, addr in got:
-            if addr not in self.clients:
-                log.info("%s: client %s:%d connected", self.url, *addr)
-            self.clients[addr] = now
-        for addr, seen in list(self.clients.items()):
-            if now - seen > _UDP_CLIENT_TIMEOUT_S:
-                log.info("%s: client %s:%d silent for %.0f s, dropped", self.url, *addr, _UDP_CLIENT_TIMEOUT_S)
-                del self.clients[addr]
-        return [data for data, _ in got]
+            self.clients.heard(addr, now)
+        self.clients.expire(now)
+        return [(data, addr) for data, addr in got if addr in self.clients.seen]
+
+    def trust(self, client: Hashable) -> None:
+        self.clients.trust(client)
+
+
+class TcpIn:
+    """Serves several TCP clients; each gets every packet, or loses whole ones when it falls behind."""
+
+    def __init__(self, url: str, address: str) -> None:
+        self.url = url
+        self.send_errors = 0
+        host, port = _listen_address(address, url)
+        self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            self.server.bind((host, port))
+            self.server.listen(8)
+        except OSError as exc:
+            self.server.close()
+            raise EndpointError(f"{url}: cannot listen ({exc.strerror})") from None
+        self.server.setblocking(False)
+        self.clients = _Clients(url)
+        self.sockets: dict[Hashable, socket.socket] = {}
+        self.backlog: dict[Hashable, bytearray] = {}
+
+    @property
+    def signed_listeners_only(self) -> bool:
+        return self.clients.signed_listeners_only
+
+    @signed_listeners_only.setter
+    def signed_listeners_only(self, value: bool) -> None:
+        self.clients.signed_listeners_only = value
+
+    def _drop(self, client: Hashable, why: str) -> None:
+        log.info("%s: client %s %s", self.url, _show(client), why)
+        self.sockets.pop(client).close()
+        self.backlog.pop(client, None)
+        self.clients.seen.pop(client, None)
+        self.clients.trusted.discard(client)
+
+    def send(self, packet: bytes, time_us: int) -> None:
+        for client in self.clients.listeners():
+            pending = self.backlog[client]
+            if len(pending) > _TCP_BACKLOG_BYTES:
+                self.send_errors += 1
+                continue
+            pending += packet
+            self._flush(client)
+
+    def _flush(self, client: Hashable) -> None:
+        pending = self.backlog.get(client)
+        if not pending:
+            return
+        try:
+            sent = self.sockets[client].send(pending)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            self._drop(client, "lost")
+            return
+        del pending[:sent]
+
+    def poll(self) -> list[tuple[bytes, Hashable]]:
+        now = time.monotonic()
+        while len(self.sockets) < _MAX_CLIENTS:
+            try:
+                sock, addr = self.server.accept()
+            except (BlockingIOError, InterruptedError, OSError):
+                break
+            sock.setblocking(False)
+            self.sockets[addr] = sock
+            self.backlog[addr] = bytearray()
+            self.clients.heard(addr, now)
+        got = []
+        for client, sock in list(self.sockets.items()):
+            try:
+                data = sock.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                self._flush(client)
+                continue
+            except OSError:
+                data = b""
+            if not data:
+                self._drop(client, "disconnected")
+                continue
+            # a TCP client stays while connected, however quiet
+            self.clients.seen[client] = now
+            got.append((data, client))
+            self._flush(client)
+        return got
+
+    def trust(self, client: Hashable) -> None:
+        self.clients.trust(client)
+
+    def close(self) -> None:
+        for client in list(self.sockets):
+            self.sockets.pop(client).close()
+        self.server.close()
 
 
 class TlogWriter:
     """A MAVLink telemetry log: each packet after its 8-byte big-endian µs timestamp."""
+
+    signed_listeners_only = False
 
     def __init__(self, url: str, path: str) -> None:
         self.url = url
@@ -142,12 +298,15 @@ class TlogWriter:
         except (OSError, ValueError):
             self.send_errors += 1
 
-    def poll(self) -> list[bytes]:
+    def poll(self) -> list[tuple[bytes, Hashable]]:
         try:
             self.file.flush()
         except OSError:
             self.send_errors += 1
         return []
+
+    def trust(self, client: Hashable) -> None:
+        pass
 
     def close(self) -> None:
         try:
@@ -164,8 +323,10 @@ def open_endpoint(url: str) -> Endpoint:
             return UdpOut(url, rest)
         if scheme == "udpin":
             return UdpIn(url, rest)
+        if scheme == "tcpin":
+            return TcpIn(url, rest)
         if scheme == "tlog":
             return TlogWriter(url, rest)
     raise EndpointError(
-        f"output {url!r} not understood: use udpout:HOST:PORT, udpin:HOST:PORT or tlog:PATH"
+        f"output {url!r} not understood: use udpout:HOST:PORT, udpin:[HOST:]PORT, tcpin:[HOST:]PORT or tlog:PATH"
     )

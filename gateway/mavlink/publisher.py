@@ -131,6 +131,13 @@ class Publisher:
         self.link_for(endpoint).set(name, hz, self._index + 1)
         self._next_due = min(self._next_due, self._index + 1)
 
+    def set_default_rate(self, name: str, hz: float) -> None:
+        """A new rate for ``name`` on every link, replacing what links asked for."""
+        self.defaults_hz[name] = hz
+        for link in self.links:
+            link.set(name, None, self._index + 1)
+        self._next_due = min(self._next_due, self._index + 1)
+
     def send(self, msg: mavlink.MAVLink_message, endpoints: Sequence[Endpoint] | None = None) -> None:
         """Encode once and send to ``endpoints`` (all when None)."""
         packet = msg.pack(self.mav)

@@ -1,0 +1,289 @@
+"""MAVLink parameters: the running gateway's calibration, mounting, estimator tuning and rates.
+
+Each parameter reads and writes the live pipeline, so a PARAM_SET from a
+ground station changes the next frame. Changes persist to an overrides
+YAML file (write, fsync, rename: a crash never leaves half a file) that is
+applied again at the next start.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import yaml
+from pymavlink.dialects.v20 import common as mavlink
+
+from fusion.boards import AXES, Board, Calibration
+from gateway.errors import UserError
+
+log = logging.getLogger("imu-gateway")
+
+REAL32, INT32 = mavlink.MAV_PARAM_TYPE_REAL32, mavlink.MAV_PARAM_TYPE_INT32
+MAX_NAME = 16
+
+# mounting as two integers a ground station can set one at a time: each value
+# of either is a valid mounting, so no intermediate state is ever refused
+MOUNT_PERMUTATIONS = (123, 132, 213, 231, 312, 321)
+
+RATE_PARAM_NAMES = {"HEARTBEAT": "SR_HEARTBEAT", "SYS_STATUS": "SR_SYS_STATUS", "SYSTEM_TIME": "SR_SYSTEM_TIME",
+                    "ATTITUDE": "SR_ATTITUDE", "ATTITUDE_QUATERNION": "SR_ATT_QUAT", "RAW_IMU": "SR_RAW_IMU",
+                    "SCALED_IMU": "SR_SCALED_IMU", "HIGHRES_IMU": "SR_HIGHRES_IMU"}
+
+
+class ParamsFileError(UserError):
+    """An overrides file that cannot be read or written."""
+
+
+@dataclass
+class Param:
+    """One parameter: how to read it, how to apply it, and what it means."""
+
+    name: str
+    kind: int                      # REAL32 or INT32
+    unit: str
+    doc: str
+    get: Callable[[], float]
+    apply: Callable[[float], None] | None   # None: read-only
+    minimum: float = float("-inf")
+    maximum: float = float("inf")
+    group: str = "settings"        # "calibration" persists per board and range
+
+    def __post_init__(self) -> None:
+        if len(self.name) > MAX_NAME:
+            raise ValueError(f"parameter name {self.name!r} is longer than {MAX_NAME} characters")
+
+
+class ParamStore:
+    """The ordered parameter table a ground station sees, and its overrides file."""
+
+    def __init__(self, params: list[Param], path: str | None, calibration_key: str) -> None:
+        self.params = params
+        self.index = {p.name: i for i, p in enumerate(params)}
+        if len(self.index) != len(params):
+            raise ValueError("duplicate parameter names")
+        self.path = path
+        self.calibration_key = calibration_key
+        # only what a ground station set (or the file held) is written back, so a later edit of
+        # the board file is not silently undone by a stale copy of every value
+        self.overridden: set[str] = set()
+
+    def __len__(self) -> int:
+        return len(self.params)
+
+    def find(self, name: str | None = None, index: int = -1) -> tuple[int, Param] | None:
+        if name:
+            i = self.index.get(name)
+            return None if i is None else (i, self.params[i])
+        if 0 <= index < len(self.params):
+            return index, self.params[index]
+        return None
+
+    def set(self, name: str, value: float, persist: bool = True) -> str | None:
+        """Apply ``value``; None when done, else why it was refused (the value stays)."""
+        found = self.find(name)
+        if found is None:
+            return f"no parameter {name}"
+        param = found[1]
+        if param.apply is None:
+            return f"{name} is read-only"
+        if value != value or not param.minimum <= value <= param.maximum:
+            return f"{name} {value:g} out of range [{param.minimum:g}, {param.maximum:g}] {param.unit}"
+        if param.kind == INT32:
+            if value != int(value):
+                return f"{name} takes a whole number"
+            value = int(value)
+        try:
+            param.apply(value)
+        except ValueError as exc:
+            return f"{name}: {exc}"
+        self.overridden.add(name)
+        if persist and self.path:
+            self.save()
+        return None
+
+    def overrides(self) -> dict[str, dict[str, Any]]:
+        """The overridden values, by group; INT32 ones as whole numbers."""
+        def values(group: str) -> dict[str, float | int]:
+            return {p.name: int(p.get()) if p.kind == INT32 else p.get() for p in self.params
+                    if p.group == group and p.name in self.overridden}
+        return {"calibration": {self.calibration_key: values("calibration")}, "settings": values("settings")}
+
+    def save(self) -> None:
+        """Atomically replace the overrides file, keeping other boards' calibrations in it."""
+        assert self.path
+        path = Path(self.path)
+        data = _read_overrides(path) if path.exists() else {}
+        mine = self.overrides()
+        data.setdefault("calibration", {}).update(mine["calibration"])
+        data["settings"] = mine["settings"]
+        text = "# imu-gateway parameter overrides: written by the gateway on PARAM_SET.\n" + \
+            yaml.safe_dump(data, sort_keys=True)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+            with os.fdopen(fd, "w", encoding="utf-8") as f:
+                f.write(text)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+            dir_fd = os.open(path.parent, os.O_RDONLY)
+            try:
+                os.fsync(dir_fd)
+            finally:
+                os.close(dir_fd)
+        except OSError as exc:
+            log.error("parameters file %s: cannot write (%s); the change applies until restart", path,
+                      exc.strerror)
+
+    def load(self) -> int:
+        """Apply the overrides file, if there is one; returns how many values applied."""
+        if not self.path or not Path(self.path).exists():
+            return 0
+        data = _read_overrides(Path(self.path))
+        values = dict(data.get("settings") or {})
+        values.update((data.get("calibration") or {}).get(self.calibration_key) or {})
+        applied = 0
+        for name, value in values.items():
+            if not isinstance(value, (int, float)) or isinstance(value, bool):
+                log.warning("parameters file %s: %s: %r is not a number, ignored", self.path, name, value)
+                continue
+            refused = self.set(str(name), float(value), persist=False)
+            if refused:
+                log.warning("parameters file %s: %s, ignored", self.path, refused)
+            else:
+                applied += 1
+        log.info("parameters file %s: %d overrides applied", self.path, applied)
+        return applied
+
+
+def _read_overrides(path: Path) -> dict[str, Any]:
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ParamsFileError(f"parameters file {path}: cannot read ({exc.strerror})") from None
+    except yaml.YAMLError as exc:
+        raise ParamsFileError(f"parameters file {path}: not valid YAML ({exc})") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict) or not all(isinstance(data.get(k, {}) or {}, dict)
+                                             for k in ("settings", "calibration")):
+        raise ParamsFileError(f"parameters file {path}: expected 'settings' and 'calibration' mappings")
+    return data
+
+
+def default_params_path(config_path: str | None) -> str:
+    """Next to the config file; without one, in the user's config folder."""
+    if config_path:
+        p = Path(config_path)
+        return str(p.with_name(p.stem + ".params.yaml"))
+    base = Path(os.environ.get("XDG_CONFIG_HOME") or Path.home() / ".config")
+    return str(base / "imu-gateway" / "params.yaml")
+
+
+class CalibrationParams:
+    """CAL_* and MNT_* parameters over a replaceable Calibration (the pipeline reads it per frame)."""
+
+    def __init__(self, calibration: Calibration, install: Callable[[Calibration], None]) -> None:
+        self.calibration = calibration
+        self._install = install
+
+    def _rebuild(self, **changes: Any) -> None:
+        cal = self.calibration
+        board: Board = dataclasses.replace(cal.board, **changes)
+        self.calibration = board.calibration(cal.accel_range)
+        self._install(self.calibration)
+
+    def _axis_param(self, channel: int, field: str) -> Param:
+        sensor = "A" if channel < 3 else "W"
+        axis = AXES[channel % 3]
+        unit = "V" if field == "bias_v" else ("g/V" if channel < 3 else "deg/s/V")
+
+        def get() -> float:
+            return getattr(self._triple(channel)[channel % 3], field)
+
+        def apply(value: float) -> None:
+            if field == "k" and value == 0:
+                raise ValueError("k must not be zero")
+            triple = list(self._triple(channel))
+            triple[channel % 3] = dataclasses.replace(triple[channel % 3], **{field: value})
+            if channel < 3:
+                self._rebuild(accel={**self.calibration.board.accel, self.calibration.accel_range: tuple(triple)})
+            else:
+                self._rebuild(gyro=tuple(triple))
+
+        what = "accelerometer" if channel < 3 else "gyro"
+        doc = (f"{what} {axis} zero-{'g' if channel < 3 else 'rate'} voltage" if field == "bias_v"
+               else f"{what} {axis} scale: value = k * (volts - bias)")
+        lo, hi = (0.0, self.calibration.board.vref_v) if field == "bias_v" else (-1e5, 1e5)
+        name = f"CAL_{sensor}{axis.upper()}_{'BIAS' if field == 'bias_v' else 'K'}"
+        return Param(name, REAL32, unit, doc, get, apply, lo, hi, group="calibration")
+
+    def _triple(self, channel: int):
+        cal = self.calibration
+        return cal.board.accel[cal.accel_range] if channel < 3 else cal.board.gyro
+
+    def params(self) -> list[Param]:
+        out = [self._axis_param(ch, field) for ch in range(6) for field in ("bias_v", "k")]
+        out.append(Param("CAL_ACC_RANGE_G", REAL32, "g", "accelerometer g-select range in use (--accel-range)",
+                         lambda: float(self.calibration.accel_range.rstrip("g")), None))
+        out.append(Param("MNT_AXES", INT32, "", "body x, y, z from board axes, digit per axis: 123 as is, 213 "
+                         "swaps x and y", self._get_axes, self._set_axes, 123, 321, group="calibration"))
+        out.append(Param("MNT_SIGNS", INT32, "", "bit 0, 1, 2 set: body x, y, z negated", self._get_signs,
+                         self._set_signs, 0, 7, group="calibration"))
+        return out
+
+    def _get_axes(self) -> float:
+        a = [board_axis + 1 for board_axis, _ in self.calibration.board.mounting]
+        return float(a[0] * 100 + a[1] * 10 + a[2])
+
+    def _get_signs(self) -> float:
+        return float(sum(1 << i for i, (_, sign) in enumerate(self.calibration.board.mounting) if sign < 0))
+
+    def _set_axes(self, value: float) -> None:
+        if int(value) not in MOUNT_PERMUTATIONS:
+            raise ValueError(f"{int(value)} is not one of {', '.join(map(str, MOUNT_PERMUTATIONS))}")
+        digits = [int(d) - 1 for d in str(int(value))]
+        signs = [sign for _, sign in self.calibration.board.mounting]
+        self._rebuild(mounting=tuple(zip(digits, signs)))
+
+    def _set_signs(self, value: float) -> None:
+        bits = int(value)
+        axes = [axis for axis, _ in self.calibration.board.mounting]
+        self._rebuild(mounting=tuple((axis, -1 if bits >> i & 1 else 1) for i, axis in enumerate(axes)))
+
+
+def estimator_params(estimator: Any) -> list[Param]:
+    """EST_* from the estimator's settings dataclass (field names carry units; metadata bounds them)."""
+    settings = getattr(estimator, "settings", None)
+    if settings is None or not dataclasses.is_dataclass(settings):
+        return []
+    out = []
+    for f in dataclasses.fields(settings):
+        meta = f.metadata
+        name = meta.get("param") or f"EST_{f.name.upper()}"[:MAX_NAME]
+        kind = INT32 if f.type in ("int", int, "bool", bool) else REAL32
+
+        def get(field: str = f.name) -> float:
+            return float(getattr(estimator.settings, field))
+
+        def apply(value: float, field: str = f.name, kind: int = kind) -> None:
+            estimator.configure(dataclasses.replace(estimator.settings, **{field: int(value) if kind == INT32
+                                                                          else value}))
+
+        out.append(Param(name, kind, meta.get("unit", ""), meta.get("doc", f.name), get,
+                         apply if hasattr(estimator, "configure") else None,
+                         meta.get("min", float("-inf")), meta.get("max", float("inf"))))
+    return out
+
+
+def rate_params(defaults_hz: dict[str, float], set_default: Callable[[str, float], None]) -> list[Param]:
+    """SR_*: each message's rate on every link (a link's own MAV_CMD_SET_MESSAGE_INTERVAL comes on top)."""
+    return [Param(RATE_PARAM_NAMES[name], REAL32, "Hz", f"{name} messages per second, 0 off",
+                  lambda name=name: defaults_hz[name], lambda hz, name=name: set_default(name, hz), 0.0, 1000.0)
+            for name in RATE_PARAM_NAMES]
