@@ -4,6 +4,7 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+TEST_STAMP := $(VENV)/.test-installed
 
 .PHONY: run test bench clean
 
@@ -16,7 +17,14 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(BIN)/imu-gateway run $(ARGS)
 
-test: $(STAMP)
+# MAVProxy, the ground station the tests drive, installed lean: its GUI and map
+# dependencies (wxPython, OpenCV, VTK) are not needed headless.
+$(TEST_STAMP): $(STAMP)
+	$(BIN)/pip install --quiet --no-deps MAVProxy
+	$(BIN)/pip install --quiet pillow defusedxml pynmeagps
+	touch $(TEST_STAMP)
+
+test: $(TEST_STAMP)
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
 clean:

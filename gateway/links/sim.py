@@ -23,7 +23,7 @@ class SimLink:
     def read(self, timeout_s: float) -> bytes:
         due = int((time.monotonic() - self._start) * self.rate_hz) - self._sent
         if due <= 0:
-            time.sleep(min(timeout_s, (self._sent + 1) / self.rate_hz - (time.monotonic() - self._start)))
+            time.sleep(max(0.0, min(timeout_s, (self._sent + 1) / self.rate_hz - (time.monotonic() - self._start))))
             return b""
         self._sent += due
         return encode_block(self.simulator.next_block(due))

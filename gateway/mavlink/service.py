@@ -261,8 +261,8 @@ class MavlinkService:
             refused = self.params.set(param.name, float(msg.param_value))
         if refused:
             log.warning("PARAM_SET refused: %s", refused)
-            self._statustext(endpoint, mavlink.MAV_SEVERITY_WARNING, refused)
             self._reply(endpoint, self._param_value(index))
+            self._statustext(endpoint, mavlink.MAV_SEVERITY_WARNING, refused)
             return
         log.info("parameter %s set to %g %s", param.name, param.get(), param.unit)
         self.publisher.send(self._param_value(index))   # every ground station sees the change
@@ -378,7 +378,7 @@ class MavlinkService:
         rate_std = np.std(np.asarray(cal.rates_dps), axis=0).max()
         accel_std = np.std(np.asarray(cal.accel_g), axis=0).max()
         if rate_std > GYRO_STILL_STD_DPS or accel_std > ACCEL_STILL_STD_G:
-            self._finish_calibration(f"gyro calibration refused: board moved (rate std {rate_std:.1f} deg/s)",
+            self._finish_calibration(f"gyro cal refused: board moved ({rate_std:.1f} deg/s, {accel_std:.2f} g std)",
                                      mavlink.MAV_RESULT_FAILED)
             return
         volts = np.mean(np.asarray(cal.gyro_counts, dtype=float), axis=0) * self.calibration().volts_per_count
@@ -399,10 +399,10 @@ class MavlinkService:
         self._set_tap(None)
         if result != mavlink.MAV_RESULT_ACCEPTED:
             log.warning("%s", text)
-        self._statustext(cal.endpoint, mavlink.MAV_SEVERITY_INFO if result == mavlink.MAV_RESULT_ACCEPTED
-                         else mavlink.MAV_SEVERITY_WARNING, text)
         self._reply(cal.endpoint, self.publisher.mav.command_ack_encode(
             mavlink.MAV_CMD_PREFLIGHT_CALIBRATION, result, 0, 0, *cal.requester))
+        self._statustext(cal.endpoint, mavlink.MAV_SEVERITY_INFO if result == mavlink.MAV_RESULT_ACCEPTED
+                         else mavlink.MAV_SEVERITY_WARNING, text)
 
     # -- the rest of the microservices ------------------------------------------------------------
 

@@ -1,0 +1,58 @@
+"""What the subprocess tests share: the gateway as a user starts it, and free loopback ports."""
+
+from __future__ import annotations
+
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).parents[1]
+START_TIMEOUT_S = 10.0   # interpreter + numpy + pymavlink import on a loaded 2-core machine
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 nobody holds now (so no test touches a ground station on 14550)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Gateway:
+    """``python -m gateway.cli ARGS`` with stdout and stderr in files (never a full pipe)."""
+
+    def __init__(self, args: list[str], log_dir: Path, n: int) -> None:
+        self.args = args
+        self.out_path = log_dir / f"gateway{n}.stdout"
+        self.err_path = log_dir / f"gateway{n}.stderr"
+        with open(self.out_path, "wb") as out, open(self.err_path, "wb") as err:
+            self.proc = subprocess.Popen([sys.executable, "-m", "gateway.cli", *args], cwd=ROOT,
+                                         stdin=subprocess.DEVNULL, stdout=out, stderr=err)
+
+    def stderr(self) -> str:
+        return self.err_path.read_text(errors="replace")
+
+    def wait_for_log(self, text: str, timeout_s: float = START_TIMEOUT_S) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if text in self.stderr():
+                return
+            assert self.proc.poll() is None, f"gateway exited {self.proc.returncode}:\n{self.stderr()}"
+            time.sleep(0.02)
+        raise AssertionError(f"no {text!r} in the gateway's log within {timeout_s} s:\n{self.stderr()}")
+
+    def terminate(self, timeout_s: float = 5.0) -> int:
+        """SIGTERM, then the exit status; fails (and kills) if it does not stop in time."""
+        self.proc.send_signal(signal.SIGTERM)
+        try:
+            return self.proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            self.kill()
+            raise AssertionError(f"gateway still running {timeout_s} s after SIGTERM:\n{self.stderr()}")
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(5)

@@ -1,0 +1,382 @@
+"""The gateway as a MAVLink peer: parameters, commands, rates per link, routing and signing.
+
+Every test runs the real gateway as a subprocess on the simulated IMU and
+talks to it with pymavlink over UDP on 127.0.0.1, as a ground station would.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink2
+
+from fusion.boards import load_board
+from gateway.simulator import SCENARIOS, FlightSimulator
+from tests.support import Gateway, free_udp_port
+
+ROOT = Path(__file__).parents[1]
+TIMEOUT_S = 10.0
+
+
+def connect(port: int, **kwargs) -> mavutil.mavfile:
+    """A ground station listening where the gateway sends (``udpout:``), replying to its socket."""
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="common", source_system=255,
+                                      source_component=190, **kwargs)
+    assert conn.wait_heartbeat(timeout=TIMEOUT_S), "no HEARTBEAT from the gateway"
+    return conn
+
+
+def wait(conn: mavutil.mavfile, mtype, timeout_s: float = 3.0, where=lambda m: True):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        msg = conn.recv_match(type=mtype, blocking=True, timeout=max(0.01, deadline - time.monotonic()))
+        if msg is not None and where(msg):
+            return msg
+    raise AssertionError(f"no {mtype} within {timeout_s} s")
+
+
+def all_params(conn: mavutil.mavfile) -> dict[str, mavlink2.MAVLink_param_value_message]:
+    conn.mav.param_request_list_send(1, 1)
+    got: dict[str, mavlink2.MAVLink_param_value_message] = {}
+    first = wait(conn, "PARAM_VALUE")
+    got[first.param_id] = first
+    while len(got) < first.param_count:
+        msg = wait(conn, "PARAM_VALUE")
+        got[msg.param_id] = msg
+    return got
+
+
+def command(conn: mavutil.mavfile, cmd: int, *params: float) -> mavlink2.MAVLink_command_ack_message:
+    p = list(params) + [0.0] * (7 - len(params))
+    conn.mav.command_long_send(1, 1, cmd, 0, *p)
+    return wait(conn, "COMMAND_ACK", where=lambda m: m.command == cmd)
+
+
+@pytest.fixture
+def start(tmp_path):
+    """``start(*args)`` runs the gateway with its overrides in tmp_path; all are stopped at teardown."""
+    started: list[Gateway] = []
+
+    def run(*args: str, params: Path | None = None) -> Gateway:
+        params = params or tmp_path / "params.yaml"
+        gw = Gateway([*args, "--params-file", str(params)], tmp_path, len(started))
+        started.append(gw)
+        return gw
+
+    yield run
+    for gw in started:
+        gw.kill()
+
+
+def test_param_list_read_and_set_apply_persist_and_survive_a_restart(start, tmp_path):
+    port = free_udp_port()
+    gw = start("run", "--out", f"udpout:127.0.0.1:{port}")
+    conn = connect(port)
+    params = all_params(conn)
+    names = set(params)
+    assert {"CAL_AX_BIAS", "CAL_AX_K", "CAL_WZ_BIAS", "MNT_AXES", "SR_ATTITUDE"} <= names
+    assert all(len(n) <= 16 for n in names)
+    assert params["CAL_AX_BIAS"].param_value == pytest.approx(1.83)        # TS2 4g, Table 6.6
+    assert params["MNT_AXES"].param_type == mavlink2.MAV_PARAM_TYPE_INT32
+
+    conn.mav.param_request_read_send(1, 1, b"CAL_WY_K", -1)
+    assert wait(conn, "PARAM_VALUE").param_value == pytest.approx(1304.4, rel=1e-6)
+    conn.mav.param_request_read_send(1, 1, b"", params["SR_ATTITUDE"].param_index)
+    assert wait(conn, "PARAM_VALUE").param_id == "SR_ATTITUDE"
+
+    conn.mav.param_set_send(1, 1, b"CAL_AZ_BIAS", 1.9, mavlink2.MAV_PARAM_TYPE_REAL32)
+    assert wait(conn, "PARAM_VALUE", where=lambda m: m.param_id == "CAL_AZ_BIAS").param_value == pytest.approx(1.9)
+    saved = yaml.safe_load((tmp_path / "params.yaml").read_text())
+    assert saved["calibration"]["TS2 4g"]["CAL_AZ_BIAS"] == pytest.approx(1.9)
+
+    # refused: out of range, read-only, wrong type; the unchanged value comes back with a reason
+    for name, value, ptype in ((b"CAL_AX_BIAS", 7.5, 9), (b"CAL_ACC_RANGE_G", 2.0, 9), (b"MNT_AXES", 122, 6)):
+        conn.mav.param_set_send(1, 1, name, value, ptype)
+        reply = wait(conn, "PARAM_VALUE", where=lambda m, n=name.decode(): m.param_id == n)
+        assert reply.param_value == params[name.decode()].param_value
+        assert wait(conn, "STATUSTEXT").text
+
+    assert gw.terminate() == 0
+    conn.close()
+    start("run", "--out", f"udpout:127.0.0.1:{port}")
+    conn = connect(port)
+    assert all_params(conn)["CAL_AZ_BIAS"].param_value == pytest.approx(1.9)
+    conn.close()
+
+
+def test_param_set_changes_the_running_pipeline(start):
+    """Flipping body z by MNT_SIGNS turns the level board's −1 g into +1 g on SCALED_IMU at once."""
+    port = free_udp_port()
+    start("run", "--source", "sim:still", "--out", f"udpout:127.0.0.1:{port}")
+    conn = connect(port)
+    assert wait(conn, "SCALED_IMU").zacc == pytest.approx(-1000, abs=60)
+    conn.mav.param_set_send(1, 1, b"MNT_SIGNS", 4, mavlink2.MAV_PARAM_TYPE_INT32)
+    wait(conn, "PARAM_VALUE", where=lambda m: m.param_id == "MNT_SIGNS")
+    assert wait(conn, "SCALED_IMU", where=lambda m: m.zacc > 0).zacc == pytest.approx(1000, abs=60)
+
+
+def test_commands_are_always_acknowledged(start):
+    port = free_udp_port()
+    start("run", "--out", f"udpout:127.0.0.1:{port}")
+    conn = connect(port)
+    assert command(conn, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink2.MAV_RESULT_UNSUPPORTED
+    assert command(conn, mavlink2.MAV_CMD_REQUEST_MESSAGE,
+                   mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION).result == mavlink2.MAV_RESULT_ACCEPTED
+    caps = wait(conn, "AUTOPILOT_VERSION").capabilities
+    assert caps & mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2 and caps & mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    assert command(conn, mavlink2.MAV_CMD_REQUEST_MESSAGE,
+                   mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU).result == mavlink2.MAV_RESULT_ACCEPTED
+    assert command(conn, mavlink2.MAV_CMD_REQUEST_MESSAGE, 300).result == mavlink2.MAV_RESULT_ACCEPTED
+    assert command(conn, mavlink2.MAV_CMD_REQUEST_MESSAGE,
+                   mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT).result == mavlink2.MAV_RESULT_DENIED
+    conn.mav.command_int_send(1, 1, 0, mavlink2.MAV_CMD_DO_SET_HOME, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+    assert wait(conn, "COMMAND_ACK", where=lambda m: m.command == mavlink2.MAV_CMD_DO_SET_HOME).result \
+        == mavlink2.MAV_RESULT_UNSUPPORTED
+    conn.mav.mission_request_list_send(1, 1)
+    assert wait(conn, "MISSION_COUNT").count == 0
+    conn.mav.timesync_send(0, 424242)
+    assert wait(conn, "TIMESYNC", where=lambda m: m.ts1 == 424242).tc1 > 0
+    assert wait(conn, "SYSTEM_TIME").time_unix_usec > 1_600_000_000_000_000
+
+
+def test_mavftp_is_refused_at_once_with_file_not_found(start):
+    port = free_udp_port()
+    start("run", "--out", f"udpout:127.0.0.1:{port}")
+    conn = connect(port)
+    payload = [7, 0, 0, 4, 0, 0, 0, 0, 0, 0, 0, 0] + [0] * 239   # seq 7, OpenFileRO
+    conn.mav.file_transfer_protocol_send(0, 1, 1, payload)
+    reply = wait(conn, "FILE_TRANSFER_PROTOCOL", timeout_s=2)
+    seq = reply.payload[0] | reply.payload[1] << 8
+    assert (seq, reply.payload[3], reply.payload[5], reply.payload[12]) == (8, 129, 4, 10)   # NAK FileNotFound
+
+
+def _rate_hz(conn: mavutil.mavfile, seconds: float) -> float:
+    stamps = []
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        msg = conn.recv_match(type="ATTITUDE", blocking=True, timeout=0.2)
+        if msg is not None:
+            stamps.append(msg.time_boot_ms / 1000)
+    return (len(stamps) - 1) / (stamps[-1] - stamps[0])
+
+
+def test_set_message_interval_is_per_link(start):
+    slow, fast = free_udp_port(), free_udp_port()
+    start("run", "--out", f"udpout:127.0.0.1:{slow}", "--out", f"udpout:127.0.0.1:{fast}")
+    slow_conn, fast_conn = connect(slow), connect(fast)
+    ack = command(slow_conn, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE, 100_000)
+    assert ack.result == mavlink2.MAV_RESULT_ACCEPTED
+    time.sleep(0.3)
+    slow_hz, fast_hz = _rate_hz(slow_conn, 2.0), _rate_hz(fast_conn, 2.0)
+    print(f"\nATTITUDE after SET_MESSAGE_INTERVAL 100 ms on one link: {slow_hz:.2f} Hz there, {fast_hz:.2f} Hz on the other")
+    assert slow_hz == pytest.approx(10, rel=0.05)
+    assert fast_hz == pytest.approx(50, rel=0.05)
+    assert command(slow_conn, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE,
+                   -1).result == mavlink2.MAV_RESULT_ACCEPTED
+    time.sleep(0.3)
+    slow_conn.recv_match(type="ATTITUDE", blocking=False)
+    assert slow_conn.recv_match(type="ATTITUDE", blocking=True, timeout=0.5) is None
+    assert command(slow_conn, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE,
+                   0).result == mavlink2.MAV_RESULT_ACCEPTED
+    assert _rate_hz(slow_conn, 1.5) == pytest.approx(50, rel=0.05)
+
+
+def test_gyro_preflight_calibration_finds_the_true_bias(start, tmp_path):
+    port = free_udp_port()
+    start("run", "--source", "sim:still", "--out", f"udpout:127.0.0.1:{port}")
+    conn = connect(port)
+    cal = load_board("ts2").calibration("4g")
+    # the simulator's true gyro bias, from the same seed the sim source uses
+    truth = FlightSimulator(SCENARIOS["still"], cal, 510.0, seed=0).next_block(int(8 * 510)).gyro_bias_dps
+    conn.mav.command_long_send(1, 1, mavlink2.MAV_CMD_PREFLIGHT_CALIBRATION, 0, 1, 0, 0, 0, 0, 0, 0)
+    assert wait(conn, "COMMAND_ACK").result == mavlink2.MAV_RESULT_IN_PROGRESS
+    final = wait(conn, "COMMAND_ACK", timeout_s=8, where=lambda m: m.result != mavlink2.MAV_RESULT_IN_PROGRESS)
+    assert final.result == mavlink2.MAV_RESULT_ACCEPTED
+    params = all_params(conn)
+    errors = []
+    for i, axis in enumerate("XYZ"):
+        k = cal.k[3 + i]
+        expected_v = cal.bias_v[3 + i] + truth[:, i].mean() / k
+        errors.append(k * (params[f"CAL_W{axis}_BIAS"].param_value - expected_v))
+    print(f"\ngyro bias error after preflight calibration (deg/s): {', '.join(f'{e:+.3f}' for e in errors)}")
+    assert max(abs(e) for e in errors) < 0.1
+    saved = yaml.safe_load((tmp_path / "params.yaml").read_text())["calibration"]["TS2 4g"]
+    assert set(saved) == {"CAL_WX_BIAS", "CAL_WY_BIAS", "CAL_WZ_BIAS"}
+
+
+def test_gyro_calibration_is_refused_when_the_board_moves(start):
+    port = free_udp_port()
+    start("run", "--source", "sim:aggressive", "--out", f"udpout:127.0.0.1:{port}")
+    conn = connect(port)
+    before = all_params(conn)["CAL_WX_BIAS"].param_value
+    conn.mav.command_long_send(1, 1, mavlink2.MAV_CMD_PREFLIGHT_CALIBRATION, 0, 1, 0, 0, 0, 0, 0, 0)
+    final = wait(conn, "COMMAND_ACK", timeout_s=8, where=lambda m: m.result != mavlink2.MAV_RESULT_IN_PROGRESS)
+    assert final.result == mavlink2.MAV_RESULT_FAILED
+    assert "moved" in wait(conn, "STATUSTEXT", where=lambda m: "moved" in m.text).text
+    assert all_params(conn)["CAL_WX_BIAS"].param_value == before
+
+
+def test_messages_not_for_the_gateway_are_forwarded_to_the_other_links(start):
+    a, b = free_udp_port(), free_udp_port()
+    start("run", "--out", f"udpout:127.0.0.1:{a}", "--out", f"udpout:127.0.0.1:{b}")
+    gcs_a, gcs_b = connect(a), connect(b)
+    gcs_a.mav.statustext_send(mavlink2.MAV_SEVERITY_INFO, b"hello from A")
+    assert wait(gcs_b, "STATUSTEXT", where=lambda m: m.text == "hello from A").get_srcSystem() == 255
+    # a command for system 7 is not the gateway's: forwarded, not answered
+    gcs_a.mav.command_long_send(7, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    assert wait(gcs_b, "COMMAND_LONG").target_system == 7
+    assert gcs_a.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5) is None
+    # never back to its source
+    assert gcs_a.recv_match(type="STATUSTEXT", blocking=True, timeout=0.3,
+                            condition="STATUSTEXT.text=='hello from A'") is None
+
+
+def test_hostile_datagrams_are_survived(start):
+    port = free_udp_port()
+    gw = start("run", "--out", f"udpout:127.0.0.1:{port}")
+    conn = connect(port)
+    gateway_addr = next(iter(conn.clients))
+    junk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rng = __import__("random").Random(1)
+    for n in range(300):
+        junk.sendto(bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300))), gateway_addr)
+        junk.sendto(b"\xfd\xff" + bytes(20), gateway_addr)    # a MAVLink 2 header with a lying length
+    junk.close()
+    conn.mav.param_request_read_send(1, 1, b"SR_ATTITUDE", -1)
+    assert wait(conn, "PARAM_VALUE").param_id == "SR_ATTITUDE"
+    assert gw.proc.poll() is None
+
+
+def _key_file(tmp_path: Path, key: bytes) -> str:
+    path = tmp_path / "mavlink.key"
+    path.write_text(key.hex() + "\n")
+    return str(path)
+
+
+def _signed(conn: mavutil.mavfile, key: bytes) -> None:
+    conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=lambda *_: True)
+
+
+def test_signing_refuses_unsigned_and_badly_signed_writes(start, tmp_path):
+    key = bytes(range(32))
+    port = free_udp_port()
+    start("run", "--out", f"udpout:127.0.0.1:{port}", "--signing-key", _key_file(tmp_path, key))
+    conn = connect(port)
+    hb = wait(conn, "HEARTBEAT")
+    assert hb._signed is False and len(hb.get_msgbuf()) > 12 + 9    # signature block present
+    # unsigned PARAM_SET: refused, nothing changes, no answer
+    conn.mav.param_set_send(1, 1, b"SR_ATTITUDE", 5.0, 9)
+    assert conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=1.0) is None
+    # reads stay open without a signature
+    conn.mav.param_request_read_send(1, 1, b"SR_ATTITUDE", -1)
+    assert wait(conn, "PARAM_VALUE").param_value == 50
+    # signed with the wrong key: refused too
+    _signed(conn, bytes(32))
+    conn.mav.param_set_send(1, 1, b"SR_ATTITUDE", 5.0, 9)
+    assert conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=1.0) is None
+    # the right key: applied, and the gateway's packets verify with it
+    _signed(conn, key)
+    conn.mav.param_set_send(1, 1, b"SR_ATTITUDE", 5.0, 9)
+    reply = wait(conn, "PARAM_VALUE", where=lambda m: m.param_id == "SR_ATTITUDE")
+    assert reply.param_value == 5 and reply._signed
+    assert command(conn, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink2.MAV_RESULT_UNSUPPORTED
+
+
+def test_signing_keeps_unsigned_udpin_listeners_out_by_default(start, tmp_path):
+    key = bytes(range(32))
+    port = free_udp_port()
+    start("run", "--out", f"udpin:127.0.0.1:{port}", "--signing-key", _key_file(tmp_path, key))
+    time.sleep(1.0)
+    silent = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", dialect="common", source_system=254)
+    deadline = time.monotonic() + 2.0
+    while time.monotonic() < deadline:
+        silent.mav.heartbeat_send(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        assert silent.recv_match(type="HEARTBEAT", blocking=True, timeout=0.3) is None
+    _signed(silent, key)
+    silent.mav.heartbeat_send(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    assert wait(silent, "HEARTBEAT", timeout_s=3)._signed
+
+
+def test_bad_signing_key_file_is_a_clear_error(tmp_path):
+    path = tmp_path / "short.key"
+    path.write_bytes(b"tooshort")
+    result = subprocess.run([sys.executable, "-m", "gateway.cli", "run", "--signing-key", str(path)], cwd=ROOT,
+                            capture_output=True, text=True, timeout=30)
+    assert result.returncode == 2
+    assert "signing key" in result.stderr and "32 raw bytes or 64 hex digits" in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+# ---------------------------------------------------------------- MAVProxy, a real ground station
+
+MAVPROXY = shutil.which("mavproxy.py") or str(Path(sys.executable).with_name("mavproxy.py"))
+needs_mavproxy = pytest.mark.skipif(not os.path.exists(MAVPROXY), reason="MAVProxy not installed "
+                                    "(make test installs it: pip install --no-deps MAVProxy)")
+
+
+@needs_mavproxy
+def test_mavproxy_loads_every_parameter_and_its_param_set_persists(start, tmp_path):
+    port = free_udp_port()
+    gw = start("run", "--out", f"udpout:127.0.0.1:{port}")
+    home = tmp_path / "home"
+    home.mkdir()
+    env = {**os.environ, "HOME": str(home)}
+    proxy = subprocess.Popen([sys.executable, MAVPROXY, f"--master=udpin:127.0.0.1:{port}", "--nodtr",
+                              "--state-basedir", str(home)], cwd=home, env=env, stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1)
+    try:
+        lines: list[str] = []
+        detected = received = None
+        deadline = time.monotonic() + 25
+        import select
+        while time.monotonic() < deadline and received is None:
+            ready, _, _ = select.select([proxy.stdout], [], [], 0.2)
+            if not ready:
+                continue
+            line = proxy.stdout.readline()
+            if not line:
+                break
+            lines.append(line.rstrip())
+            if "Detected vehicle 1:1" in line:
+                detected = time.monotonic()
+            if "Received" in line and "parameters" in line:
+                received = time.monotonic()
+                count = int(line.split("Received")[1].split()[0])
+        output = "\n".join(lines)
+        assert detected is not None, f"MAVProxy did not detect the vehicle:\n{output}"
+        assert received is not None, f"MAVProxy did not load parameters:\n{output}"
+        print(f"\nMAVProxy: {count} parameters {received - detected:.2f} s after detecting the vehicle")
+        assert received - detected < 3.0
+
+        proxy.stdin.write("param set SR_HIGHRES_IMU 5\n")
+        proxy.stdin.flush()
+        params_file = tmp_path / "params.yaml"
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline:
+            if params_file.exists() and (yaml.safe_load(params_file.read_text()) or {}).get(
+                    "settings", {}).get("SR_HIGHRES_IMU") == 5:
+                break
+            time.sleep(0.05)
+        else:
+            raise AssertionError("MAVProxy's param set did not reach the gateway")
+    finally:
+        proxy.stdin.close()
+        proxy.kill()
+        proxy.wait(5)
+    assert gw.terminate() == 0
+    start("run", "--out", f"udpout:127.0.0.1:{port}")
+    conn = connect(port)
+    params = all_params(conn)
+    assert len(params) == count
+    assert params["SR_HIGHRES_IMU"].param_value == 5
+    assert math.isfinite(params["CAL_AX_K"].param_value)
