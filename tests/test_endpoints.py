@@ -1,0 +1,105 @@
+"""Endpoints on real loopback sockets: who gets telemetry, and what comes back."""
+
+from __future__ import annotations
+
+import socket
+import struct
+import time
+
+import pytest
+
+from gateway.mavlink import endpoints
+from gateway.mavlink.endpoints import EndpointError, open_endpoint
+from tests.support import free_udp_port
+
+
+def poll_until(endpoint, predicate, timeout_s: float = 2.0):
+    deadline = time.monotonic() + timeout_s
+    got = []
+    while time.monotonic() < deadline:
+        got += endpoint.poll()
+        if predicate(got):
+            return got
+        time.sleep(0.01)
+    raise AssertionError(f"timed out; got {got}")
+
+
+def test_udpin_sends_to_clients_it_heard_and_drops_silent_ones(monkeypatch):
+    monkeypatch.setattr(endpoints, "CLIENT_TIMEOUT_S", 0.3)
+    port = free_udp_port()
+    ep = open_endpoint(f"udpin:{port}")            # a bare port listens on 127.0.0.1 only
+    assert ep.sock.getsockname() == ("127.0.0.1", port)
+    a, b = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    try:
+        for s in (a, b):
+            s.settimeout(1.0)
+            s.sendto(b"hello", ("127.0.0.1", port))
+        got = poll_until(ep, lambda g: len(g) == 2)
+        assert {data for data, _ in got} == {b"hello"}
+        ep.send(b"telemetry", 0)
+        assert a.recv(100) == b"telemetry" and b.recv(100) == b"telemetry"
+        time.sleep(0.4)
+        a.sendto(b"still here", ("127.0.0.1", port))
+        poll_until(ep, lambda g: len(g) == 1)
+        ep.send(b"only a", 0)
+        assert a.recv(100) == b"only a"
+        b.settimeout(0.2)
+        with pytest.raises(socket.timeout):
+            b.recv(100)
+    finally:
+        a.close(), b.close(), ep.close()
+
+
+def test_tcpin_serves_several_clients_and_forgets_a_closed_one():
+    port = free_udp_port()
+    ep = open_endpoint(f"tcpin:127.0.0.1:{port}")
+    a = socket.create_connection(("127.0.0.1", port), timeout=1)
+    b = socket.create_connection(("127.0.0.1", port), timeout=1)
+    try:
+        poll_until(ep, lambda g: len(ep.sockets) == 2)
+        ep.send(b"x" * 1000, 0)
+        assert a.recv(2000) == b"x" * 1000 and b.recv(2000) == b"x" * 1000
+        a.sendall(b"from a")
+        got = poll_until(ep, lambda g: g)
+        assert got[0][0] == b"from a"
+        b.close()
+        poll_until(ep, lambda g: len(ep.sockets) == 1)
+        ep.send(b"after", 0)
+        assert a.recv(100) == b"after"
+    finally:
+        a.close(), ep.close()
+
+
+def test_tlog_records_are_big_endian_microseconds_then_the_packet(tmp_path):
+    path = tmp_path / "x.tlog"
+    ep = open_endpoint(f"tlog:{path}")
+    ep.send(b"\xfdabc", 1_700_000_000_123_456)
+    ep.close()
+    data = path.read_bytes()
+    assert struct.unpack(">Q", data[:8])[0] == 1_700_000_000_123_456 and data[8:] == b"\xfdabc"
+
+
+def test_udpout_keeps_sending_until_the_ground_station_comes_up():
+    port = free_udp_port()
+    ep = open_endpoint(f"udpout:127.0.0.1:{port}")
+    for _ in range(5):
+        ep.send(b"nobody listens", 0)
+        ep.poll()
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", port))
+    gcs.settimeout(1.0)
+    try:
+        ep.send(b"hello", 0)
+        data, gateway_addr = gcs.recvfrom(100)
+        assert data == b"hello"
+        gcs.sendto(b"reply", gateway_addr)       # QGC answers the sender's address
+        assert [d for d, _ in poll_until(ep, lambda g: g)] == [b"reply"]
+    finally:
+        gcs.close(), ep.close()
+
+
+@pytest.mark.parametrize("url", ["udp:127.0.0.1:14550", "udpout:nowhere", "udpout:127.0.0.1:99999", "tlog:",
+                                 "serial:/dev/ttyS0"])
+def test_bad_urls_say_what_is_accepted(url):
+    with pytest.raises(EndpointError, match="udpout:HOST:PORT|HOST:PORT"):
+        open_endpoint(url)
