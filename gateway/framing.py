@@ -201,8 +201,13 @@ class Protocol1Decoder(_Deframer):
 
     ``variant`` is the unescaped payload length: 10 with a frame counter, 9
     without. Left as None it is taken from the first well-formed frame and then
-    held, so a stray frame of the other length is counted, never misread.
+    held, so a stray frame of the other length is counted, never misread. A
+    detected variant that the next ``RELOCK_AFTER`` frames in a row all
+    contradict was detected from a damaged frame: the decoder takes the
+    other one (a forced variant is never changed).
     """
+
+    RELOCK_AFTER = 8
 
     _max_body = _P1_MAX_BODY
     _escapes = True
@@ -212,6 +217,8 @@ class Protocol1Decoder(_Deframer):
             raise ValueError(f"protocol 1 variant must be 9, 10 or None, got {variant!r}")
         super().__init__()
         self.variant: int | None = variant
+        self._detect = variant is None
+        self._contradicted = 0   # frames in a row of the other variant
         self._prev_counter: int | None = None
 
     def feed(self, data: bytes) -> list[RawFrame]:
@@ -235,8 +242,11 @@ class Protocol1Decoder(_Deframer):
                     continue
                 if variant is not None:
                     mismatch += 1
-                    continue
+                    self._contradicted += 1
+                    if not self._detect or self._contradicted < self.RELOCK_AFTER:
+                        continue
                 variant = n
+            self._contradicted = 0
             if n == 10:
                 counter, x0, y0, m0, x1, y1, m1, x2, y2, m2 = body
                 if prev is not None:

@@ -380,3 +380,24 @@ def test_feed_never_raises_and_stats_add_up(stream, cuts, protocol, variant):
         assert pieces.variant == whole.variant
         assert all(0 <= x <= 4095 for f in got for x in f.counts)
         assert variant is None or all((f.counter is None) == (variant == 9) for f in got)
+
+
+def test_a_variant_detected_from_a_damaged_first_frame_is_corrected():
+    """A byte lost from the first 10-byte frame must not lock the decoder on 9 forever."""
+    damaged = encode_protocol1([100, 200, 300, 400, 500, 600], 0)
+    damaged = damaged[:3] + damaged[4:]          # one payload byte lost: 9 bytes, looks like the other variant
+    good = [encode_protocol1([1000 + k, 2, 3, 4, 5, 6], k) for k in range(1, 40)]
+    dec = Protocol1Decoder()
+    frames = dec.feed(damaged + b"".join(good))
+    assert dec.variant == 10
+    # the damaged frame itself cannot be told from a 9-byte one; the RELOCK_AFTER - 1 frames it
+    # took to see the mistake are counted and lost; from then on every frame decodes
+    assert frames[0].counter is None
+    assert [f.counts[0] for f in frames[1:]] == [1000 + k for k in range(Protocol1Decoder.RELOCK_AFTER, 40)]
+    assert dec.stats.variant_mismatch == Protocol1Decoder.RELOCK_AFTER - 1
+
+
+def test_a_forced_variant_is_never_relocked():
+    dec = Protocol1Decoder(variant=9)
+    frames = dec.feed(b"".join(encode_protocol1([1, 2, 3, 4, 5, 6], k) for k in range(20)))
+    assert frames == [] and dec.variant == 9 and dec.stats.variant_mismatch == 20
