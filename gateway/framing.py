@@ -241,9 +241,9 @@ class Protocol1Decoder(_Deframer):
                     bad_length += 1
                     continue
                 if variant is not None:
-                    mismatch += 1
                     self._contradicted += 1
                     if not self._detect or self._contradicted < self.RELOCK_AFTER:
+                        mismatch += 1
                         continue
                 variant = n
             self._contradicted = 0
