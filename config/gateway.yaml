@@ -18,7 +18,7 @@ accel_range: 4g
 rate_hz: 510
 
 # Attitude estimator.
-estimator: angular-kalman
+estimator: helicopter
 
 # MAVLink identity. component: vehicle (component 1, a helicopter QGroundControl
 # shows) or imu (component 200, MAV_TYPE_IMU, to sit beside a real autopilot).

@@ -5,6 +5,12 @@ A board file (YAML, see ``config/ts1.yaml``) holds, per axis,
 g-select range, the ADC reference, and the mounting that maps board
 channels to body FRD axes. :class:`Calibration` is one board at one range,
 reduced to six multiply-adds per frame.
+
+Files written by ``imu-gateway calibrate`` also carry a ``calibration_log``
+(a list of runs: method, date, recordings, results) and, in an axis entry,
+the residuals of the run that last wrote it (``rms_error_g``,
+``rms_error_deg``, ``k_sd_dps_per_v``, ``bias_sd_v``); the loader keeps the
+log and ignores the residuals.
 """
 
 from __future__ import annotations
@@ -17,6 +23,8 @@ from typing import Any, Sequence
 
 import numpy as np
 import yaml
+
+from fusion.yamlfile import parse_yaml, write_atomically
 
 CHANNELS = ("ax", "ay", "az", "wx", "wy", "wz")
 AXES = ("x", "y", "z")
@@ -48,6 +56,8 @@ class Board:
     gyro: tuple[AxisCalibration, AxisCalibration, AxisCalibration]
     # mounting[i] = (board axis index, sign) feeding body axis i
     mounting: tuple[tuple[int, int], tuple[int, int], tuple[int, int]] = ((0, 1), (1, 1), (2, 1))
+    # what ``imu-gateway calibrate`` did to this file, oldest first (method, date, recordings, results)
+    calibration_log: tuple[dict, ...] = ()
 
     def calibration(self, accel_range: str) -> "Calibration":
         if accel_range not in self.accel:
@@ -171,6 +181,14 @@ def _mounting(entry: Any, where: str) -> tuple[tuple[int, int], ...]:
     return tuple(out)
 
 
+def _calibration_log(entry: Any, where: str) -> tuple[dict, ...]:
+    if entry is None:
+        return ()
+    if not isinstance(entry, list) or not all(isinstance(e, dict) for e in entry):
+        raise BoardError(f"{where}: expected a list of mappings (one per calibration run), got {entry!r}")
+    return tuple(entry)
+
+
 def board_from_dict(data: Any, path: str) -> Board:
     """Validate a parsed board file; every error names the file and the key."""
     if not isinstance(data, dict):
@@ -200,11 +218,21 @@ def board_from_dict(data: Any, path: str) -> Board:
         accel=ranges,
         gyro=_triple(data["gyro"], f"board file {path}: gyro", "k_dps_per_v"),
         mounting=_mounting(data.get("mounting"), f"board file {path}: mounting"),
+        calibration_log=_calibration_log(data.get("calibration_log"), f"board file {path}: calibration_log"),
     )
 
 
 def load_board(name_or_path: str) -> Board:
     """``ts1``/``ts2`` (shipped in ``config/``) or the path of a board YAML file."""
+    return board_from_dict(*read_board_data(name_or_path))
+
+
+def read_board_data(name_or_path: str) -> tuple[Any, str]:
+    """The parsed YAML of a board file as it stands, and its path, before validation.
+
+    Calibration tools update this mapping rather than a :class:`Board`, so keys
+    the loader does not use (comments aside) survive a rewrite.
+    """
     if name_or_path.lower() in SHIPPED_BOARDS:
         ref = resources.files("gateway") / "config" / f"{name_or_path.lower()}.yaml"
         text, path = ref.read_text(encoding="utf-8"), f"config/{name_or_path.lower()}.yaml"
@@ -219,10 +247,20 @@ def load_board(name_or_path: str) -> Board:
         except OSError as exc:
             raise BoardError(f"board file {p}: {exc.strerror}") from None
         path = str(p)
+    return parse_yaml(text, f"board file {path}", BoardError), path
+
+
+def write_board_data(path: str, data: dict) -> Board:
+    """Validate ``data`` as :func:`load_board` would, then write it to ``path`` whole.
+
+    A file that would not load is never written; the YAML goes to a temporary
+    file beside ``path`` and replaces it in one rename, so an interrupted
+    write leaves the old board file intact.
+    """
+    board = board_from_dict(data, path)
+    text = yaml.safe_dump(data, sort_keys=False, default_flow_style=None, allow_unicode=True, width=100)
     try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" line {mark.line + 1}" if mark else ""
-        raise BoardError(f"board file {path}{where}: not valid YAML ({getattr(exc, 'problem', exc)})") from None
-    return board_from_dict(data, path)
+        write_atomically(path, text)
+    except OSError as exc:
+        raise BoardError(f"board file {path}: cannot write ({exc.strerror})") from None
+    return board

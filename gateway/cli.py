@@ -16,18 +16,26 @@ from fusion.estimators import ESTIMATORS
 from gateway import __version__
 from gateway.config import COMPONENTS, GatewayConfig, load_config
 from gateway.errors import UserError
+from gateway.files.capture import record_link
 from gateway.links import SOURCE_FORMS, Link, open_link
 from gateway.mavlink.endpoints import Endpoint, EndpointError, open_endpoint
 from gateway.mavlink.parameters import default_params_path
 from gateway.mavlink.service import build_service, load_signing_key
 from gateway.pipeline import Pipeline, build_pipeline
-from gateway.runner import run_live, summary
+from gateway.runner import Pollable, run_live, summary
 
 log = logging.getLogger("imu-gateway")
 
-# Offline commands, each a module with ``register(subparsers)`` that adds its
-# parser and sets ``func(args) -> exit status``.
-TOOL_MODULES: tuple[str, ...] = ("tools.replay",)
+# Offline commands: name → (module, one-line summary). Each module has
+# ``register(subparsers, summary)`` that adds its parser and sets ``func(args) -> exit status``.
+# Only the command being run is imported, so `run` does not wait for scipy.
+TOOL_COMMANDS: dict[str, tuple[str, str]] = {
+    "replay": ("tools.replay", "replay a recording (capture, raw, txt, csv or tlog)"),
+    "export": ("tools.export", "write a recording's samples as CSV or the report's text"),
+    "inspect": ("tools.inspect", "show what a recording holds: span, rate, losses, channels"),
+    "calibrate": ("tools.calibrate", "calibrate a sensor board from bench recordings"),
+    "thdn": ("tools.thdn", "THD+N of one channel from recordings of a sine test signal"),
+}
 
 _EPILOG_RUN = """\
 examples:
@@ -36,11 +44,14 @@ examples:
   imu-gateway run --source tcp:192.168.4.1:2000 --board ts1 --accel-range 2g
   imu-gateway run --out udpout:127.0.0.1:14550 --out tlog:flight.tlog
   imu-gateway run --component imu --sysid 1        beside a real autopilot (component 200)
+  imu-gateway run --source /dev/rfcomm0,115200 --record flight.imucap
 
 sources: """ + SOURCE_FORMS + """
   sim:SCENARIO picks a simulated flight: flight (default), still, bench, hover, aggressive.
-outputs: udpout:HOST:PORT (send; replies arrive on the same socket), udpin:HOST:PORT
-  (listen; send to whoever talks), tlog:PATH (MAVLink telemetry log, mavlogdump reads it).
+outputs: udpout:HOST:PORT (send; replies arrive on the same socket), udpin:[HOST:]PORT
+  (listen; send to whoever talks), tcpin:[HOST:]PORT (serve TCP clients), tlog:PATH (MAVLink
+  telemetry log, mavlogdump reads it; tlog:PATH?size=100M&time=1h rotates it).
+  A bare PORT listens on 127.0.0.1 only.
 """
 
 
@@ -56,7 +67,8 @@ def add_pipeline_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frame-variant", choices=("auto", "9", "10"),
                         help="protocol-1 payload: 9 bytes, 10 with a frame counter, or auto (default)")
     parser.add_argument("--estimator", choices=list(ESTIMATORS),
-                        help="attitude estimator (default angular-kalman, the report's filter)")
+                        help="attitude estimator (default helicopter, built for rotor vibration; "
+                             "angular-kalman is the report's filter)")
     parser.add_argument("--out", action="append", metavar="URL", dest="outputs",
                         help="MAVLink output, repeatable (default udpout:127.0.0.1:14550)")
     parser.add_argument("--sysid", type=int, metavar="N", help="MAVLink system id (default 1)")
@@ -73,7 +85,8 @@ def add_pipeline_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-q", "--quiet", action="store_true", help="log only warnings and errors")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The full parser for ``command``; the other tool commands are listed by their summaries only."""
     parser = argparse.ArgumentParser(
         prog="imu-gateway",
         description="MAVLink telemetry gateway for the 6-channel IMU: decodes its serial frames, "
@@ -86,11 +99,17 @@ def build_parser() -> argparse.ArgumentParser:
                          description="Run the gateway on a live source.", epilog=_EPILOG_RUN,
                          formatter_class=argparse.RawDescriptionHelpFormatter)
     run.add_argument("--source", metavar="SRC", help="byte source (default: sim, the simulated IMU)")
+    run.add_argument("--record", metavar="PATH",
+                     help="record the raw bytes with their arrival times to a capture file "
+                          "(replay, inspect and export read it)")
     add_pipeline_options(run)
     run.set_defaults(func=_run)
 
-    for module in TOOL_MODULES:
-        importlib.import_module(module).register(sub)
+    for name, (module, one_line) in TOOL_COMMANDS.items():
+        if name == command:
+            importlib.import_module(module).register(sub, one_line)
+        else:
+            sub.add_parser(name, help=one_line, add_help=False)
     return parser
 
 
@@ -126,7 +145,7 @@ def stop_on_signals() -> threading.Event:
     return stop
 
 
-Loop = Callable[[Link, Pipeline, Sequence[Endpoint], threading.Event], None]
+Loop = Callable[[Link, Pipeline, Sequence[Pollable], threading.Event], None]
 
 
 def serve(cfg: GatewayConfig, calibration: Calibration, link: Link, loop: Loop,
@@ -173,6 +192,8 @@ def _run(args: argparse.Namespace) -> int:
     if cfg.source is None:
         log.info("no source configured: running on the built-in simulated IMU (sim)")
     link = open_link(cfg.source or "sim", calibration, cfg.rate_hz)
+    if args.record:
+        link = record_link(link, args.record, cfg)
     pipeline = serve(cfg, calibration, link, run_live, track_arrivals=True, epoch_us=int(time.time() * 1e6),
                      config_path=args.config)
     log.info("stopped: %s", summary(pipeline.decoder.stats, pipeline.clock.t_s))
@@ -180,8 +201,11 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    level = logging.WARNING if args.quiet else logging.DEBUG if args.verbose else logging.INFO
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = next((word for word in argv if not word.startswith("-")), None)
+    args = build_parser(command).parse_args(argv)
+    quiet, verbose = getattr(args, "quiet", False), getattr(args, "verbose", False)
+    level = logging.WARNING if quiet else logging.DEBUG if verbose else logging.INFO
     logging.basicConfig(level=level, format="%(asctime)s imu-gateway %(levelname)s: %(message)s",
                         datefmt="%H:%M:%S")
     try:

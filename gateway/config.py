@@ -13,10 +13,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from fusion.boards import ACCEL_RANGES
 from fusion.estimators import ESTIMATORS
+from fusion.yamlfile import parse_yaml
 from gateway.errors import UserError
 from gateway.mavlink.publisher import PUBLISHED
 
@@ -46,12 +45,7 @@ class GatewayConfig:
 
 
 def _read_yaml(text: str, where: str) -> dict[str, Any]:
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        line = f" line {mark.line + 1}" if mark else ""
-        raise ConfigError(f"{where}{line}: not valid YAML ({getattr(exc, 'problem', None) or exc})") from None
+    data = parse_yaml(text, where, ConfigError)
     if data is None:
         return {}
     if not isinstance(data, dict):

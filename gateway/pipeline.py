@@ -9,7 +9,7 @@ from fusion.estimators import make_estimator
 from fusion.estimators.base import Attitude, Estimator
 from gateway.clock import SampleClock
 from gateway.config import GatewayConfig
-from gateway.framing import Protocol1Decoder, Protocol2Decoder, RawFrame, make_decoder
+from gateway.framing import Protocol1Decoder, Protocol2Decoder, RawFrame, ValueFrame, make_decoder
 from gateway.mavlink.endpoints import Endpoint
 from gateway.mavlink.publisher import DEFAULT_RATES_HZ, Identity, Publisher
 
@@ -32,7 +32,10 @@ class Pipeline:
 
     def feed(self, data: bytes, arrival_s: float | None = None) -> int:
         """Bytes from the link (arrival time on the monotonic clock, live only) → samples out."""
-        frames = self.decoder.feed(data)
+        return self.feed_frames(self.decoder.feed(data), arrival_s)
+
+    def feed_frames(self, frames: Sequence[RawFrame | ValueFrame], arrival_s: float | None = None) -> int:
+        """Decoded frames → samples out: the byte path's tail, and the way in for recordings of samples."""
         stamp, estimate = self.clock.stamp, self.estimator.update
         publish = self.publisher.on_sample if self.publisher is not None else None
         tap = self.tap

@@ -1,15 +1,14 @@
-"""The loops that drive a pipeline: live from a link, or a replay of a file."""
+"""The live loop: bytes from a link through the pipeline, and what ground stations send, answered."""
 
 from __future__ import annotations
 
 import logging
 import threading
 import time
-from typing import Sequence
+from typing import Protocol, Sequence
 
 from gateway.framing import DecoderStats
 from gateway.links.base import Link
-from gateway.mavlink.endpoints import Endpoint
 from gateway.pipeline import Pipeline
 
 log = logging.getLogger("imu-gateway")
@@ -19,12 +18,19 @@ _IDLE_AFTER_S = 1.0     # no frame for this long: the link is unhealthy
 _STATUS_EVERY_S = 5.0   # how often a live gateway logs its counters
 
 
-def _poll(endpoints: Sequence[Endpoint]) -> int:
-    """Take what ground stations sent; answering it is not this issue's job yet, so it is counted."""
-    return sum(len(endpoint.poll()) for endpoint in endpoints)
+class Pollable(Protocol):
+    """What a loop polls between chunks of frames: the MAVLink service, or bare endpoints."""
+
+    def poll(self) -> object: ...
 
 
-def run_live(link: Link, pipeline: Pipeline, endpoints: Sequence[Endpoint], stop: threading.Event) -> None:
+def poll_all(peers: Sequence[Pollable]) -> None:
+    """Take (and, for the service, answer) what ground stations sent since the last poll."""
+    for peer in peers:
+        peer.poll()
+
+
+def run_live(link: Link, pipeline: Pipeline, peers: Sequence[Pollable], stop: threading.Event) -> None:
     """Until ``stop`` is set: bytes in, MAVLink out; heartbeats go on when the link goes quiet."""
     publisher, clock, stats = pipeline.publisher, pipeline.clock, pipeline.decoder.stats
     start = time.monotonic()
@@ -45,33 +51,13 @@ def run_live(link: Link, pipeline: Pipeline, endpoints: Sequence[Endpoint], stop
                 warned_quiet = True
             if publisher is not None:
                 publisher.on_idle(clock.t_s + (now - last_frame))
-        _poll(endpoints)
+        poll_all(peers)
         if now - last_log >= _STATUS_EVERY_S:
             last_log = now
             log.info("%s", summary(stats, clock.t_s))
         if link.at_end:
             log.info("%s: end of input", link.name)
             return
-
-
-def run_replay(link: Link, pipeline: Pipeline, endpoints: Sequence[Endpoint], stop: threading.Event,
-               speed: float = 0.0) -> None:
-    """A file through the pipeline; ``speed`` 1 is real time, 0 as fast as possible.
-
-    Times come from the sample clock alone, so two replays of one file give
-    the same output byte for byte.
-    """
-    clock = pipeline.clock
-    wall_start = time.monotonic()
-    while not stop.is_set() and not link.at_end:
-        data = link.read(0.0)
-        if data:
-            pipeline.feed(data)
-        _poll(endpoints)
-        if speed > 0:
-            ahead_s = wall_start + clock.t_s / speed - time.monotonic()
-            if ahead_s > 0:
-                stop.wait(ahead_s)
 
 
 def summary(stats: DecoderStats, span_s: float) -> str:

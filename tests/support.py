@@ -9,6 +9,10 @@ import sys
 import time
 from pathlib import Path
 
+from fusion.boards import load_board
+from gateway.files.capture import CaptureHeader, CaptureWriter
+from gateway.simulator import SCENARIOS, FlightSimulator, SimBlock, encode_block
+
 ROOT = Path(__file__).parents[1]
 START_TIMEOUT_S = 10.0   # interpreter + numpy + pymavlink import on a loaded 2-core machine
 
@@ -56,3 +60,34 @@ class Gateway:
         if self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait(5)
+
+
+# ---------------------------------------------------------------- recordings
+
+RATE_HZ = 510.0
+CHUNK_FRAMES = 10           # ~20 ms of frames per chunk, as a live read delivers them
+HEADER = CaptureHeader("ts2", "4g", 1, None, RATE_HZ, 1_800_000_000.0)
+
+
+def flight(seconds: float, seed: int = 5) -> SimBlock:
+    """A simulated flight on TS2 at 4 g."""
+    sim = FlightSimulator(SCENARIOS["flight"], load_board("ts2").calibration("4g"), RATE_HZ, seed)
+    return sim.next_block(int(seconds * RATE_HZ))
+
+
+def chunks_of(block: SimBlock, frames: int = CHUNK_FRAMES) -> list[tuple[float, bytes]]:
+    """``(arrival_s, bytes)`` as a live link would deliver the block: one read per ``frames`` frames."""
+    out = []
+    for start in range(0, len(block.t_s), frames):
+        piece = SimBlock(*(column[start:start + frames] for column in block))
+        # read just after its last frame was sampled
+        out.append((float(piece.t_s[-1]) + 1 / RATE_HZ, encode_block(piece)))
+    return out
+
+
+def write_capture(path: Path, chunks: list[tuple[float, bytes]], header: CaptureHeader = HEADER) -> Path:
+    writer = CaptureWriter(str(path), header)
+    for arrival_s, data in chunks:
+        writer.write(data, arrival_s)
+    writer.close()
+    return path

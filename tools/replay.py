@@ -1,47 +1,125 @@
-"""``imu-gateway replay``: a recording through the same pipeline as a live flight."""
+"""``imu-gateway replay``: a recording through the same pipeline as a live flight, or a tlog re-sent."""
 
 from __future__ import annotations
 
 import argparse
 import functools
+import math
 import os
+import sys
+import threading
+from contextlib import contextmanager
+from typing import Iterator
 
-from gateway.cli import add_pipeline_options, load_pipeline_config, serve
+from tqdm import tqdm
+
+from gateway.cli import add_pipeline_options, load_pipeline_config, open_endpoints, serve, stop_on_signals
 from gateway.errors import UserError
-from gateway.links.file import CHUNK_BYTES, FileLink
-from gateway.runner import run_replay, summary
+from gateway.files import RAW_CHUNK_BYTES, detect_format, read_capture_header
+from gateway.files.replay import PACED_RAW_CHUNK_BYTES, Progress, ReplaySource, Window, play_pipeline, play_tlog
+from gateway.runner import summary
 
 _EPILOG = """\
 examples:
-  imu-gateway replay flight.bin                     real time to QGroundControl on this machine
-  imu-gateway replay flight.bin --speed 0 --out tlog:flight.tlog
+  imu-gateway replay flight.imucap                  real time to QGroundControl on this machine
+  imu-gateway replay flight.imucap --speed 0 --out tlog:flight.tlog
   imu-gateway replay flight.bin --board ts1 --accel-range 2g --speed 4
+  imu-gateway replay flight.imucap --start 60 --end 120 --loop
+  imu-gateway replay flight.tlog                    re-send a MAVLink log with its own timing
 
-PATH holds raw serial bytes exactly as the IMU sent them (cat /dev/rfcomm0 > flight.bin).
-Times come from the sample clock, so two replays of one file give the same tlog.
+PATH is a capture (imu-gateway run --record), raw serial bytes (cat /dev/rfcomm0 > flight.bin,
+played at the nominal rate), the report's 8-column text (.txt) or an imu-gateway CSV export
+(samples, replayed at the nominal rate), or a MAVLink tlog (re-sent to the outputs as it is).
+A capture replays with the board, range, protocol and rate it was recorded with unless flags
+say otherwise. Times come from the sample clock, so two replays of one file give the same tlog.
+Before --start the recording only warms the estimator up; nothing is sent.
 """
 
+# the header fields a capture supplies when no flag is given
+_CAPTURE_DEFAULTS = ("board", "accel_range", "protocol", "rate_hz")
 
-def register(sub: argparse._SubParsersAction) -> None:
-    parser = sub.add_parser("replay", help="replay a recorded file of raw IMU bytes",
+
+def register(sub: argparse._SubParsersAction, summary: str) -> None:
+    parser = sub.add_parser("replay", help=summary,
                             description="Replay a recording through the pipeline.", epilog=_EPILOG,
                             formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("path", metavar="PATH", help="file of raw serial bytes")
+    parser.add_argument("path", metavar="PATH", help="recording to replay")
     parser.add_argument("--speed", type=float, default=1.0, metavar="X",
                         help="1 real time (default), 4 four times faster, 0 as fast as possible")
+    parser.add_argument("--start", type=float, default=0.0, metavar="S", dest="start_s",
+                        help="seconds of flight to start at (default 0)")
+    parser.add_argument("--end", type=float, default=math.inf, metavar="S", dest="end_s",
+                        help="seconds of flight to end at (default: the end)")
+    parser.add_argument("--loop", action="store_true", help="start again at the end, until interrupted")
     add_pipeline_options(parser)
     parser.set_defaults(func=replay)
 
 
-def replay(args: argparse.Namespace) -> int:
-    if args.speed < 0:
+def _window(args: argparse.Namespace) -> Window:
+    if args.speed < 0 or not math.isfinite(args.speed):
         raise UserError("--speed must be 0 (as fast as possible) or positive")
+    if args.start_s < 0 or args.end_s <= args.start_s:
+        raise UserError("--start must be 0 or more and --end after it")
+    return Window(args.speed, args.start_s, args.end_s)
+
+
+def apply_capture_header(args: argparse.Namespace) -> int:
+    """Flags left unset take the capture's recorded settings; returns the capture's start in µs."""
+    header = read_capture_header(args.path)
+    for key in _CAPTURE_DEFAULTS:
+        if getattr(args, key) is None:
+            setattr(args, key, getattr(header, key))
+    if args.frame_variant is None:
+        args.frame_variant = "auto" if header.frame_variant is None else str(header.frame_variant)
+    return int(round(header.start_unix_s * 1e6))
+
+
+@contextmanager
+def _progress(source: ReplaySource, speed: float) -> Iterator[Progress | None]:
+    """A bar over the file's bytes when someone watches stderr and the replay is not real time."""
+    if not sys.stderr.isatty() or speed == 1:
+        yield None
+        return
+    with tqdm(total=source.size_bytes, unit="B", unit_scale=True, desc=os.path.basename(source.path),
+              leave=False) as bar:
+        def update(position: int) -> None:
+            bar.update(position - bar.n)
+        yield update
+
+
+def replay(args: argparse.Namespace) -> int:
+    window = _window(args)
+    fmt = detect_format(args.path)
+    if fmt == "tlog":
+        return _replay_tlog(args, window)
+    if fmt == "capture":
+        epoch_us = apply_capture_header(args)
+    else:
+        # the file's own time, not the wall clock: the same file gives the same tlog
+        epoch_us = int(os.stat(args.path).st_mtime) * 1_000_000
     cfg, calibration = load_pipeline_config(args)
-    # small reads keep a paced replay smooth (~10 ms of frames at --speed 1)
-    link = FileLink(args.path, chunk_bytes=CHUNK_BYTES if args.speed == 0 else max(64, int(128 * args.speed)))
-    # the file's own time, not the wall clock: the same file gives the same tlog
-    epoch_us = int(os.stat(args.path).st_mtime) * 1_000_000
-    pipeline = serve(cfg, calibration, link, functools.partial(run_replay, speed=args.speed),
-                     track_arrivals=False, epoch_us=epoch_us)
+    paced = args.speed > 0 or args.start_s > 0
+    source = ReplaySource(args.path, fmt, PACED_RAW_CHUNK_BYTES if paced else RAW_CHUNK_BYTES,
+                          calibration.board.vref_v)
+    with _progress(source, args.speed) as progress:
+        loop = functools.partial(play_pipeline, window=window, loop=args.loop, progress=progress)
+        pipeline = serve(cfg, calibration, source, loop, track_arrivals=False, epoch_us=epoch_us,
+                         config_path=args.config)
     print(f"{args.path}: {summary(pipeline.decoder.stats, pipeline.clock.t_s)}")
+    return 0
+
+
+def _replay_tlog(args: argparse.Namespace, window: Window) -> int:
+    cfg, _ = load_pipeline_config(args)
+    source = ReplaySource(args.path, "tlog")
+    endpoints = open_endpoints(cfg.outputs)
+    stop: threading.Event = stop_on_signals()
+    try:
+        with _progress(source, args.speed) as progress:
+            sent = play_tlog(source, endpoints, stop, window, args.loop, progress)
+    finally:
+        source.close()
+        for endpoint in endpoints:
+            endpoint.close()
+    print(f"{args.path}: {sent} MAVLink packets re-sent to {', '.join(cfg.outputs) or 'no outputs'}")
     return 0

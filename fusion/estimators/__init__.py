@@ -2,26 +2,30 @@
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Any
 
 from fusion.estimators.angular_kalman import AngularKalman
 from fusion.estimators.base import Attitude, Estimator
 from fusion.estimators.baselines import AccelOnly, GyroOnly
+from fusion.estimators.complementary import Complementary
+from fusion.estimators.helicopter import Helicopter
 
-ESTIMATORS: dict[str, Callable[[], Estimator]] = {
-    AngularKalman.name: AngularKalman,
-    AccelOnly.name: AccelOnly,
-    GyroOnly.name: GyroOnly,
+ESTIMATORS: dict[str, type] = {
+    cls.name: cls for cls in (Helicopter, AngularKalman, Complementary, AccelOnly, GyroOnly)
 }
-DEFAULT_ESTIMATOR = AngularKalman.name
+DEFAULT_ESTIMATOR = Helicopter.name
 
 
-def make_estimator(name: str) -> Estimator:
-    """A fresh estimator by its name (``--estimator``); ValueError names the choices."""
+def make_estimator(name: str, settings: Any = None) -> Estimator:
+    """A fresh estimator by its name (``--estimator``), with its default settings unless given.
+
+    ValueError names the choices.
+    """
     try:
-        return ESTIMATORS[name]()
+        cls = ESTIMATORS[name]
     except KeyError:
         raise ValueError(f"unknown estimator {name!r}: choose one of {', '.join(ESTIMATORS)}") from None
+    return cls(settings)
 
 
 __all__ = ["Attitude", "Estimator", "ESTIMATORS", "DEFAULT_ESTIMATOR", "make_estimator"]

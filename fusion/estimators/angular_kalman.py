@@ -12,7 +12,7 @@ import math
 from dataclasses import dataclass
 from typing import Sequence
 
-from fusion.estimators.base import Attitude
+from fusion.estimators.base import Attitude, Settings, setting
 from fusion.frames import accel_tilt_rad, euler_rates, wrap_180
 
 _RAD = math.pi / 180.0
@@ -20,14 +20,16 @@ _DEG = 180.0 / math.pi
 
 
 @dataclass(frozen=True)
-class AngularKalmanSettings:
+class AngularKalmanSettings(Settings):
     """The report's tuning, degree units (Table 6.11)."""
 
-    q_angle_deg2: float = 1.02e-5
-    q_rate_dps2: float = 20.0
-    r_angle_deg2: float = 0.030827
-    r_rate_dps2: float = 2.2624
-    p0: float = 0.5
+    q_angle_deg2: float = setting(1.02e-5, "deg²", 0.0, 1e4, "process noise of the angle state, per sample")
+    q_rate_dps2: float = setting(20.0, "(deg/s)²", 0.0, 1e6, "process noise of the rate state, per sample")
+    r_angle_deg2: float = setting(0.030827, "deg²", 1e-9, 1e6,
+                                  "accelerometer angle variance: raise it to trust the accelerometer less")
+    r_rate_dps2: float = setting(2.2624, "(deg/s)²", 1e-9, 1e6, "gyro Euler-rate variance")
+    p0: float = setting(0.5, "deg², (deg/s)²", 0.0, 1e6,
+                        "initial variance of both states (applies at the first sample only)")
 
 
 class AngleRateKalman:
@@ -45,9 +47,13 @@ class AngleRateKalman:
                  wrap: bool = False) -> None:
         self.angle, self.rate = angle0, rate0
         self.p00, self.p01, self.p11 = settings.p0, 0.0, settings.p0
+        self.configure(settings)
+        self.wrap = wrap
+
+    def configure(self, settings: AngularKalmanSettings) -> None:
+        """New noise variances; state and covariance carry on."""
         self.q0, self.q1 = settings.q_angle_deg2, settings.q_rate_dps2
         self.r0, self.r1 = settings.r_angle_deg2, settings.r_rate_dps2
-        self.wrap = wrap
 
     def _predict(self, dt: float) -> None:
         p01, p11 = self.p01, self.p11
@@ -107,6 +113,12 @@ class AngularKalman:
     def __init__(self, settings: AngularKalmanSettings | None = None) -> None:
         self.settings = settings or AngularKalmanSettings()
         self._axes: tuple[AngleRateKalman, AngleRateKalman, AngleRateKalman] | None = None
+
+    def configure(self, settings: AngularKalmanSettings) -> None:
+        """New tuning from the next sample on, without restarting the filters."""
+        self.settings = settings
+        for axis in self._axes or ():
+            axis.configure(settings)
 
     def update(self, sample: Sequence[float], dt_s: float) -> Attitude:
         ax, ay, az, wx, wy, wz = sample

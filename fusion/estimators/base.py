@@ -1,8 +1,14 @@
-"""The estimator interface every attitude filter implements."""
+"""The estimator interface every attitude filter implements, and how its settings are described.
+
+Every estimator has a frozen dataclass of settings whose field names carry
+their units and whose metadata gives unit, range and meaning, so the same
+description serves config files, MAVLink parameters and ``--help``.
+"""
 
 from __future__ import annotations
 
-from typing import NamedTuple, Protocol, Sequence
+import dataclasses
+from typing import Any, NamedTuple, Protocol, Sequence
 
 
 class Attitude(NamedTuple):
@@ -25,5 +31,30 @@ class Estimator(Protocol):
     """
 
     name: str
+    settings: Any
 
     def update(self, sample: Sequence[float], dt_s: float) -> Attitude: ...
+
+    def configure(self, settings: Any) -> None:
+        """Apply new settings from the next sample on, keeping the attitude and bias estimates."""
+
+
+def setting(default: float, unit: str, low: float, high: float, doc: str) -> Any:
+    """A settings field: its default, unit, allowed range [low, high] and what it does."""
+    return dataclasses.field(default=default, metadata={"unit": unit, "min": low, "max": high, "doc": doc})
+
+
+class Settings:
+    """Base of the settings dataclasses: a value outside its documented range is refused."""
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            value, meta = getattr(self, f.name), f.metadata
+            if not meta["min"] <= value <= meta["max"]:
+                raise ValueError(f"{type(self).__name__}.{f.name} = {value} {meta['unit']}: "
+                                 f"expected {meta['min']} to {meta['max']}")
+
+
+@dataclasses.dataclass(frozen=True)
+class NoSettings(Settings):
+    """For the single-sensor references, which have nothing to tune."""

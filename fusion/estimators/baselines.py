@@ -5,18 +5,28 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
-from fusion.estimators.base import Attitude
+from fusion.estimators.base import Attitude, NoSettings
 from fusion.frames import accel_tilt_rad, euler_rates, wrap_pi
 
 _RAD = math.pi / 180.0
 
 
-class AccelOnly:
+class _Untuned:
+    """Nothing to tune: ``configure`` only records the (empty) settings."""
+
+    settings: NoSettings
+
+    def configure(self, settings: NoSettings) -> None:
+        self.settings = settings
+
+
+class AccelOnly(_Untuned):
     """Roll and pitch straight from the accelerometer; yaw integrated from the gyro."""
 
     name = "accel-only"
 
-    def __init__(self) -> None:
+    def __init__(self, settings: NoSettings | None = None) -> None:
+        self.settings = settings or NoSettings()
         self._yaw_rad = 0.0
 
     def update(self, sample: Sequence[float], dt_s: float) -> Attitude:
@@ -26,12 +36,13 @@ class AccelOnly:
         return Attitude(roll, pitch, self._yaw_rad, wx * _RAD, wy * _RAD, wz * _RAD)
 
 
-class GyroOnly:
+class GyroOnly(_Untuned):
     """Euler rates integrated from the first sample's accelerometer tilt: drifts with gyro bias."""
 
     name = "gyro-only"
 
-    def __init__(self) -> None:
+    def __init__(self, settings: NoSettings | None = None) -> None:
+        self.settings = settings or NoSettings()
         self._euler_rad: list[float] | None = None
 
     def update(self, sample: Sequence[float], dt_s: float) -> Attitude:

@@ -91,6 +91,23 @@ def _show(client: Hashable) -> str:
     return f"{client[0]}:{client[1]}" if isinstance(client, tuple) else str(client)
 
 
+class _Listening:
+    """An endpoint that learns its clients (udpin, tcpin)."""
+
+    clients: _Clients
+
+    @property
+    def signed_listeners_only(self) -> bool:
+        return self.clients.signed_listeners_only
+
+    @signed_listeners_only.setter
+    def signed_listeners_only(self, value: bool) -> None:
+        self.clients.signed_listeners_only = value
+
+    def trust(self, client: Hashable) -> None:
+        self.clients.trust(client)
+
+
 class _UdpEndpoint:
     def __init__(self, url: str) -> None:
         self.url = url
@@ -147,7 +164,7 @@ class UdpOut(_UdpEndpoint):
         pass
 
 
-class UdpIn(_UdpEndpoint):
+class UdpIn(_Listening, _UdpEndpoint):
     """Listens; sends to every client heard from in the last 10 s."""
 
     def __init__(self, url: str, address: str) -> None:
@@ -159,14 +176,6 @@ class UdpIn(_UdpEndpoint):
             self.close()
             raise EndpointError(f"{url}: cannot listen ({exc.strerror})") from None
         self.clients = _Clients(url)
-
-    @property
-    def signed_listeners_only(self) -> bool:
-        return self.clients.signed_listeners_only
-
-    @signed_listeners_only.setter
-    def signed_listeners_only(self, value: bool) -> None:
-        self.clients.signed_listeners_only = value
 
     def send(self, packet: bytes, time_us: int) -> None:
         for addr in self.clients.listeners():
@@ -180,11 +189,8 @@ class UdpIn(_UdpEndpoint):
         self.clients.expire(now)
         return [(data, addr) for data, addr in got if addr in self.clients.seen]
 
-    def trust(self, client: Hashable) -> None:
-        self.clients.trust(client)
 
-
-class TcpIn:
+class TcpIn(_Listening):
     """Serves several TCP clients; each gets every packet, or loses whole ones when it falls behind."""
 
     def __init__(self, url: str, address: str) -> None:
@@ -203,14 +209,6 @@ class TcpIn:
         self.clients = _Clients(url)
         self.sockets: dict[Hashable, socket.socket] = {}
         self.backlog: dict[Hashable, bytearray] = {}
-
-    @property
-    def signed_listeners_only(self) -> bool:
-        return self.clients.signed_listeners_only
-
-    @signed_listeners_only.setter
-    def signed_listeners_only(self, value: bool) -> None:
-        self.clients.signed_listeners_only = value
 
     def _drop(self, client: Hashable, why: str) -> None:
         log.info("%s: client %s %s", self.url, _show(client), why)
@@ -270,9 +268,6 @@ class TcpIn:
             self._flush(client)
         return got
 
-    def trust(self, client: Hashable) -> None:
-        self.clients.trust(client)
-
     def close(self) -> None:
         for client in list(self.sockets):
             self.sockets.pop(client).close()
@@ -326,7 +321,9 @@ def open_endpoint(url: str) -> Endpoint:
         if scheme == "tcpin":
             return TcpIn(url, rest)
         if scheme == "tlog":
-            return TlogWriter(url, rest)
+            # rotation lives with the other file formats; it builds on TlogWriter above
+            from gateway.files.tlog import open_tlog
+            return open_tlog(url, rest)
     raise EndpointError(
-        f"output {url!r} not understood: use udpout:HOST:PORT, udpin:[HOST:]PORT, tcpin:[HOST:]PORT or tlog:PATH"
+        f"output {url!r} not understood: use udpout:HOST:PORT, udpin:[HOST:]PORT, tcpin:[HOST:]PORT or tlog:PATH[?size=100M&time=1h]"
     )

@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import logging
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -20,6 +19,7 @@ import yaml
 from pymavlink.dialects.v20 import common as mavlink
 
 from fusion.boards import AXES, Board, Calibration
+from fusion.yamlfile import parse_yaml, write_atomically
 from gateway.errors import UserError
 
 log = logging.getLogger("imu-gateway")
@@ -125,18 +125,7 @@ class ParamStore:
         text = "# imu-gateway parameter overrides: written by the gateway on PARAM_SET.\n" + \
             yaml.safe_dump(data, sort_keys=True)
         try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                f.write(text)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-            dir_fd = os.open(path.parent, os.O_RDONLY)
-            try:
-                os.fsync(dir_fd)
-            finally:
-                os.close(dir_fd)
+            write_atomically(path, text)
         except OSError as exc:
             log.error("parameters file %s: cannot write (%s); the change applies until restart", path,
                       exc.strerror)
@@ -164,11 +153,10 @@ class ParamStore:
 
 def _read_overrides(path: Path) -> dict[str, Any]:
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ParamsFileError(f"parameters file {path}: cannot read ({exc.strerror})") from None
-    except yaml.YAMLError as exc:
-        raise ParamsFileError(f"parameters file {path}: not valid YAML ({exc})") from None
+    data = parse_yaml(text, f"parameters file {path}", ParamsFileError)
     if data is None:
         return {}
     if not isinstance(data, dict) or not all(isinstance(data.get(k, {}) or {}, dict)

@@ -1,0 +1,216 @@
+"""The capture format: the raw serial bytes of a flight with their arrival times.
+
+Layout (all integers little-endian)::
+
+    magic        8 bytes  b"\\x89IMUCAP\\n"
+    header_len   u32      length of the JSON header that follows
+    header       JSON     {"format_version": 1, "board", "accel_range", "protocol",
+                           "frame_variant", "rate_hz", "start_unix_s", "gateway_version"}
+    chunk*       arrival_s f64 (s since the capture started, monotonic clock)
+                 length    u32
+                 crc32     u32 of the payload
+                 payload   `length` bytes exactly as the link delivered them
+
+Each chunk goes to the operating system in one ``write`` as soon as it
+arrives, so a gateway killed with SIGKILL loses nothing it had read; only
+a chunk cut by a crash or power loss is incomplete, and readers stop there
+with a warning. The CRC tells a torn chunk from a complete one.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import struct
+import time
+import zlib
+from dataclasses import asdict, dataclass
+from typing import BinaryIO, Iterator
+
+from gateway import __version__
+from gateway.config import GatewayConfig
+from gateway.errors import UserError
+from gateway.links.base import Link
+
+log = logging.getLogger("imu-gateway")
+
+MAGIC = b"\x89IMUCAP\n"
+FORMAT_VERSION = 1
+_HEADER_LEN = struct.Struct("<I")
+_CHUNK = struct.Struct("<dII")
+# a header longer than this is not a capture header: the file is damaged
+_MAX_HEADER_BYTES = 1 << 16
+# how often the writer checks that its file still has a name in a folder
+_LINK_CHECK_S = 1.0
+
+
+@dataclass(frozen=True)
+class CaptureHeader:
+    """What a capture says of itself: enough to replay it with the settings it was recorded with."""
+
+    board: str
+    accel_range: str
+    protocol: int
+    frame_variant: int | None
+    rate_hz: float
+    start_unix_s: float
+    gateway_version: str = __version__
+    format_version: int = FORMAT_VERSION
+
+    @classmethod
+    def for_config(cls, cfg: GatewayConfig, start_unix_s: float) -> "CaptureHeader":
+        """The header of a recording made with ``cfg``, started at ``start_unix_s`` (wall clock)."""
+        return cls(cfg.board, cfg.accel_range, cfg.protocol, cfg.frame_variant, cfg.rate_hz, start_unix_s)
+
+    def encode(self) -> bytes:
+        text = json.dumps(asdict(self), sort_keys=True).encode("utf-8")
+        return MAGIC + _HEADER_LEN.pack(len(text)) + text
+
+
+class CaptureWriter:
+    """Appends chunks to a capture; a failing disk stops the recording, never the caller.
+
+    ``write`` is called on the live path, so every error (disk full, device
+    gone, the file's folder deleted) is logged once and recording stops;
+    the gateway keeps publishing.
+    """
+
+    def __init__(self, path: str, header: CaptureHeader) -> None:
+        self.path = path
+        self.chunks = 0
+        self.failed = False
+        try:
+            self._fd: int | None = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        except OSError as exc:
+            raise UserError(f"{path}: cannot record ({exc.strerror})") from None
+        self._next_link_check = time.monotonic() + _LINK_CHECK_S
+        self._write(header.encode())
+
+    def write(self, data: bytes, arrival_s: float) -> None:
+        """One read from the link, ``arrival_s`` seconds after the capture started."""
+        if self._fd is None or not data:
+            return
+        self._write(_CHUNK.pack(arrival_s, len(data), zlib.crc32(data)) + data)
+        self.chunks += 1
+        now = time.monotonic()
+        if self._fd is not None and now >= self._next_link_check:
+            self._next_link_check = now + _LINK_CHECK_S
+            self._check_linked()
+
+    def _write(self, block: bytes) -> None:
+        view = memoryview(block)
+        try:
+            while view:
+                view = view[os.write(self._fd, view):]
+        except OSError as exc:
+            self._stop(f"writing failed ({exc.strerror})")
+
+    def _check_linked(self) -> None:
+        try:
+            removed = os.fstat(self._fd).st_nlink == 0
+        except OSError as exc:
+            self._stop(f"cannot check the file ({exc.strerror})")
+            return
+        if removed:
+            self._stop("the file or its folder was removed")
+
+    def _stop(self, reason: str) -> None:
+        log.error("recording to %s stopped after %d chunks: %s; the gateway goes on without it",
+                  self.path, self.chunks, reason)
+        self.failed = True
+        self.close()
+
+    def close(self) -> None:
+        if self._fd is not None:
+            fd, self._fd = self._fd, None
+            try:
+                os.close(fd)
+            except OSError as exc:
+                log.error("recording to %s: closing failed (%s)", self.path, exc.strerror)
+
+
+class RecordingLink:
+    """A link that records what it reads: ``--record`` without a change to the live loop.
+
+    Arrival times are taken right after each read, on the monotonic clock,
+    from when recording started.
+    """
+
+    def __init__(self, link: Link, recorder: CaptureWriter) -> None:
+        self.link, self.recorder = link, recorder
+        self.name = link.name
+        self._start = time.monotonic()
+
+    @property
+    def at_end(self) -> bool:
+        return self.link.at_end
+
+    @property
+    def reconnects(self) -> int:
+        return self.link.reconnects
+
+    def read(self, timeout_s: float) -> bytes:
+        data = self.link.read(timeout_s)
+        if data:
+            self.recorder.write(data, time.monotonic() - self._start)
+        return data
+
+    def close(self) -> None:
+        self.link.close()
+        self.recorder.close()
+
+
+def read_header(file: BinaryIO, path: str) -> CaptureHeader:
+    """The header at the start of ``file``; UserError if it is not a whole capture header."""
+    if file.read(len(MAGIC)) != MAGIC:
+        raise UserError(f"{path}: not a capture file (no capture magic)")
+    raw_len = file.read(_HEADER_LEN.size)
+    if len(raw_len) < _HEADER_LEN.size:
+        raise UserError(f"{path}: capture header cut short")
+    (length,) = _HEADER_LEN.unpack(raw_len)
+    if length > _MAX_HEADER_BYTES:
+        raise UserError(f"{path}: capture header length {length} bytes is not plausible: file damaged")
+    text = file.read(length)
+    if len(text) < length:
+        raise UserError(f"{path}: capture header cut short")
+    try:
+        fields = json.loads(text)
+        if fields.get("format_version") != FORMAT_VERSION:
+            raise UserError(f"{path}: capture format version {fields.get('format_version')!r} "
+                            f"is not one this gateway reads ({FORMAT_VERSION})")
+        return CaptureHeader(**fields)
+    except (ValueError, TypeError) as exc:
+        raise UserError(f"{path}: capture header not readable ({exc})") from None
+
+
+def iter_chunks(file: BinaryIO, path: str) -> Iterator[tuple[float, bytes]]:
+    """``(arrival_s, payload)`` of every complete chunk after the header; a torn tail is warned about."""
+    header_size = _CHUNK.size
+    unpack, crc32 = _CHUNK.unpack, zlib.crc32
+    offset = file.tell()
+    while True:
+        head = file.read(header_size)
+        if not head:
+            return
+        if len(head) == header_size:
+            arrival_s, length, crc = unpack(head)
+            payload = file.read(length)
+            if len(payload) == length and crc32(payload) == crc:
+                yield arrival_s, payload
+                offset += header_size + length
+                continue
+        rest = file.seek(0, os.SEEK_END) - offset
+        log.warning("%s: torn or damaged chunk at byte %d ignored with the %d bytes after it: "
+                    "the recording was cut there", path, offset, rest)
+        return
+
+
+def record_link(link: Link, path: str, cfg: GatewayConfig) -> RecordingLink:
+    """``link`` recorded to a new capture at ``path`` (``run --record``); closes ``link`` if that fails."""
+    try:
+        recorder = CaptureWriter(path, CaptureHeader.for_config(cfg, time.time()))
+    except UserError:
+        link.close()
+        raise
+    return RecordingLink(link, recorder)

@@ -1,0 +1,183 @@
+"""Playing recordings back: through the pipeline (bytes or samples), or tlogs straight to the outputs.
+
+A recording is read as a stream of items, each stamped with the file's own
+time where it has one (a capture's arrival times, a text file's time
+column, a tlog's timestamps). Paced replays wait for each item's time, so
+``speed`` 1 reproduces the original bursts and gaps. Files without times
+(raw bytes) are paced by the sample clock instead.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import threading
+import time
+from dataclasses import dataclass
+from typing import Callable, Iterator, NamedTuple, Sequence
+
+from gateway.files import RAW_CHUNK_BYTES, capture, open_binary, open_text, text
+from gateway.files.tlog import iter_packets
+from gateway.framing import RawFrame
+from gateway.mavlink.endpoints import Endpoint
+from gateway.pipeline import Pipeline
+from gateway.runner import Pollable, poll_all
+
+# Paced replays of raw bytes read this much at a time (~40 frames), so pacing and
+# --start/--end are as fine as a tenth of a second.
+PACED_RAW_CHUNK_BYTES = 512
+# Text recordings go in as blocks of this many samples (0.1 s at 510 Hz).
+SAMPLES_PER_ITEM = 51
+_POLL_EVERY_S = 0.05
+
+
+class ReplayItem(NamedTuple):
+    """What goes in next, and when on the file's timeline (s); None where the file has no times."""
+
+    time_s: float | None
+    data: bytes | list[RawFrame]
+
+
+@dataclass(frozen=True)
+class Window:
+    """Which part of a recording plays: seconds of flight from its first item, and how fast."""
+
+    speed: float = 0.0
+    start_s: float = 0.0
+    end_s: float = math.inf
+
+
+class ReplaySource:
+    """A recording opened for replay; ``items()`` starts it from the beginning each time (``--loop``)."""
+
+    def __init__(self, path: str, fmt: str, chunk_bytes: int = RAW_CHUNK_BYTES, vref_v: float = 3.3) -> None:
+        self.path, self.format = path, fmt
+        self.name = f"{fmt}:{path}"
+        self.chunk_bytes, self.vref_v = chunk_bytes, vref_v
+        self.size_bytes = os.path.getsize(path)
+        self._file = None
+
+    def items(self) -> Iterator[ReplayItem]:
+        self.close()
+        if self.format in ("txt", "csv"):
+            self._file = open_text(self.path)
+            yield from _sample_items(text.read_blocks(self._file, self.path, self.format, self.vref_v))
+            return
+        self._file = file = open_binary(self.path)
+        if self.format == "raw":
+            while chunk := file.read(self.chunk_bytes):
+                yield ReplayItem(None, chunk)
+            return
+        capture.read_header(file, self.path)
+        yield from (ReplayItem(t, data) for t, data in capture.iter_chunks(file, self.path))
+
+    def packets(self) -> Iterator[tuple[int, bytes]]:
+        """A tlog's ``(time_us, packet)`` from the beginning."""
+        self.close()
+        self._file = open_binary(self.path)
+        yield from iter_packets(self._file, self.path)
+
+    def position_bytes(self) -> int:
+        """How far into the file reading has got, for the progress bar."""
+        file = self._file
+        return os.lseek(file.fileno(), 0, os.SEEK_CUR) if file is not None and not file.closed else 0
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+
+def _sample_items(blocks: Iterator[text.SampleBlock]) -> Iterator[ReplayItem]:
+    """Text rows as frames without counters: one row is one sample at the nominal rate."""
+    for block in blocks:
+        counts = block.counts.round().astype(int).clip(0, 4095).tolist()
+        t = block.t_s.tolist()
+        for i in range(0, len(t), SAMPLES_PER_ITEM):
+            yield ReplayItem(t[i], [RawFrame(tuple(c), None) for c in counts[i:i + SAMPLES_PER_ITEM]])
+
+
+Progress = Callable[[int], None]
+
+
+class _Pacer:
+    """Waits until an item is due: its flight time after the first item played, over ``speed``."""
+
+    def __init__(self, speed: float, stop: threading.Event) -> None:
+        self.speed, self.stop = speed, stop
+        self._origin: tuple[float, float] | None = None   # (monotonic s, flight s) of the first item played
+
+    def wait(self, flight_s: float) -> None:
+        if self.speed <= 0:
+            return
+        if self._origin is None:
+            self._origin = (time.monotonic(), flight_s)
+        wall_s, first_s = self._origin
+        ahead_s = wall_s + (flight_s - first_s) / self.speed - time.monotonic()
+        if ahead_s > 0:
+            self.stop.wait(ahead_s)
+
+
+def play_pipeline(source: ReplaySource, pipeline: Pipeline, peers: Sequence[Pollable],
+                  stop: threading.Event, window: Window, loop: bool = False,
+                  progress: Progress | None = None) -> None:
+    """Items through the pipeline; before ``start_s`` they only warm the estimator up (nothing is sent)."""
+    publisher, clock, stats = pipeline.publisher, pipeline.clock, pipeline.decoder.stats
+    feed, feed_frames = pipeline.feed, pipeline.feed_frames
+    while True:
+        pacer, first_s, clock_start_s = _Pacer(window.speed, stop), None, clock.t_s
+        next_poll = 0.0
+        for item in source.items():
+            if stop.is_set():
+                return
+            if item.time_s is not None:
+                first_s = item.time_s if first_s is None else first_s
+                flight_s = item.time_s - first_s
+            else:
+                flight_s = clock.t_s - clock_start_s
+            if flight_s > window.end_s:
+                break
+            playing = flight_s >= window.start_s
+            pipeline.publisher = publisher if playing else None
+            if playing:
+                pacer.wait(flight_s)
+            if type(item.data) is bytes:
+                feed(item.data)
+            else:
+                stats.frames += feed_frames(item.data)
+            if progress is not None:
+                progress(source.position_bytes())
+            now = time.monotonic()
+            if now >= next_poll:
+                next_poll = now + _POLL_EVERY_S
+                poll_all(peers)
+        pipeline.publisher = publisher
+        poll_all(peers)
+        if not loop or stop.is_set():
+            return
+
+
+def play_tlog(source: ReplaySource, endpoints: Sequence[Endpoint], stop: threading.Event, window: Window,
+              loop: bool = False, progress: Progress | None = None) -> int:
+    """A tlog's packets to the outputs with their own timestamps and pacing; returns the packets sent."""
+    sent = 0
+    while True:
+        pacer, first_us = _Pacer(window.speed, stop), None
+        for time_us, packet in source.packets():
+            if stop.is_set():
+                return sent
+            first_us = time_us if first_us is None else first_us
+            flight_s = (time_us - first_us) / 1e6
+            if flight_s > window.end_s:
+                break
+            if flight_s < window.start_s:
+                continue
+            pacer.wait(flight_s)
+            for endpoint in endpoints:
+                endpoint.send(packet, time_us)
+            sent += 1
+            if progress is not None:
+                progress(source.position_bytes())
+        poll_all(endpoints)
+        if not loop or stop.is_set():
+            return sent

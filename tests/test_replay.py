@@ -1,0 +1,256 @@
+"""Replays as a user runs them: record → kill -9 → inspect → replay → export, determinism, pacing.
+
+The live gateway is a real child process, ``imu-gateway run --source sim
+--record PATH``, killed with SIGKILL. Replays run ``imu-gateway`` in process, or as a child where
+their pacing is measured by a pymavlink listener on 127.0.0.1. Every wait
+has a deadline.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import resource
+import signal
+import socket
+import subprocess
+import sys
+import time
+from contextlib import closing, contextmanager
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+
+from gateway.files import iter_capture_chunks, read_samples
+from gateway.files.tlog import read_tlog
+from tests.support import RATE_HZ, chunks_of, flight, write_capture
+
+ROOT = Path(__file__).parents[1]
+START_TIMEOUT_S = 15.0
+
+@contextmanager
+def child_process(*argv: str, **popen) -> Iterator[subprocess.Popen]:
+    """``imu-gateway ARGV`` as a child, killed at the end if it is still running."""
+    child = subprocess.Popen([sys.executable, "-m", "gateway.cli", *argv], cwd=ROOT, stderr=subprocess.PIPE,
+                             text=True, **popen)
+    try:
+        yield child
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+        child.stderr.close()
+
+
+def wait_for(condition, timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out waiting for {what}")
+        time.sleep(0.05)
+
+
+def _recorded_s(capture: Path) -> float:
+    """Arrival time of the last complete chunk so far, s."""
+    if not capture.exists() or capture.stat().st_size < 100:
+        return 0.0
+    return max((t for t, _ in iter_capture_chunks(str(capture))), default=0.0)
+
+
+def test_record_kill9_inspect_replay_export_round_trip(tmp_path, imu_gateway):
+    capture, live_tlog = tmp_path / "flight.imucap", tmp_path / "live.tlog"
+    with child_process("run", "--source", "sim", "--record", str(capture), "--out", f"tlog:{live_tlog}", "-q") as child:
+        wait_for(lambda: _recorded_s(capture) >= 1.5, START_TIMEOUT_S, "1.5 s of recorded chunks")
+        os.kill(child.pid, signal.SIGKILL)
+        child.wait(5)
+    assert child.returncode == -signal.SIGKILL
+
+    chunks = list(iter_capture_chunks(str(capture)))
+    arrivals = [t for t, _ in chunks]
+    assert arrivals == sorted(arrivals) and arrivals[-1] >= 1.4
+    samples = read_samples(str(capture))
+    frames = len(samples.t_s)
+    assert frames >= 0.9 * RATE_HZ * arrivals[-1]
+
+    report = imu_gateway("inspect", str(capture))
+    assert f"{capture}: capture" in report
+    assert f"{frames} frames, 0 decoder errors" in report and "board ts2" in report
+
+    first, second = tmp_path / "1.tlog", tmp_path / "2.tlog"
+    for tlog in (first, second):
+        summary = imu_gateway("replay", str(capture), "--speed", "0", "--out", f"tlog:{tlog}", "-q")
+        assert f"{frames} frames" in summary
+    assert first.read_bytes() == second.read_bytes() and first.stat().st_size > 0
+
+    exported = tmp_path / "flight.csv"
+    imu_gateway("export", str(capture), "--to", "csv", "--output", str(exported), "-q")
+    back = read_samples(str(exported))
+    np.testing.assert_array_equal(back.counts, samples.counts)
+    np.testing.assert_allclose(back.t_s, samples.t_s, atol=1e-9)
+
+
+def _attitudes(tlog: Path) -> list[bytes]:
+    """The ATTITUDE packets' payloads (msgid 30), timestamps aside."""
+    return [packet[10:-2] for _, packet in read_tlog(str(tlog)) if packet[0] == 0xFD and packet[7] == 30]
+
+
+def _messages(tlog: Path, kind: str) -> list:
+    log = mavutil.mavlink_connection(str(tlog))
+    out = []
+    while (message := log.recv_match(type=kind)) is not None:
+        out.append(message)
+    log.close()
+    return out
+
+
+def test_csv_and_txt_exports_replay_to_the_same_attitudes_as_the_capture(tmp_path, imu_gateway):
+    capture = write_capture(tmp_path / "f.imucap", chunks_of(flight(3.0)))
+    imu_gateway("replay", str(capture), "--speed", "0", "--out", f"tlog:{tmp_path / 'cap.tlog'}", "-q")
+    for to in ("csv", "txt"):
+        exported = tmp_path / f"f.{to}"
+        imu_gateway("export", str(capture), "--to", to, "--output", str(exported), "-q")
+        imu_gateway("replay", str(exported), "--speed", "0", "--out", f"tlog:{tmp_path / to}.tlog", "-q")
+        assert _attitudes(tmp_path / f"{to}.tlog") == _attitudes(tmp_path / "cap.tlog")
+
+
+def test_start_and_end_cut_the_output_and_stay_deterministic(tmp_path, imu_gateway):
+    capture = write_capture(tmp_path / "f.imucap", chunks_of(flight(4.0)))
+    whole, part, again = (tmp_path / f"{n}.tlog" for n in ("whole", "part", "again"))
+    imu_gateway("replay", str(capture), "--speed", "0", "--out", f"tlog:{whole}", "-q")
+    for tlog in (part, again):
+        imu_gateway("replay", str(capture), "--speed", "0", "--start", "1", "--end", "3", "--out", f"tlog:{tlog}",
+                    "-q")
+    assert part.read_bytes() == again.read_bytes()
+    whole_times = [t for t, _ in read_tlog(str(whole))]
+    part_times = [t for t, _ in read_tlog(str(part))]
+    span_s = (part_times[-1] - part_times[0]) / 1e6
+    assert 1.9 <= span_s <= 2.1
+    # the estimator was warmed up on the first second: the cut starts where the whole replay was
+    whole_attitude = {m.time_boot_ms: (m.roll, m.pitch) for m in _messages(whole, "ATTITUDE")}
+    for message in _messages(part, "ATTITUDE")[:5]:
+        nearest = min(whole_attitude, key=lambda ms: abs(ms - message.time_boot_ms))
+        assert abs(nearest - message.time_boot_ms) <= 2
+        np.testing.assert_allclose((message.roll, message.pitch), whole_attitude[nearest], atol=0.01)
+    assert part_times[0] - whole_times[0] >= 0.95e6
+
+
+def test_loop_plays_the_recording_again(tmp_path, imu_gateway, monkeypatch):
+    capture = write_capture(tmp_path / "f.imucap", chunks_of(flight(1.0)))
+    from gateway.files import replay as replay_module
+    passes = []
+    original = replay_module.ReplaySource.items
+
+    def counting_items(self):
+        passes.append(1)
+        if len(passes) == 3:
+            os.kill(os.getpid(), signal.SIGINT)   # the user stops a loop with Ctrl-C
+        yield from original(self)
+    monkeypatch.setattr(replay_module.ReplaySource, "items", counting_items)
+    out = imu_gateway("replay", str(capture), "--speed", "0", "--loop", "--out", f"tlog:{tmp_path / 'l.tlog'}", "-q")
+    assert len(passes) == 3
+    assert f"{2 * 510} frames" in out
+
+
+def _listen() -> tuple[mavutil.mavfile, int]:
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    return mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255), port
+
+
+def replay_to_listener(*args: str) -> list[float]:
+    """Arrival times (s, monotonic) of what ``imu-gateway replay ARGS`` run as a child sends to a UDP listener."""
+    listener, port = _listen()
+    got, deadline = [], time.monotonic() + START_TIMEOUT_S + 10
+    with closing(listener), child_process("replay", *args, "-q", "--out",
+                                          f"udpout:127.0.0.1:{port}", stdout=subprocess.DEVNULL) as child:
+        while time.monotonic() < deadline:
+            if listener.recv_match(blocking=True, timeout=0.2) is not None:
+                got.append(time.monotonic())
+            elif child.poll() is not None:
+                break
+        _, stderr = child.communicate(timeout=5)
+    assert child.returncode == 0, stderr
+    return got
+
+
+def test_a_tlog_replays_to_a_listener_with_its_original_pacing(tmp_path, imu_gateway):
+    capture = write_capture(tmp_path / "f.imucap", chunks_of(flight(3.0)))
+    tlog = tmp_path / "f.tlog"
+    imu_gateway("replay", str(capture), "--speed", "0", "--out", f"tlog:{tlog}", "-q")
+    stamps = [t for t, _ in read_tlog(str(tlog))]
+
+    got = replay_to_listener(str(tlog), "--speed", "1")
+    assert len(got) == len(stamps)
+    tlog_span_s = (stamps[-1] - stamps[0]) / 1e6
+    assert got[-1] - got[0] == pytest.approx(tlog_span_s, rel=0.05)
+    lateness = [(a - got[0]) - (s - stamps[0]) / 1e6 for a, s in zip(got, stamps)]
+    assert max(abs(x) for x in lateness) < 0.05 * tlog_span_s
+
+
+def test_a_capture_at_speed_1_keeps_its_gaps(tmp_path):
+    block = flight(2.0)
+    chunks = chunks_of(block)
+    half = len(chunks) // 2
+    # the link went quiet for a second after the first second
+    gapped = chunks[:half] + [(t + 1.0, data) for t, data in chunks[half:]]
+    capture = write_capture(tmp_path / "gap.imucap", gapped)
+
+    times = np.array(replay_to_listener(str(capture), "--speed", "1"))
+    gaps = np.diff(times)
+    assert gaps.max() == pytest.approx(1.0 + 1 / 51, abs=0.05)
+    assert times[-1] - times[0] == pytest.approx(3.0, rel=0.05)
+
+
+def _small_disk() -> None:
+    """In the child: files stop growing at 8 kB, as on a full disk (EFBIG instead of ENOSPC)."""
+    resource.setrlimit(resource.RLIMIT_FSIZE, (8192, 8192))
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+
+
+def test_a_full_disk_stops_the_recording_and_the_live_gateway_keeps_publishing(tmp_path, caplog):
+    capture = tmp_path / "full.imucap"
+    listener, port = _listen()
+    with closing(listener), child_process("run", "--source", "sim", "--record", str(capture),
+                                          "--out", f"udpout:127.0.0.1:{port}", "-q", preexec_fn=_small_disk) as child:
+        first = listener.recv_match(type="ATTITUDE", blocking=True, timeout=START_TIMEOUT_S)
+        assert first is not None, "the live gateway never published"
+        # 8 kB of capture is under a second of flight: listen well past it
+        time.sleep(2.0)
+        listener.port.setblocking(False)
+        while listener.recv_match(blocking=False) is not None:
+            pass
+        late = [m for m in (listener.recv_match(type="ATTITUDE", blocking=True, timeout=1.0) for _ in range(20)) if m]
+        child.send_signal(signal.SIGTERM)
+        _, stderr = child.communicate(timeout=10)
+    assert child.returncode == 0, stderr
+    assert len(late) == 20
+    assert stderr.count(f"recording to {capture} stopped") == 1
+    assert capture.stat().st_size <= 8192
+    with caplog.at_level("WARNING", logger="imu-gateway"):
+        assert len(list(iter_capture_chunks(str(capture)))) > 10
+
+
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_a_progress_bar_shows_on_a_terminal_when_not_real_time(tmp_path, imu_gateway, monkeypatch):
+    capture = write_capture(tmp_path / "f.imucap", chunks_of(flight(1.0)))
+    terminal = _Terminal()
+    monkeypatch.setattr(sys, "stderr", terminal)
+    imu_gateway("replay", str(capture), "--speed", "0", "--out", f"tlog:{tmp_path / 'f.tlog'}", "-q")
+    assert "f.imucap:" in terminal.getvalue() and "%|" in terminal.getvalue()
+
+
+def test_no_progress_bar_when_stderr_is_not_a_terminal(tmp_path, imu_gateway, monkeypatch):
+    capture = write_capture(tmp_path / "f.imucap", chunks_of(flight(1.0)))
+    log = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", log)
+    imu_gateway("replay", str(capture), "--speed", "0", "--out", f"tlog:{tmp_path / 'f.tlog'}", "-q")
+    assert log.getvalue() == ""
