@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import signal
 import sys
 import threading
@@ -35,6 +36,7 @@ TOOL_COMMANDS: dict[str, tuple[str, str]] = {
     "inspect": ("tools.inspect", "show what a recording holds: span, rate, losses, channels"),
     "calibrate": ("tools.calibrate", "calibrate a sensor board from bench recordings"),
     "thdn": ("tools.thdn", "THD+N of one channel from recordings of a sine test signal"),
+    "params": ("tools.params", "list the MAVLink parameters (calibration, mounting, tuning, rates)"),
 }
 
 _EPILOG_RUN = """\
@@ -213,6 +215,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (UserError, BoardError) as exc:
         print(f"imu-gateway: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        # the reader of stdout went away (`| head`): nothing more to say, and nothing wrong
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":

@@ -246,6 +246,22 @@ class CalibrationParams:
         self._rebuild(mounting=tuple((axis, -1 if bits >> i & 1 else 1) for i, axis in enumerate(axes)))
 
 
+# How a settings field becomes a 16-character name: units go (the unit is the
+# parameter's metadata), long words shorten.
+_UNIT_TOKENS = {"hz", "s", "s2", "deg", "deg2", "dps", "dps2", "g", "per", "v", "rad"}
+_SHORT_WORDS = {"accel": "ACC", "lowpass": "LPF", "tolerance": "TOL", "vibration": "VIB", "window": "WIN",
+                "initial": "INIT", "average": "AVG", "startup": "START", "error": "ERR", "limit": "LIM",
+                "still": "STL", "angle": "ANG", "manoeuvre": "MAN", "constant": "CONST", "threshold": "THR", "magnitude": "MAG"}
+
+
+def estimator_param_name(field_name: str) -> str:
+    """``still_max_rate_dps`` → ``EST_STL_MAX_RATE``."""
+    words = field_name.split("_")
+    while len(words) > 1 and words[-1] in _UNIT_TOKENS:
+        words.pop()
+    return "EST_" + "_".join(_SHORT_WORDS.get(w, w.upper()) for w in words)
+
+
 def estimator_params(estimator: Any) -> list[Param]:
     """EST_* from the estimator's settings dataclass (field names carry units; metadata bounds them)."""
     settings = getattr(estimator, "settings", None)
@@ -254,7 +270,7 @@ def estimator_params(estimator: Any) -> list[Param]:
     out = []
     for f in dataclasses.fields(settings):
         meta = f.metadata
-        name = meta.get("param") or f"EST_{f.name.upper()}"[:MAX_NAME]
+        name = meta.get("param") or estimator_param_name(f.name)
         kind = INT32 if f.type in ("int", int, "bool", bool) else REAL32
 
         def get(field: str = f.name) -> float:

@@ -1,0 +1,79 @@
+"""The parameter table over a pipeline: names, limits, live effect, and the overrides file."""
+
+from __future__ import annotations
+
+import pytest
+import yaml
+
+from fusion.boards import load_board
+from fusion.estimators import ESTIMATORS
+from gateway.config import load_config
+from gateway.errors import UserError
+from gateway.mavlink.service import build_service
+from gateway.pipeline import build_pipeline
+
+
+def table(tmp_path, estimator: str = "angular-kalman", params_file: str = "params.yaml"):
+    cfg = load_config(None, {"estimator": estimator})
+    pipeline = build_pipeline(cfg, load_board("ts2").calibration("4g"), [])
+    return pipeline, build_service(pipeline, [], str(tmp_path / params_file)).params
+
+
+@pytest.mark.parametrize("estimator", list(ESTIMATORS))
+def test_every_estimator_gives_short_unique_names_with_units(tmp_path, estimator):
+    _, store = table(tmp_path, estimator)
+    names = [p.name for p in store.params]
+    assert len(names) == len(set(names)) and all(len(n) <= 16 for n in names)
+    for p in store.params:
+        if p.name.startswith("EST_"):
+            assert p.unit and p.doc, p.name
+            assert p.minimum < p.get() < p.maximum or p.minimum <= p.get() <= p.maximum
+
+
+def test_estimator_parameters_retune_the_running_estimator(tmp_path):
+    pipeline, store = table(tmp_path)
+    assert store.set("EST_R_ANG", 300.0) is None
+    assert pipeline.estimator.settings.r_angle_deg2 == 300.0
+
+
+def test_calibration_parameters_replace_the_pipelines_calibration(tmp_path):
+    pipeline, store = table(tmp_path)
+    before = pipeline.calibration.apply([2048] * 6)
+    assert store.set("CAL_AX_BIAS", 1.70) is None
+    after = pipeline.calibration.apply([2048] * 6)
+    assert after[0] == pytest.approx(3.28 * (2048 * 3.3 / 4096 - 1.70))
+    assert after[1:] == before[1:]
+    assert store.set("MNT_AXES", 213) is None          # swap x and y
+    swapped = pipeline.calibration.apply([2048] * 6)
+    assert swapped[0] == pytest.approx(after[1]) and swapped[3] == pytest.approx(after[4])
+
+
+@pytest.mark.parametrize("name, value, reason", [
+    ("CAL_AX_BIAS", 4.0, "out of range"), ("CAL_AX_K", 0.0, "must not be zero"),
+    ("CAL_ACC_RANGE_G", 2.0, "read-only"), ("MNT_AXES", 124, "is not one of"), ("MNT_SIGNS", 2.5, "whole number"),
+    ("SR_ATTITUDE", -1.0, "out of range"), ("NO_SUCH", 1.0, "no parameter"),
+])
+def test_refusals_say_why_and_change_nothing(tmp_path, name, value, reason):
+    _, store = table(tmp_path)
+    before = {p.name: p.get() for p in store.params}
+    assert reason in store.set(name, value)
+    assert {p.name: p.get() for p in store.params} == before
+    assert not (tmp_path / "params.yaml").exists()
+
+
+def test_only_what_was_set_persists_and_applies_on_the_next_start(tmp_path):
+    _, store = table(tmp_path)
+    store.set("CAL_WX_BIAS", 1.55)
+    store.set("SR_ATTITUDE", 25.0)
+    saved = yaml.safe_load((tmp_path / "params.yaml").read_text())
+    assert saved == {"calibration": {"TS2 4g": {"CAL_WX_BIAS": 1.55}}, "settings": {"SR_ATTITUDE": 25.0}}
+    assert [p.name for p in (tmp_path).iterdir() if p.name.startswith(".")] == []   # no temp file left
+    _, again = table(tmp_path)
+    assert again.find("CAL_WX_BIAS")[1].get() == 1.55
+    assert again.find("SR_ATTITUDE")[1].get() == 25.0
+
+
+def test_a_malformed_overrides_file_is_a_clear_error(tmp_path):
+    (tmp_path / "params.yaml").write_text("settings: [1,\n")
+    with pytest.raises(UserError, match="parameters file .*params.yaml line 2: not valid YAML"):
+        table(tmp_path)
