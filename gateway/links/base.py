@@ -20,6 +20,5 @@ class Link(Protocol):
 
     def read(self, timeout_s: float) -> bytes:
         """What arrived, or b"" after ``timeout_s`` with nothing; never raises on a lost link."""
-        ...
 
     def close(self) -> None: ...
