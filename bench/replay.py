@@ -24,15 +24,11 @@ import subprocess
 import sys
 import tempfile
 import time
-from pathlib import Path
 
-# the repository first: bench/fusion.py would otherwise shadow the fusion package
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from fusion.boards import load_board  # noqa: E402
-from fusion.estimators import DEFAULT_ESTIMATOR  # noqa: E402
-from gateway.files.capture import CaptureHeader, CaptureWriter  # noqa: E402
-from gateway.simulator import SCENARIOS, FlightSimulator, SimBlock, encode_block  # noqa: E402
+from fusion.boards import load_board
+from fusion.estimators import DEFAULT_ESTIMATOR
+from gateway.files.capture import CaptureHeader, CaptureWriter
+from gateway.simulator import SCENARIOS, FlightSimulator, SimBlock, encode_block
 
 RATE_HZ = 510.0
 CHUNK_S = 0.02            # a live read every 20 ms

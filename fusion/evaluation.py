@@ -11,12 +11,12 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Callable, Protocol, Sequence
 
 import numpy as np
 
 from fusion.boards import CHANNELS, Calibration
-from fusion.estimators import ESTIMATORS, Estimator, make_estimator
+from fusion.estimators import ESTIMATORS, Attitude, make_estimator
 from fusion.peers import PEERS, make_peer, still_start
 
 AXES = ("roll", "pitch", "yaw")
@@ -25,6 +25,12 @@ RATE_AXES = ("p", "q", "r")
 POT_DEG_PER_V = 69.5
 POT_OFFSET_DEG = -54.3
 POT_SMOOTHING_SAMPLES = 21
+
+
+class Updates(Protocol):
+    """What scoring needs of a gateway estimator or a library peer."""
+
+    def update(self, sample: Sequence[float], dt_s: float) -> Attitude: ...
 
 
 @dataclass
@@ -102,7 +108,7 @@ def potentiometer_trial(name: str, t_s: np.ndarray, counts: np.ndarray, calibrat
     return Trial(name, t_s, samples, reference_deg, reference_dps, still_s, rate_hz)
 
 
-def estimator_factory(name: str, trial: Trial) -> Callable[[], Estimator]:
+def estimator_factory(name: str, trial: Trial) -> Callable[[], Updates]:
     """A fresh gateway estimator or library peer; peers get the means of the trial's still start."""
     if name in ESTIMATORS:
         return lambda: make_estimator(name)

@@ -14,7 +14,7 @@ How each is given a fair chance (FUSION-NOTES):
 - The accelerometer goes in as the gravity direction (minus the specific
   force) in body FRD, which is what each library's NED (or frame-agnostic
   [0, 0, 1]) reference expects, so every quaternion is body FRD → NED.
-- Gains are one set for all scenarios, chosen by ``bench/fusion.py
+- Gains are one set for all scenarios, chosen by ``bench/estimators.py
   --tune-peers`` (a sweep of each library's gain over the three scenarios on
   seeds the benchmark does not score), the same rule the default's own
   settings had to pass.
@@ -61,10 +61,6 @@ class _Peer:
         self._q = np.array(tilt_quaternion(*still.accel_g))
         self._setup()
 
-    def configure(self, settings: PeerSettings) -> None:
-        self.settings = settings
-        self._setup()
-
     def _setup(self) -> None:
         """Build the library object for the current settings."""
 
@@ -102,28 +98,30 @@ class FusionAhrs(_Peer):
         return tuple(self._ahrs.get_quaternion())
 
 
-class Madgwick(_Peer):
+class _AhrsImuPeer(_Peer):
+    """An ``ahrs`` filter stepped with ``updateIMU(q, rad/s, m/s², dt)``."""
+
+    _filter: object
+
+    def _step(self, gyro_rads: np.ndarray, gravity_g: np.ndarray, dt_s: float) -> tuple[float, ...]:
+        self._q = self._filter.updateIMU(self._q, gyro_rads, gravity_g * _G_MS2, dt_s)
+        return tuple(self._q)
+
+
+class Madgwick(_AhrsImuPeer):
     name = "madgwick"
 
     def _setup(self) -> None:
         from ahrs.filters import Madgwick as Library
         self._filter = Library(frequency=self.rate_hz, gain=self.settings.gain)
 
-    def _step(self, gyro_rads: np.ndarray, gravity_g: np.ndarray, dt_s: float) -> tuple[float, ...]:
-        self._q = self._filter.updateIMU(self._q, gyro_rads, gravity_g * _G_MS2, dt_s)
-        return tuple(self._q)
 
-
-class Mahony(_Peer):
+class Mahony(_AhrsImuPeer):
     name = "mahony"
 
     def _setup(self) -> None:
         from ahrs.filters import Mahony as Library
         self._filter = Library(frequency=self.rate_hz, k_P=self.settings.gain, k_I=self.settings.integral_gain)
-
-    def _step(self, gyro_rads: np.ndarray, gravity_g: np.ndarray, dt_s: float) -> tuple[float, ...]:
-        self._q = self._filter.updateIMU(self._q, gyro_rads, gravity_g * _G_MS2, dt_s)
-        return tuple(self._q)
 
 
 class Ekf(_Peer):
@@ -141,12 +139,14 @@ class Ekf(_Peer):
         return tuple(self._q)
 
 
-# one gain set for every scenario, from ``bench/fusion.py --tune-peers``
+# one gain set for every scenario, from ``bench/estimators.py --tune-peers`` (lowest mean roll/pitch
+# RMS over bench, hover and aggressive on the tuning seeds); the ahrs EKF's best is its accelerometer
+# variance at the top of the sweep, where it is nearly gyro-only
 TUNED: dict[str, PeerSettings] = {
-    FusionAhrs.name: PeerSettings(gain=0.5),
-    Madgwick.name: PeerSettings(gain=0.033),
-    Mahony.name: PeerSettings(gain=1.0, integral_gain=0.3),
-    Ekf.name: PeerSettings(gain=0.5 ** 2),
+    FusionAhrs.name: PeerSettings(gain=0.003),
+    Madgwick.name: PeerSettings(gain=0.01),
+    Mahony.name: PeerSettings(gain=0.003, integral_gain=1e-6),
+    Ekf.name: PeerSettings(gain=1e6),
 }
 PEERS: dict[str, type[_Peer]] = {cls.name: cls for cls in (FusionAhrs, Madgwick, Mahony, Ekf)}
 PEER_MODULES = {FusionAhrs.name: "imufusion", Madgwick.name: "ahrs", Mahony.name: "ahrs", Ekf.name: "ahrs"}

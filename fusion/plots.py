@@ -19,12 +19,9 @@ _REFERENCE_STYLE = {"accel-only": {"color": "0.7", "lw": 0.5}, "gyro-only": {"co
 
 def plot_trial(trial: Trial, runs: Mapping[str, Run], directory: str) -> list[str]:
     """One PNG per referenced axis: angles over time (top) and each estimator's error (bottom)."""
-    try:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ModuleNotFoundError:
-        raise ImportError("plots need matplotlib: pip install 'imu-gateway[evaluate]'") from None
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
     os.makedirs(directory, exist_ok=True)
     slug = re.sub(r"[^a-z0-9]+", "-", trial.name.lower()).strip("-")
     t = trial.t_s - trial.t_s[0]

@@ -36,6 +36,7 @@ TOOL_COMMANDS: dict[str, tuple[str, str]] = {
     "inspect": ("tools.inspect", "show what a recording holds: span, rate, losses, channels"),
     "calibrate": ("tools.calibrate", "calibrate a sensor board from bench recordings"),
     "thdn": ("tools.thdn", "THD+N of one channel from recordings of a sine test signal"),
+    "evaluate": ("tools.evaluate", "score estimators side by side against simulated truth or a rig's reference"),
     "params": ("tools.params", "list the MAVLink parameters (calibration, mounting, tuning, rates)"),
 }
 

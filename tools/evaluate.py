@@ -33,8 +33,8 @@ def _available_peers() -> list[str]:
     return [name for name in PEERS if importlib.util.find_spec(PEER_MODULES[name]) is not None]
 
 
-def register(sub: argparse._SubParsersAction) -> None:
-    parser = sub.add_parser("evaluate", help="score estimators against simulated truth or a rig's reference",
+def register(sub: argparse._SubParsersAction, summary: str) -> None:
+    parser = sub.add_parser("evaluate", help=summary,
                             description="Run estimators side by side and print their RMS errors and cost.",
                             epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("path", nargs="?", metavar="RECORDING",
@@ -101,6 +101,8 @@ def evaluate(args: argparse.Namespace) -> int:
     title = args.path or f"{args.scenario}: {len(trials)} × {args.seconds:g} s from seed {args.seed}"
     print(format_table(f"{title} (RMS after {args.skip_s:g} s; median cost per update)", scores))
     if args.plot:
+        if importlib.util.find_spec("matplotlib") is None:
+            raise UserError("--plot needs matplotlib: pip install 'imu-gateway[evaluate]'")
         from fusion.plots import plot_trial
         for i, trial in enumerate(trials):
             drawn: dict[str, Run] = {name: runs[name][i] for name in names}

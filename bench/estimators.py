@@ -12,8 +12,8 @@ status 1 when a check fails.
 never scores and prints the set with the lowest mean roll/pitch RMS over the
 three scenarios: how ``fusion.peers.TUNED`` was chosen.
 
-    .venv/bin/python bench/fusion.py                 # needs: pip install -e '.[evaluate]'
-    .venv/bin/python bench/fusion.py --tune-peers
+    .venv/bin/python bench/estimators.py                 # needs: pip install -e '.[evaluate]'
+    .venv/bin/python bench/estimators.py --tune-peers
 """
 
 from __future__ import annotations
@@ -21,30 +21,34 @@ from __future__ import annotations
 import argparse
 import itertools
 import sys
+import time
 from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from fusion.boards import load_board  # noqa: E402
-from fusion.estimators import DEFAULT_ESTIMATOR, ESTIMATORS  # noqa: E402
-from fusion.evaluation import Run, Score, Trial, format_table, run, score, simulated_trial  # noqa: E402
-from fusion.peers import PEERS, PeerSettings, make_peer, still_start  # noqa: E402
+from fusion.boards import load_board
+from fusion.estimators import DEFAULT_ESTIMATOR, ESTIMATORS, make_estimator
+from fusion.evaluation import Run, Score, Trial, format_table, run, score, simulated_trial
+from fusion.peers import PEERS, PeerSettings, make_peer, still_start
+from gateway.clock import SampleClock
+from gateway.framing import make_decoder
+from gateway.links.file import CHUNK_BYTES
+from gateway.pipeline import Pipeline
+from gateway.simulator import SCENARIOS as SIM_SCENARIOS, FlightSimulator, encode_block
 
 SCENARIOS = ("bench", "hover", "aggressive")
 RATE_HZ = 510.0
 MARGIN = 0.8
+MAX_COST_US = 25.0
 # seeds for tuning the peers: never the benchmark's (0, 1, 2, ...)
 TUNING_SEEDS = (1000, 1001)
 PEER_GRIDS: dict[str, list[PeerSettings]] = {
-    "fusion-ahrs": [PeerSettings(gain=g) for g in (0.001, 0.003, 0.01, 0.03, 0.1, 0.5)],
-    "madgwick": [PeerSettings(gain=g) for g in (0.0001, 0.0003, 0.001, 0.003, 0.01, 0.033)],
+    "fusion-ahrs": [PeerSettings(gain=g) for g in (0.0003, 0.001, 0.003, 0.01, 0.03, 0.1, 0.5)],
+    "madgwick": [PeerSettings(gain=g) for g in (0.0003, 0.001, 0.003, 0.01, 0.033, 0.1)],
     # the library refuses k_I = 0: 1e-6 is its integral term off
     "mahony": [PeerSettings(gain=kp, integral_gain=ki) for kp, ki in
-               itertools.product((0.003, 0.01, 0.03, 0.1, 0.3, 1.0), (1e-6, 0.001, 0.01))],
-    "ekf": [PeerSettings(gain=v) for v in (0.25, 10.0, 100.0, 1000.0, 10000.0)],
+               itertools.product((0.001, 0.003, 0.01, 0.03, 0.1, 0.3), (1e-6, 0.001))],
+    "ekf": [PeerSettings(gain=v) for v in (10.0, 100.0, 1e3, 1e4, 1e5, 1e6)],
 }
 
 
@@ -69,10 +73,33 @@ def benchmark(seconds: float, seeds: int, jobs: int) -> int:
         print(format_table(f"\n{sc}: {seeds} × {seconds:g} s at {RATE_HZ:g} Hz, TS2 4 g (RMS after 1 s)",
                            list(scores.values())))
         failures += _check(sc, scores)
+    update_us = float(np.median([r.cost_us for _, _, n, r in results if n == DEFAULT_ESTIMATOR]))
+    verdict = "ok  " if update_us <= MAX_COST_US else "FAIL"
+    print(f"{verdict} {DEFAULT_ESTIMATOR} update(): median {update_us:.1f} µs per sample (≤ {MAX_COST_US:g})")
+    if verdict == "FAIL":
+        failures.append(f"FAIL: {DEFAULT_ESTIMATOR} costs {update_us:.1f} µs per sample")
+    default_us, reference_us = pipeline_cost_us(DEFAULT_ESTIMATOR), pipeline_cost_us("gyro-only")
+    print(f"per-frame path (decode, clock, calibrate, estimate; median of 5 × 20 s of hover bytes): "
+          f"{DEFAULT_ESTIMATOR} {default_us:.1f} µs/frame, gyro-only {reference_us:.1f} µs/frame")
     print()
     for line in failures or ["all checks pass"]:
         print(line)
     return 1 if failures else 0
+
+
+def pipeline_cost_us(estimator: str, seconds: float = 20.0, repeats: int = 5) -> float:
+    """Median µs per frame of the gateway's whole per-frame path (decode, clock, calibrate, estimate)."""
+    calibration = load_board("ts2").calibration("4g")
+    sim = FlightSimulator(SIM_SCENARIOS["hover"], calibration, RATE_HZ, seed=0)
+    data = encode_block(sim.next_block(int(seconds * RATE_HZ)))
+    chunks = [data[i:i + CHUNK_BYTES] for i in range(0, len(data), CHUNK_BYTES)]
+    per_frame = []
+    for _ in range(repeats):
+        pipeline = Pipeline(make_decoder(1), SampleClock(RATE_HZ), calibration, make_estimator(estimator), None)
+        start = time.perf_counter()
+        frames = sum(pipeline.feed(chunk) for chunk in chunks)
+        per_frame.append((time.perf_counter() - start) / frames * 1e6)
+    return float(np.median(per_frame))
 
 
 def _check(scenario: str, scores: dict[str, Score]) -> list[str]:
