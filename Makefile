@@ -11,21 +11,29 @@ TEST_STAMP := $(VENV)/.test-installed
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[test]'
+	$(BIN)/pip install --quiet -e .
 	touch $(STAMP)
 
 run: $(STAMP)
 	$(BIN)/imu-gateway run $(ARGS)
 
-# MAVProxy, the ground station the tests drive, installed lean: its GUI and map
-# dependencies (wxPython, OpenCV, VTK) are not needed headless.
+# The tests also compare against the open AHRS peers (the evaluate extra) and
+# drive MAVProxy, installed lean: its GUI and map dependencies (wxPython,
+# OpenCV, VTK) are not needed headless.
 $(TEST_STAMP): $(STAMP)
+	$(BIN)/pip install --quiet -e '.[test,evaluate]'
 	$(BIN)/pip install --quiet --no-deps MAVProxy
 	$(BIN)/pip install --quiet pillow defusedxml pynmeagps
 	touch $(TEST_STAMP)
 
 test: $(TEST_STAMP)
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
+
+# The speed and accuracy figures the issues name (several minutes).
+bench: $(TEST_STAMP)
+	$(BIN)/python bench/pipeline.py
+	$(BIN)/python bench/replay.py
+	$(BIN)/python bench/estimators.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis
