@@ -1,4 +1,4 @@
-"""Per-frame cost of each pipeline stage: decode, calibrate, fuse, publish (µs per frame).
+"""Per-frame cost of each pipeline stage: decode, clock, calibrate, fuse, publish (µs per frame).
 
     .venv/bin/python bench/pipeline.py [--seconds 60] [--estimator NAME]
 
@@ -15,6 +15,7 @@ import time
 
 from fusion.boards import load_board
 from fusion.estimators import DEFAULT_ESTIMATOR, make_estimator
+from gateway.clock import SampleClock
 from gateway.framing import Protocol1Decoder
 from gateway.mavlink.endpoints import open_endpoint
 from gateway.mavlink.publisher import DEFAULT_RATES_HZ, Identity, Publisher
@@ -55,6 +56,13 @@ def main() -> None:
     samples = [cal.apply(c) for c in counts]
     dt = 1.0 / RATE_HZ
 
+    counters = [f.counter for f in frames]
+
+    def clock():
+        stamp = SampleClock(RATE_HZ).stamp
+        for counter in counters:
+            stamp(counter)
+
     def calibrate():
         apply = cal.apply
         for c in counts:
@@ -86,7 +94,8 @@ def main() -> None:
         except BlockingIOError:
             pass
 
-    results = {"decode": per_frame_us(decode, n), "calibrate": per_frame_us(calibrate, n)}
+    results = {"decode": per_frame_us(decode, n), "clock": per_frame_us(clock, n),
+               "calibrate": per_frame_us(calibrate, n)}
     results["fuse"] = per_frame_us(fuse, n)
     results["publish"] = per_frame_us(publish, n)
     total = sum(results.values())
