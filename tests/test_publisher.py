@@ -1,0 +1,84 @@
+"""The publisher on its own: what each message carries, and rates kept on the sample clock."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+from fusion.estimators.base import Attitude
+from gateway.framing import DecoderStats
+from gateway.mavlink.publisher import DEFAULT_RATES_HZ, Identity, Publisher
+
+
+class Collect:
+    """An endpoint that keeps what it is sent, parsed by pymavlink."""
+
+    url = "test:"
+    send_errors = 0
+    signed_listeners_only = False
+
+    def __init__(self) -> None:
+        self.parser = mavlink2.MAVLink(None)
+        self.messages: list = []
+
+    def send(self, packet: bytes, time_us: int) -> None:
+        self.messages += self.parser.parse_buffer(packet) or []
+
+    def of(self, name: str) -> list:
+        return [m for m in self.messages if m.get_type() == name]
+
+
+def run(seconds: float, rates: dict[str, float], links: int = 1):
+    ends = [Collect() for _ in range(links)]
+    pub = Publisher(Identity.for_component("vehicle", 1), ends, 510.0, {**DEFAULT_RATES_HZ, **rates}, DecoderStats())
+    att = Attitude(math.radians(20), math.radians(-35), math.radians(120), 0.1, 0.2, 0.3)
+    for i in range(int(seconds * 510)):
+        pub.on_sample(i / 510, (100, 200, 300, 400, 500, 600), (0.1, -0.2, -0.97, 10.0, -20.0, 30.0), att)
+    return pub, ends, att
+
+
+def test_rates_are_exact_on_average_from_510_hz():
+    _, (end,), _ = run(10.0, {})
+    assert len(end.of("ATTITUDE")) == 500
+    assert len(end.of("RAW_IMU")) == len(end.of("SCALED_IMU")) == len(end.of("HIGHRES_IMU")) == 100
+    assert len(end.of("HEARTBEAT")) == len(end.of("SYS_STATUS")) == len(end.of("SYSTEM_TIME")) == 10
+    assert end.of("ATTITUDE_QUATERNION") == []          # off unless asked: QGC would stop reading ATTITUDE
+
+
+def test_attitude_quaternion_when_asked_is_the_same_attitude():
+    _, (end,), att = run(1.0, {"ATTITUDE_QUATERNION": 10})
+    q = end.of("ATTITUDE_QUATERNION")[0]
+    w, x, y, z = q.q1, q.q2, q.q3, q.q4
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(2 * (w * y - z * x))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    assert (roll, pitch, yaw) == pytest.approx((att.roll_rad, att.pitch_rad, att.yaw_rad), abs=1e-6)
+
+
+def test_imu_messages_carry_counts_and_calibrated_units():
+    _, (end,), _ = run(0.5, {})
+    raw, scaled, highres = end.of("RAW_IMU")[0], end.of("SCALED_IMU")[0], end.of("HIGHRES_IMU")[0]
+    assert (raw.xacc, raw.zgyro, raw.xmag, raw.id) == (100, 600, 0, 0)
+    assert (scaled.xacc, scaled.zacc) == (100, -970)                          # mG
+    assert scaled.ygyro == round(math.radians(-20.0) * 1000)                  # mrad/s
+    assert highres.zacc == pytest.approx(-0.97 * 9.80665, rel=1e-6)          # m/s²
+    assert highres.fields_updated == 0b111111
+
+
+def test_a_link_rate_changes_only_that_link():
+    pub, (slow, fast), _ = run(0.0, {}, links=2)
+    pub.set_rate(slow, "ATTITUDE", 10.0)
+    for i in range(5100):
+        pub.on_sample(i / 510, None, (0, 0, -1, 0, 0, 0), Attitude(0, 0, 0, 0, 0, 0))
+    assert len(slow.of("ATTITUDE")) == 100 and len(fast.of("ATTITUDE")) == 500
+    assert slow.of("RAW_IMU") == []      # protocol 2: no counts, no RAW_IMU
+
+
+def test_idle_heartbeat_reports_the_sensors_unhealthy():
+    pub, (end,), _ = run(1.0, {})
+    assert end.of("SYS_STATUS")[-1].onboard_control_sensors_health != 0
+    pub.on_idle(2.0)
+    assert end.of("SYS_STATUS")[-1].onboard_control_sensors_health == 0
+    assert end.of("HEARTBEAT")[-1].system_status == mavlink2.MAV_STATE_CRITICAL
