@@ -209,6 +209,9 @@ def board_from_dict(data: Any, path: str) -> Board:
         bits = int(data.get("adc_bits", 12))
     except (TypeError, ValueError):
         raise BoardError(f"board file {path}: vref_v and adc_bits must be numbers") from None
+    if not (0 < vref <= 10 and 1 <= bits <= 16):
+        raise BoardError(f"board file {path}: vref_v must be in (0, 10] V and adc_bits 1 to 16, "
+                         f"got {vref:g} V and {bits} bits")
     return Board(
         name=str(data["name"]),
         source=str(data["source"]).strip(),

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import math
 import os
 import signal
 import sys
@@ -23,7 +24,7 @@ from gateway.mavlink.endpoints import Endpoint, EndpointError, open_endpoint
 from gateway.mavlink.parameters import default_params_path
 from gateway.mavlink.service import build_service, load_signing_key
 from gateway.pipeline import Pipeline, build_pipeline
-from gateway.runner import Pollable, run_live, summary
+from gateway.runner import Service, run_live, summary
 
 log = logging.getLogger("imu-gateway")
 
@@ -58,12 +59,34 @@ outputs: udpout:HOST:PORT (send; replies arrive on the same socket), udpin:[HOST
 """
 
 
-def add_pipeline_options(parser: argparse.ArgumentParser) -> None:
+def positive_float(text: str) -> float:
+    """argparse type: a finite number above 0 (argparse turns the error into exit status 2)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a number above 0")
+    return value
+
+
+def positive_int(text: str) -> int:
+    """argparse type: a whole number from 1."""
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a whole number from 1")
+    return int(text)
+
+
+def add_pipeline_options(parser: argparse.ArgumentParser, outputs: bool = True, params_file: bool = True) -> None:
+    """The options that shape the pipeline; ``outputs`` adds the MAVLink ones (--out, ids, signing).
+
+    A command that publishes nothing does not list options it would ignore.
+    """
     parser.add_argument("--config", metavar="FILE", help="YAML config file; flags override it")
     parser.add_argument("--board", metavar="ts1|ts2|PATH", help="sensor board calibration file (default ts2)")
     parser.add_argument("--accel-range", choices=ACCEL_RANGES,
                         help="accelerometer g-select range set on the board (default 4g)")
-    parser.add_argument("--rate", type=float, metavar="HZ", dest="rate_hz",
+    parser.add_argument("--rate", type=positive_float, metavar="HZ", dest="rate_hz",
                         help="IMU sample rate per channel (default 510)")
     parser.add_argument("--protocol", type=int, choices=(1, 2),
                         help="wire protocol: 1 raw ADC counts (default), 2 ASCII floats")
@@ -72,18 +95,23 @@ def add_pipeline_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--estimator", choices=list(ESTIMATORS),
                         help="attitude estimator (default helicopter, built for rotor vibration; "
                              "angular-kalman is the report's filter)")
-    parser.add_argument("--out", action="append", metavar="URL", dest="outputs",
-                        help="MAVLink output, repeatable (default udpout:127.0.0.1:14550)")
-    parser.add_argument("--sysid", type=int, metavar="N", help="MAVLink system id (default 1)")
-    parser.add_argument("--component", choices=COMPONENTS,
-                        help="vehicle: component 1, a helicopter (default); imu: component 200 beside an autopilot")
-    parser.add_argument("--params-file", metavar="FILE",
-                        help="where PARAM_SET persists (default: next to --config, or ~/.config/imu-gateway/)")
-    parser.add_argument("--signing-key", metavar="FILE",
-                        help="MAVLink 2 signing secret (32 bytes raw or 64 hex digits): sign what goes out, "
-                             "refuse unsigned writes")
-    parser.add_argument("--signing-unsigned-listeners", action="store_true", default=None,
-                        help="with --signing-key, send telemetry to udpin/tcpin clients that never signed")
+    if outputs:
+        parser.add_argument("--out", action="append", metavar="URL", dest="outputs",
+                            help="MAVLink output, repeatable (default udpout:127.0.0.1:14550)")
+        parser.add_argument("--sysid", type=int, metavar="N", help="MAVLink system id (default 1)")
+        parser.add_argument("--component", choices=COMPONENTS,
+                            help="vehicle: component 1, a helicopter (default); imu: component 200 beside an "
+                                 "autopilot")
+    if params_file:
+        parser.add_argument("--params-file", metavar="FILE",
+                            help="parameter overrides: read at start, PARAM_SET persists here (run's default: "
+                                 "next to --config, or ~/.config/imu-gateway/params.yaml; replay's: none)")
+    if outputs:
+        parser.add_argument("--signing-key", metavar="FILE",
+                            help="MAVLink 2 signing secret (32 bytes raw or 64 hex digits): sign what goes out, "
+                                 "refuse unsigned writes")
+        parser.add_argument("--signing-unsigned-listeners", action="store_true", default=None,
+                            help="with --signing-key, send telemetry to udpin/tcpin clients that never signed")
     parser.add_argument("-v", "--verbose", action="store_true", help="log more")
     parser.add_argument("-q", "--quiet", action="store_true", help="log only warnings and errors")
 
@@ -148,13 +176,19 @@ def stop_on_signals() -> threading.Event:
     return stop
 
 
-Loop = Callable[[Link, Pipeline, Sequence[Pollable], threading.Event], None]
+Loop = Callable[[Link, Pipeline, Sequence[Service], threading.Event], None]
 
 
 def serve(cfg: GatewayConfig, calibration: Calibration, link: Link, loop: Loop,
-          track_arrivals: bool, epoch_us: int, config_path: str | None = None) -> Pipeline:
+          track_arrivals: bool, epoch_us: int, config_path: str | None = None,
+          overrides_by_default: bool = False) -> Pipeline:
     """Open the outputs, build the pipeline and its MAVLink service, run ``loop`` until it ends or a
-    signal; close everything."""
+    signal; close everything.
+
+    Parameter overrides come from ``--params-file``; the live gateway also reads and writes the
+    default overrides file (``overrides_by_default``), a replay does not, so that a replay gives
+    the same output on every machine and a ground station watching it changes nothing for later.
+    """
     try:
         key = load_signing_key(cfg.signing_key) if cfg.signing_key else None
         endpoints = open_endpoints(cfg.outputs)
@@ -163,20 +197,21 @@ def serve(cfg: GatewayConfig, calibration: Calibration, link: Link, loop: Loop,
         raise
     pipeline = build_pipeline(cfg, calibration, endpoints, track_arrivals=track_arrivals, epoch_us=epoch_us)
     try:
-        service = build_service(pipeline, endpoints, cfg.params_file or default_params_path(config_path),
-                                key, cfg.signing_unsigned_listeners)
+        params_path = cfg.params_file or (default_params_path(config_path) if overrides_by_default else None)
+        service = build_service(pipeline, endpoints, params_path, key, cfg.signing_unsigned_listeners)
     except UserError:
         link.close()
         for endpoint in endpoints:
             endpoint.close()
         raise
-    log.info("%d MAVLink parameters (overrides: %s)%s", len(service.params), service.params.path,
-             ", signing on" if key else "")
+    log.info("%d MAVLink parameters (overrides: %s)%s", len(service.params),
+             service.params.path or "none, changes last until the end", ", signing on" if key else "")
     log.info("board %s at %s (%s), %s, %s -> %s", calibration.board.name, cfg.accel_range,
              calibration.board.path, cfg.estimator, link.name, ", ".join(cfg.outputs) or "no outputs")
     try:
         # the service polls the endpoints and answers what arrives
         loop(link, pipeline, [service], stop_on_signals())
+        log.info("%s", service.describe())
     finally:
         link.close()
         for endpoint in endpoints:
@@ -197,8 +232,8 @@ def _run(args: argparse.Namespace) -> int:
     link = open_link(cfg.source or "sim", calibration, cfg.rate_hz)
     if args.record:
         link = record_link(link, args.record, cfg)
-    pipeline = serve(cfg, calibration, link, run_live, track_arrivals=True, epoch_us=int(time.time() * 1e6),
-                     config_path=args.config)
+    pipeline = serve(cfg, calibration, link, run_live, track_arrivals=link.realtime, epoch_us=int(time.time() * 1e6),
+                     config_path=args.config, overrides_by_default=True)
     log.info("stopped: %s", summary(pipeline.decoder.stats, pipeline.clock.t_s))
     return 0
 

@@ -20,7 +20,7 @@ _RESYNC_S = 0.5               # an arrival this far past the prediction bridges 
 
 
 class SampleClock:
-    """Gives each frame ``(time s since the first sample, Δt s since the previous)``."""
+    """Gives each frame ``(time s since the first sample, Δt s of IMU samples since the previous)``."""
 
     def __init__(self, rate_hz: float, track_arrivals: bool = False) -> None:
         if not rate_hz > 0:
@@ -52,9 +52,10 @@ class SampleClock:
         predicted = self.t_s + steps * self.period_s
         if self.track_arrivals and arrival_s is not None and self._first_arrival is not None:
             predicted, steps = self._track(predicted, steps, arrival_s - self._first_arrival)
-        dt = predicted - self.t_s
         self.t_s = predicted
-        return predicted, dt
+        # the estimator integrates whole sample periods: the tracker's offset corrections move the
+        # time stamps, not the step (Bluetooth bursts would otherwise swing it by ±30 %)
+        return predicted, steps * self.period_s
 
     def _track(self, predicted: float, steps: int, arrival: float) -> tuple[float, int]:
         residual = arrival - predicted

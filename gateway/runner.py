@@ -16,6 +16,7 @@ log = logging.getLogger("imu-gateway")
 _READ_TIMEOUT_S = 0.02
 _IDLE_AFTER_S = 1.0     # no frame for this long: the link is unhealthy
 _STATUS_EVERY_S = 5.0   # how often a live gateway logs its counters
+_POLL_EVERY_S = 0.01    # ground stations' messages are taken this often, not once per frame
 
 
 class Pollable(Protocol):
@@ -24,17 +25,23 @@ class Pollable(Protocol):
     def poll(self) -> object: ...
 
 
+class Service(Pollable, Protocol):
+    """A pollable that also reports its counters (the MAVLink service)."""
+
+    def describe(self) -> str: ...
+
+
 def poll_all(peers: Sequence[Pollable]) -> None:
     """Take (and, for the service, answer) what ground stations sent since the last poll."""
     for peer in peers:
         peer.poll()
 
 
-def run_live(link: Link, pipeline: Pipeline, peers: Sequence[Pollable], stop: threading.Event) -> None:
+def run_live(link: Link, pipeline: Pipeline, peers: Sequence[Service], stop: threading.Event) -> None:
     """Until ``stop`` is set: bytes in, MAVLink out; heartbeats go on when the link goes quiet."""
     publisher, clock, stats = pipeline.publisher, pipeline.clock, pipeline.decoder.stats
     start = time.monotonic()
-    last_frame = last_idle = last_log = start
+    last_frame = last_idle = last_log = last_poll = start
     warned_quiet = False
     while not stop.is_set():
         data = link.read(_READ_TIMEOUT_S)
@@ -51,10 +58,16 @@ def run_live(link: Link, pipeline: Pipeline, peers: Sequence[Pollable], stop: th
                 warned_quiet = True
             if publisher is not None:
                 publisher.on_idle(clock.t_s + (now - last_frame))
-        poll_all(peers)
+        if now - last_poll >= _POLL_EVERY_S:
+            last_poll = now
+            poll_all(peers)
+        if not link.realtime:
+            ahead_s = start + clock.t_s - time.monotonic()
+            if ahead_s > 0:
+                stop.wait(ahead_s)
         if now - last_log >= _STATUS_EVERY_S:
             last_log = now
-            log.info("%s", summary(stats, clock.t_s))
+            log.info("%s", "; ".join([summary(stats, clock.t_s)] + [peer.describe() for peer in peers]))
         if link.at_end:
             log.info("%s: end of input", link.name)
             return

@@ -81,6 +81,9 @@ def test_shipped_boards_name_their_source():
     ("name: X\nsource: s\naccel: {3g: {}}\ngyro: {}\n", "'3g' is not one of"),
     ("name: X\naccel: {}\n", "key 'source' missing"),
     ("name: [\n", "not valid YAML"),
+    ("name: X\nsource: s\nadc_bits: -1\naccel: {4g: {x: {bias_v: 1, k_g_per_v: 1}, y: {bias_v: 1, k_g_per_v: 1}, "
+     "z: {bias_v: 1, k_g_per_v: 1}}}\ngyro: {x: {bias_v: 1, k_dps_per_v: 1}, y: {bias_v: 1, k_dps_per_v: 1}, "
+     "z: {bias_v: 1, k_dps_per_v: 1}}\n", "adc_bits 1 to 16"),
 ])
 def test_bad_board_files_say_what_and_where(tmp_path, text, message):
     path = tmp_path / "bad.yaml"

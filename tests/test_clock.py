@@ -71,3 +71,14 @@ def test_live_clock_bridges_an_outage_longer_than_a_counter_wrap():
 def test_rate_must_be_positive():
     with pytest.raises(ValueError, match="positive"):
         SampleClock(0)
+
+
+def test_bursty_arrivals_move_the_time_stamps_not_the_integration_step():
+    """Bluetooth delivers frames in bursts; the estimator must still integrate whole sample periods."""
+    clock = SampleClock(RATE, track_arrivals=True)
+    steps = []
+    for k in range(5100):
+        burst_arrival = (k // 51) * 51 / RATE + 0.03     # 51 frames at once every 100 ms
+        steps.append(clock.stamp(k % 256, burst_arrival)[1])
+    assert max(steps) == pytest.approx(min(steps[1:]), rel=0.01)
+    assert np.mean(steps[1:]) == pytest.approx(1 / RATE, rel=0.01)

@@ -614,3 +614,19 @@ def test_when_frames_stop_heartbeat_goes_on_and_sensors_turn_unhealthy(gateway, 
     assert all(m.system_status == mavlink2.MAV_STATE_CRITICAL for m in listener.of("HEARTBEAT", after=stopped + 1.5))
     assert not listener.of("ATTITUDE", after=stopped + 0.5), "ATTITUDE published with no frames"
     assert gw.proc.poll() is None, "the gateway quit when frames stopped"
+
+
+def test_run_from_a_file_source_plays_it_in_real_time(tmp_path):
+    """``run --source file:`` paces the bytes on the sample clock: 3 s of flight take 3 s and stay 3 s."""
+    path = tmp_path / "three.bin"
+    path.write_bytes(encode_block(bench_flight(3.0)))
+    tlog = tmp_path / "three.tlog"
+    t0 = time.monotonic()
+    result = run_cli("run", "--source", f"file:{path}", "--out", f"tlog:{tlog}", "--params-file",
+                     str(tmp_path / "p.yaml"), timeout_s=30)
+    took_s = time.monotonic() - t0
+    assert result.returncode == 0, result.stderr
+    assert "span 3.00 s" in result.stderr
+    attitude = [m for m in read_tlog(tlog) if m.get_type() == "ATTITUDE"]
+    assert len(attitude) == 150
+    assert 2.9 < took_s < 8.0

@@ -380,3 +380,64 @@ def test_mavproxy_loads_every_parameter_and_its_param_set_persists(start, tmp_pa
     assert len(params) == count
     assert params["SR_HIGHRES_IMU"].param_value == 5
     assert math.isfinite(params["CAL_AX_K"].param_value)
+
+
+def test_nan_and_infinite_command_parameters_are_denied_not_fatal(start):
+    port = free_udp_port()
+    gw = start("run", "--out", f"udpout:127.0.0.1:{port}")
+    conn = connect(port)
+    for cmd in (mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL):
+        for bad in (float("nan"), float("inf"), -5.0):
+            assert command(conn, cmd, bad, 1000).result == mavlink2.MAV_RESULT_DENIED
+    conn.mav.command_int_send(1, 1, 0, mavlink2.MAV_CMD_REQUEST_MESSAGE, 0, 0, float("nan"), 0, 0, 0, 0, 0, 0)
+    assert wait(conn, "COMMAND_ACK").result == mavlink2.MAV_RESULT_DENIED
+    assert gw.proc.poll() is None and wait(conn, "HEARTBEAT")
+
+
+def test_a_signed_write_replayed_from_another_port_is_refused(start, tmp_path):
+    key = bytes(range(32))
+    port = free_udp_port()
+    start("run", "--out", f"udpout:127.0.0.1:{port}", "--signing-key", _key_file(tmp_path, key))
+    conn = connect(port)
+    _signed(conn, key)
+    gateway_addr = next(iter(conn.clients))
+    first = conn.mav.param_set_encode(1, 1, b"SR_RAW_IMU", 5.0, 9).pack(conn.mav)
+    conn.write(first)
+    assert wait(conn, "PARAM_VALUE", where=lambda m: m.param_id == "SR_RAW_IMU").param_value == 5
+    conn.mav.param_set_send(1, 1, b"SR_RAW_IMU", 7.0, 9)
+    assert wait(conn, "PARAM_VALUE", where=lambda m: m.param_id == "SR_RAW_IMU").param_value == 7
+    attacker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    attacker.sendto(first, gateway_addr)        # the recorded packet, from a new port
+    attacker.close()
+    time.sleep(0.5)
+    conn.mav.param_request_read_send(1, 1, b"SR_RAW_IMU", -1)
+    assert wait(conn, "PARAM_VALUE", where=lambda m: m.param_id == "SR_RAW_IMU").param_value == 7
+
+
+def test_an_overrides_file_broken_while_running_keeps_the_gateway_up(start, tmp_path):
+    port = free_udp_port()
+    gw = start("run", "--out", f"udpout:127.0.0.1:{port}")
+    conn = connect(port)
+    (tmp_path / "params.yaml").write_text("settings: [\n")
+    conn.mav.param_set_send(1, 1, b"SR_RAW_IMU", 4.0, 9)
+    assert wait(conn, "PARAM_VALUE", where=lambda m: m.param_id == "SR_RAW_IMU").param_value == 4
+    assert gw.proc.poll() is None
+    assert (tmp_path / "params.yaml").read_text() == "settings: [\n"   # their file is left alone
+
+
+def test_replay_does_not_pick_up_the_live_gateways_overrides(tmp_path):
+    home = tmp_path / "xdg"
+    (home / "imu-gateway").mkdir(parents=True)
+    (home / "imu-gateway" / "params.yaml").write_text("settings: {SR_ATTITUDE: 5}\n")
+    cal = load_board("ts2").calibration("4g")
+    from gateway.simulator import encode_block
+    (tmp_path / "f.bin").write_bytes(encode_block(FlightSimulator(SCENARIOS["bench"], cal, 510.0, 1).next_block(1020)))
+    env = {**os.environ, "XDG_CONFIG_HOME": str(home)}
+    subprocess.run([sys.executable, "-m", "gateway.cli", "replay", str(tmp_path / "f.bin"), "--speed", "0", "-q",
+                    "--out", f"tlog:{tmp_path / 'f.tlog'}"], cwd=ROOT, env=env, check=True, timeout=60,
+                   capture_output=True)
+    log = mavutil.mavlink_connection(str(tmp_path / "f.tlog"), dialect="common")
+    count = 0
+    while log.recv_match(type="ATTITUDE") is not None:
+        count += 1
+    assert count == 100     # 2 s at the configured 50 Hz, not the live override's 5 Hz

@@ -17,6 +17,7 @@ from fusion.calibration import (
     RigGyroProblem, error_surface, fit_potentiometer, fit_sensitivity_bias, fit_six_position, rig_reference_deg,
 )
 from fusion.quality import rate_from_times
+from gateway.cli import positive_float, positive_int
 from gateway.errors import UserError
 from gateway.files import Recording, read_samples
 from tools.bench_output import format_table, pyplot, save_figure
@@ -69,8 +70,8 @@ def register(sub: argparse._SubParsersAction, summary: str) -> None:
                      help="a potentiometer fit from before (default: the report's rig, 69.5,-54.3)")
     rig.add_argument("--reverse", action="store_true",
                      help="the rig angle rises opposite to the axis's positive sense")
-    rig.add_argument("--windows", type=int, default=10, metavar="N", help="gyro: windows to fit (default 10)")
-    rig.add_argument("--window", type=float, default=3.0, dest="window_s", metavar="S",
+    rig.add_argument("--windows", type=positive_int, default=10, metavar="N", help="gyro: windows to fit (default 10)")
+    rig.add_argument("--window", type=positive_float, default=3.0, dest="window_s", metavar="S",
                      help="gyro: window length, s (default 3)")
     rig.add_argument("--surface", metavar="PNG", help="draw the RMS error surface over (bias, k)")
     _add_common(rig)
@@ -106,7 +107,7 @@ def _add_common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--board", metavar="ts1|ts2|PATH",
                         help="the board file to start from (default: --board-out if it exists, "
                              f"else {DEFAULT_START_BOARD})")
-    parser.add_argument("--rate", type=float, default=510.0, dest="rate_hz", metavar="HZ",
+    parser.add_argument("--rate", type=positive_float, default=510.0, dest="rate_hz", metavar="HZ",
                         help="sample rate of raw byte recordings (default 510)")
     parser.add_argument("--frame-variant", type=int, choices=(9, 10),
                         help="protocol-1 payload of raw recordings (default: detect)")

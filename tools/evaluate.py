@@ -10,6 +10,7 @@ from fusion.estimators import ESTIMATORS
 from fusion.evaluation import (AXES, Run, Trial, evaluate as evaluate_trials, format_table, potentiometer_trial, run,
                                simulated_trial)
 from fusion.peers import PEER_MODULES, PEERS
+from gateway.cli import positive_float
 from gateway.errors import UserError
 from gateway.simulator import SCENARIOS
 
@@ -41,7 +42,7 @@ def register(sub: argparse._SubParsersAction, summary: str) -> None:
                         help="recording with a reference channel (any format gateway.files reads)")
     parser.add_argument("--scenario", choices=list(SCENARIOS), default="bench",
                         help="simulated flight when no RECORDING is given (default bench)")
-    parser.add_argument("--seconds", type=float, default=60.0, metavar="S", help="simulated length (default 60)")
+    parser.add_argument("--seconds", type=positive_float, default=60.0, metavar="S", help="simulated length (default 60)")
     parser.add_argument("--seed", type=int, default=0, metavar="N", help="first simulation seed (default 0)")
     parser.add_argument("--seeds", type=int, default=1, metavar="K", help="flights, seeds N..N+K-1 (default 1)")
     parser.add_argument("--estimators", metavar="A,B,...",
@@ -55,7 +56,7 @@ def register(sub: argparse._SubParsersAction, summary: str) -> None:
                         help="not scored at the start (default 1)")
     parser.add_argument("--board", default="ts2", metavar="ts1|ts2|PATH", help="sensor board (default ts2)")
     parser.add_argument("--accel-range", choices=ACCEL_RANGES, default="4g", help="g-select range (default 4g)")
-    parser.add_argument("--rate", type=float, default=510.0, metavar="HZ", dest="rate_hz",
+    parser.add_argument("--rate", type=positive_float, default=510.0, metavar="HZ", dest="rate_hz",
                         help="sample rate per channel (default 510)")
     parser.add_argument("--frame-variant", choices=("auto", "9", "10"), default="auto",
                         help="protocol-1 payload of a raw recording (default auto)")

@@ -40,7 +40,7 @@ def register(sub: argparse._SubParsersAction, summary: str) -> None:
     parser.add_argument("path", metavar="PATH", help="recording (capture, raw, txt or csv)")
     parser.add_argument("--to", choices=list(WRITERS), required=True, help="output format")
     parser.add_argument("--output", metavar="FILE", help="where to write (default: standard output)")
-    add_pipeline_options(parser)
+    add_pipeline_options(parser, outputs=False, params_file=False)
     parser.set_defaults(func=export)
 
 

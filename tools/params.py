@@ -14,7 +14,7 @@ def register(sub: argparse._SubParsersAction, summary: str) -> None:
     parser = sub.add_parser("params", help=summary,
                             description="List every MAVLink parameter with its value (overrides applied), "
                                         "type, unit and meaning, for the board, range and estimator chosen.")
-    add_pipeline_options(parser)
+    add_pipeline_options(parser, outputs=False)
     parser.set_defaults(func=show_params)
 
 

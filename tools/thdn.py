@@ -10,6 +10,7 @@ import numpy as np
 
 from fusion.boards import CHANNELS
 from fusion.quality import ThdnResult, rate_from_times, thdn
+from gateway.cli import positive_float
 from gateway.errors import UserError
 from gateway.files import read_samples
 from tools.bench_output import format_table, pyplot, save_figure
@@ -35,7 +36,7 @@ def register(sub: argparse._SubParsersAction, summary: str) -> None:
     parser.add_argument("--channel", required=True, choices=CHANNELS, help="the channel carrying the sine")
     parser.add_argument("--plot", metavar="PNG", help="draw the spectrum (with --sweep: THD+N against frequency)")
     parser.add_argument("--sweep", action="store_true", help="PATH is a folder: one recording per test frequency")
-    parser.add_argument("--rate", type=float, default=510.0, dest="rate_hz", metavar="HZ",
+    parser.add_argument("--rate", type=positive_float, default=510.0, dest="rate_hz", metavar="HZ",
                         help="sample rate of raw byte recordings (default 510)")
     parser.set_defaults(func=run_thdn, verbose=False, quiet=False)
 

@@ -15,6 +15,9 @@ class Link(Protocol):
     name: str
     # True once a finite source (a file) has nothing more to give
     at_end: bool
+    # bytes come at the IMU's own pace (a port, a socket, the simulator); a file's come at once,
+    # so the live loop paces it on the sample clock
+    realtime: bool
     # times the link was lost and reopened
     reconnects: int
 

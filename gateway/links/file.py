@@ -4,11 +4,14 @@ from __future__ import annotations
 
 from gateway.links.base import LinkError
 
-CHUNK_BYTES = 65536
+CHUNK_BYTES = 128   # ~10 frames
 
 
 class FileLink:
+    """Read in small pieces, so that pacing on the sample clock (``run --source file:``) is smooth."""
+
     reconnects = 0
+    realtime = False
 
     def __init__(self, path: str, chunk_bytes: int = CHUNK_BYTES) -> None:
         """``chunk_bytes`` small keeps a paced replay smooth; large makes a fast one fast."""

@@ -17,6 +17,7 @@ class SerialLink:
     """Reopens the port once a second when it vanishes (a Bluetooth link dropping)."""
 
     at_end = False
+    realtime = True
 
     def __init__(self, device: str, baud: int) -> None:
         self.name = f"{device},{baud}"

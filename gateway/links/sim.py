@@ -9,7 +9,10 @@ from gateway.simulator import SCENARIOS, FlightSimulator, encode_block
 
 
 class SimLink:
+    """The simulator's flight, released on the wall clock; it keeps its truth (``simulator``)."""
+
     at_end = False
+    realtime = True
     reconnects = 0
 
     def __init__(self, calibration: Calibration, rate_hz: float, scenario: str = "flight",
@@ -19,11 +22,18 @@ class SimLink:
         self.simulator = FlightSimulator(SCENARIOS[scenario], calibration, rate_hz, seed)
         self._start = time.monotonic()
         self._sent = 0
+        self._batch = max(1, round(rate_hz / 50))
 
     def read(self, timeout_s: float) -> bytes:
-        due = int((time.monotonic() - self._start) * self.rate_hz) - self._sent
-        if due <= 0:
-            time.sleep(max(0.0, min(timeout_s, (self._sent + 1) / self.rate_hz - (time.monotonic() - self._start))))
+        """The frames due by now, in batches of ~20 ms as a Bluetooth serial port delivers them.
+
+        One simulator block per frame would cost ~400 µs of numpy set-up each (a quarter of a
+        core at 510 Hz); a batch costs the same once.
+        """
+        elapsed_s = time.monotonic() - self._start
+        due = int(elapsed_s * self.rate_hz) - self._sent
+        if due < self._batch:
+            time.sleep(max(0.0, min(timeout_s, (self._sent + self._batch) / self.rate_hz - elapsed_s)))
             return b""
         self._sent += due
         return encode_block(self.simulator.next_block(due))

@@ -18,6 +18,7 @@ class TcpLink:
     """Reconnects once a second when the bridge closes the connection."""
 
     at_end = False
+    realtime = True
 
     def __init__(self, host: str, port: int) -> None:
         self.name = f"tcp:{host}:{port}"

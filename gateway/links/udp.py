@@ -10,6 +10,7 @@ from gateway.links.base import LinkError
 
 class UdpInLink:
     at_end = False
+    realtime = True
     reconnects = 0
 
     def __init__(self, host: str, port: int) -> None:

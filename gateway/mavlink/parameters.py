@@ -118,7 +118,12 @@ class ParamStore:
         """Atomically replace the overrides file, keeping other boards' calibrations in it."""
         assert self.path
         path = Path(self.path)
-        data = _read_overrides(path) if path.exists() else {}
+        try:
+            data = _read_overrides(path) if path.exists() else {}
+        except ParamsFileError as exc:
+            # someone broke the file while we ran: keep the value in memory, leave their file alone
+            log.error("%s; the change applies until restart", exc)
+            return
         mine = self.overrides()
         data.setdefault("calibration", {}).update(mine["calibration"])
         data["settings"] = mine["settings"]

@@ -32,6 +32,7 @@ GYRO_CALIBRATION_S = 3.0
 # a still board's gyro scatters by noise and one count (~1 °/s on TS2); more is motion
 GYRO_STILL_STD_DPS = 2.0
 ACCEL_STILL_STD_G = 0.05
+_CALIBRATION_GRACE_S = 5.0   # beyond the collection time, before "no frames"
 _IFLAG_SIGNED = 0x01
 _MAX_PARSERS = 64
 
@@ -53,6 +54,11 @@ _DATA_STREAMS = {
     mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "SYSTEM_TIME"),
     mavlink.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE", "ATTITUDE_QUATERNION"),
 }
+
+
+def _message_id(param: float) -> int | None:
+    """A message id carried in a float command parameter, or None for NaN, infinities and the like."""
+    return int(param) if math.isfinite(param) and 0 <= param < 1 << 24 else None
 
 
 class ProtocolVersionMessage(mavlink.MAVLink_message):
@@ -94,6 +100,13 @@ class ServiceStats:
     forwarded: int = 0
     refused_unsigned: int = 0
     refused_bad_signature: int = 0
+    refused_replayed: int = 0
+    handler_errors: int = 0
+
+    def summary(self) -> str:
+        return (f"MAVLink in: {self.received} messages, {self.bad_packets} bad, {self.forwarded} forwarded, "
+                f"refused {self.refused_unsigned} unsigned / {self.refused_bad_signature} badly signed / "
+                f"{self.refused_replayed} replayed writes")
 
 
 @dataclass
@@ -103,6 +116,7 @@ class _GyroCalibration:
     endpoint: Endpoint
     requester: tuple[int, int]
     needed: int
+    deadline_s: float      # monotonic time by which the frames must have come
     gyro_counts: list[Sequence[int]] = field(default_factory=list)
     rates_dps: list[Sequence[float]] = field(default_factory=list)
     accel_g: list[Sequence[float]] = field(default_factory=list)
@@ -124,7 +138,8 @@ class MavlinkService:
         self._set_tap = set_tap
         self._parsers: dict[tuple[int, Hashable], mavlink.MAVLink] = {}
         self._calibration: _GyroCalibration | None = None
-        self._warned: set[str] = set()
+        self._warned: set[tuple[str, str]] = set()
+        self._stream_stamps: dict[tuple[int, int, int], int] = {}
         self.signing_key = signing_key
         if signing_key is not None:
             signing = publisher.mav.signing
@@ -141,6 +156,11 @@ class MavlinkService:
             "FILE_TRANSFER_PROTOCOL": self._ftp, "REQUEST_DATA_STREAM": self._request_data_stream,
         }
 
+    def describe(self) -> str:
+        """The counters a user reads in the log: what came in, what was refused, what failed to go out."""
+        send_errors = sum(endpoint.send_errors for endpoint in self.endpoints)
+        return self.stats.summary() + (f", {send_errors} send errors" if send_errors else "")
+
     # -- receiving and routing ------------------------------------------------------------------
 
     def poll(self) -> list[mavlink.MAVLink_message]:
@@ -150,7 +170,12 @@ class MavlinkService:
             for data, client in endpoint.poll():
                 for msg in self._parse(endpoint, client, data):
                     taken.append(msg)
-                    self._dispatch(endpoint, client, msg)
+                    try:
+                        self._dispatch(endpoint, client, msg)
+                    except Exception:  # a message no handler foresaw must not stop the live loop
+                        self.stats.handler_errors += 1
+                        log.exception("handling %s from %s failed; going on", msg.get_type(), endpoint.url)
+        self._check_calibration_deadline()
         return taken
 
     def _parser(self, endpoint: Endpoint, client: Hashable) -> mavlink.MAVLink:
@@ -163,6 +188,9 @@ class MavlinkService:
             parser.robust_parsing = True
             if self.signing_key is not None:
                 parser.signing.secret_key = self.signing_key
+                # a new stream must be recent, not merely signed: pymavlink accepts a first timestamp
+                # within a minute of this one (0 would accept a packet recorded at any time)
+                parser.signing.timestamp = self.publisher.mav.signing.timestamp
                 # unsigned and badly signed messages are let through here and judged in _dispatch
                 parser.signing.allow_unsigned_callback = lambda _mav, _msg_id: True
             self._parsers[key] = parser
@@ -191,6 +219,10 @@ class MavlinkService:
         name = msg.get_type()
         if self.signing_key is not None:
             if msg._signed:
+                if self._replayed(msg) and name in WRITE_MESSAGES:
+                    self.stats.refused_replayed += 1
+                    self._warn_once("replayed", name, header, endpoint)
+                    return
                 endpoint.trust(client)
             elif name in WRITE_MESSAGES:
                 bad = bool(header.incompat_flags & _IFLAG_SIGNED)
@@ -198,11 +230,7 @@ class MavlinkService:
                     self.stats.refused_bad_signature += 1
                 else:
                     self.stats.refused_unsigned += 1
-                kind = "badly signed" if bad else "unsigned"
-                if (kind, name) not in self._warned:
-                    self._warned.add((kind, name))
-                    log.warning("refused %s %s from %d:%d on %s (signing is on)", kind, name,
-                                header.srcSystem, header.srcComponent, endpoint.url)
+                self._warn_once("badly signed" if bad else "unsigned", name, header, endpoint)
                 return
         target_sys = getattr(msg, "target_system", 0)
         target_comp = getattr(msg, "target_component", 0)
@@ -213,6 +241,27 @@ class MavlinkService:
         handler = self._handlers.get(name)
         if for_us and handler is not None:
             handler(endpoint, msg)
+
+    def _replayed(self, msg: mavlink.MAVLink_message) -> bool:
+        """A signed message not newer than the last one of its stream, on any link or port.
+
+        pymavlink keeps stream timestamps per parser, and a parser is per client address, so
+        a recorded packet sent again from another port would pass it.
+        """
+        buf = msg.get_msgbuf()
+        header = msg.get_header()
+        stream = (buf[-13], header.srcSystem, header.srcComponent)
+        stamp = int.from_bytes(buf[-12:-6], "little")
+        if stamp <= self._stream_stamps.get(stream, -1):
+            return True
+        self._stream_stamps[stream] = stamp
+        return False
+
+    def _warn_once(self, kind: str, name: str, header, endpoint: Endpoint) -> None:
+        if (kind, name) not in self._warned:
+            self._warned.add((kind, name))
+            log.warning("refused %s %s from %d:%d on %s (signing is on)", kind, name,
+                        header.srcSystem, header.srcComponent, endpoint.url)
 
     def _forward(self, source: Endpoint, msg: mavlink.MAVLink_message) -> None:
         packet = msg.get_msgbuf()
@@ -279,7 +328,7 @@ class MavlinkService:
         if cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             self._set_message_interval(endpoint, msg)
         elif cmd == mavlink.MAV_CMD_REQUEST_MESSAGE:
-            self._request_message(endpoint, msg, int(msg.param1))
+            self._request_message(endpoint, msg, _message_id(msg.param1))
         elif cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self._request_message(endpoint, msg, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
         elif cmd == mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION:
@@ -289,15 +338,15 @@ class MavlinkService:
         else:
             self._ack(endpoint, msg, mavlink.MAV_RESULT_UNSUPPORTED)
 
-    def _message_name(self, msg_id: int) -> str | None:
+    def _message_name(self, msg_id: int | None) -> str | None:
         return next((name for name, i in MESSAGE_IDS.items() if i == msg_id), None)
 
     def _set_message_interval(self, endpoint: Endpoint, msg: mavlink.MAVLink_message) -> None:
-        name = self._message_name(int(msg.param1))
+        name = self._message_name(_message_id(msg.param1))
         interval_us = msg.param2
         if name is None or not math.isfinite(interval_us) or (interval_us < 0 and interval_us != -1):
             self._statustext(endpoint, mavlink.MAV_SEVERITY_WARNING,
-                             f"message {int(msg.param1)} is not sent by this IMU" if name is None
+                             f"message {msg.param1:g} is not sent by this IMU" if name is None
                              else f"bad interval {interval_us}")
             self._ack(endpoint, msg, mavlink.MAV_RESULT_DENIED)
             return
@@ -354,7 +403,8 @@ class MavlinkService:
             return
         header = msg.get_header()
         self._calibration = _GyroCalibration(endpoint, (header.srcSystem, header.srcComponent),
-                                             int(GYRO_CALIBRATION_S * self.sample_rate_hz))
+                                             int(GYRO_CALIBRATION_S * self.sample_rate_hz),
+                                             time.monotonic() + GYRO_CALIBRATION_S + _CALIBRATION_GRACE_S)
         self._set_tap(self._collect)
         self._ack(endpoint, msg, mavlink.MAV_RESULT_IN_PROGRESS)
         self._statustext(endpoint, mavlink.MAV_SEVERITY_INFO, f"gyro calibration: hold still {GYRO_CALIBRATION_S:g} s")
@@ -392,6 +442,10 @@ class MavlinkService:
         text = "gyro bias " + " ".join(f"{v:.4f}" for v in volts) + " V"
         log.info("gyro calibration done: %s", text)
         self._finish_calibration(text, mavlink.MAV_RESULT_ACCEPTED)
+
+    def _check_calibration_deadline(self) -> None:
+        if self._calibration is not None and time.monotonic() > self._calibration.deadline_s:
+            self._finish_calibration("gyro calibration failed: no frames from the IMU", mavlink.MAV_RESULT_FAILED)
 
     def _finish_calibration(self, text: str, result: int) -> None:
         cal = self._calibration
