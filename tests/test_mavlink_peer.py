@@ -97,7 +97,7 @@ def test_param_list_read_and_set_apply_persist_and_survive_a_restart(start, tmp_
     conn.mav.param_set_send(1, 1, b"CAL_AZ_BIAS", 1.9, mavlink2.MAV_PARAM_TYPE_REAL32)
     assert wait(conn, "PARAM_VALUE", where=lambda m: m.param_id == "CAL_AZ_BIAS").param_value == pytest.approx(1.9)
     saved = yaml.safe_load((tmp_path / "params.yaml").read_text())
-    assert saved["calibration"]["TS2 4g"]["CAL_AZ_BIAS"] == pytest.approx(1.9)
+    assert saved["calibration"]["config/ts2.yaml 4g"]["CAL_AZ_BIAS"] == pytest.approx(1.9)
 
     # refused: out of range, read-only, wrong type; the unchanged value comes back with a reason
     for name, value, ptype in ((b"CAL_AX_BIAS", 7.5, 9), (b"CAL_ACC_RANGE_G", 2.0, 9), (b"MNT_AXES", 122, 6)):
@@ -210,7 +210,7 @@ def test_gyro_preflight_calibration_finds_the_true_bias(start, tmp_path):
         errors.append(k * (params[f"CAL_W{axis}_BIAS"].param_value - expected_v))
     print(f"\ngyro bias error after preflight calibration (deg/s): {', '.join(f'{e:+.3f}' for e in errors)}")
     assert max(abs(e) for e in errors) < 0.1
-    saved = yaml.safe_load((tmp_path / "params.yaml").read_text())["calibration"]["TS2 4g"]
+    saved = yaml.safe_load((tmp_path / "params.yaml").read_text())["calibration"]["config/ts2.yaml"]
     assert set(saved) == {"CAL_WX_BIAS", "CAL_WY_BIAS", "CAL_WZ_BIAS"}
 
 

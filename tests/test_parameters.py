@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import yaml
 
@@ -66,7 +68,8 @@ def test_only_what_was_set_persists_and_applies_on_the_next_start(tmp_path):
     store.set("CAL_WX_BIAS", 1.55)
     store.set("SR_ATTITUDE", 25.0)
     saved = yaml.safe_load((tmp_path / "params.yaml").read_text())
-    assert saved == {"calibration": {"TS2 4g": {"CAL_WX_BIAS": 1.55}}, "settings": {"SR_ATTITUDE": 25.0}}
+    assert saved == {"calibration": {"config/ts2.yaml": {"CAL_WX_BIAS": 1.55}, "config/ts2.yaml 4g": {}},
+                     "settings": {"SR_ATTITUDE": 25.0}}
     assert [p.name for p in (tmp_path).iterdir() if p.name.startswith(".")] == []   # no temp file left
     _, again = table(tmp_path)
     assert again.find("CAL_WX_BIAS")[1].get() == 1.55
@@ -77,3 +80,24 @@ def test_a_malformed_overrides_file_is_a_clear_error(tmp_path):
     (tmp_path / "params.yaml").write_text("settings: [1,\n")
     with pytest.raises(UserError, match="parameters file .*params.yaml line 2: not valid YAML"):
         table(tmp_path)
+
+
+def test_overrides_of_the_shipped_board_do_not_shadow_a_board_made_from_it(tmp_path):
+    _, store = table(tmp_path)
+    store.set("CAL_AX_BIAS", 1.5)
+    mine = tmp_path / "mine.yaml"
+    mine.write_text((Path(__file__).parents[1] / "config" / "ts2.yaml").read_text())
+    cfg = load_config(None, {"estimator": "angular-kalman"})
+    pipeline = build_pipeline(cfg, load_board(str(mine)).calibration("4g"), [])
+    again = build_service(pipeline, [], str(tmp_path / "params.yaml")).params
+    assert again.find("CAL_AX_BIAS")[1].get() == 1.83
+
+
+def test_a_gyro_override_holds_at_every_accelerometer_range(tmp_path):
+    _, store = table(tmp_path)
+    store.set("CAL_WY_BIAS", 1.55)
+    cfg = load_config(None, {"estimator": "angular-kalman"})
+    pipeline = build_pipeline(cfg, load_board("ts2").calibration("6g"), [])
+    again = build_service(pipeline, [], str(tmp_path / "params.yaml")).params
+    assert again.find("CAL_WY_BIAS")[1].get() == 1.55
+    assert again.find("CAL_AX_BIAS")[1].get() == 1.82          # the 6 g table's own value

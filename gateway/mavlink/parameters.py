@@ -52,7 +52,9 @@ class Param:
     apply: Callable[[float], None] | None   # None: read-only
     minimum: float = float("-inf")
     maximum: float = float("inf")
-    group: str = "settings"        # "calibration" persists per board and range
+    # where an override persists: "settings" for all boards, "board" per board file (gyro,
+    # mounting), "range" per board file and accelerometer range
+    group: str = "settings"
 
     def __post_init__(self) -> None:
         if len(self.name) > MAX_NAME:
@@ -62,13 +64,14 @@ class Param:
 class ParamStore:
     """The ordered parameter table a ground station sees, and its overrides file."""
 
-    def __init__(self, params: list[Param], path: str | None, calibration_key: str) -> None:
+    def __init__(self, params: list[Param], path: str | None, board_key: str, range_key: str) -> None:
+        """``board_key``/``range_key`` name the board file (and range) calibration overrides belong to."""
         self.params = params
         self.index = {p.name: i for i, p in enumerate(params)}
         if len(self.index) != len(params):
             raise ValueError("duplicate parameter names")
         self.path = path
-        self.calibration_key = calibration_key
+        self.calibration_keys = {"board": board_key, "range": range_key}
         # only what a ground station set (or the file held) is written back, so a later edit of
         # the board file is not silently undone by a stale copy of every value
         self.overridden: set[str] = set()
@@ -112,7 +115,8 @@ class ParamStore:
         def values(group: str) -> dict[str, float | int]:
             return {p.name: int(p.get()) if p.kind == INT32 else p.get() for p in self.params
                     if p.group == group and p.name in self.overridden}
-        return {"calibration": {self.calibration_key: values("calibration")}, "settings": values("settings")}
+        return {"calibration": {key: values(group) for group, key in self.calibration_keys.items()},
+                "settings": values("settings")}
 
     def save(self) -> None:
         """Atomically replace the overrides file, keeping other boards' calibrations in it."""
@@ -141,7 +145,9 @@ class ParamStore:
             return 0
         data = _read_overrides(Path(self.path))
         values = dict(data.get("settings") or {})
-        values.update((data.get("calibration") or {}).get(self.calibration_key) or {})
+        for key in self.calibration_keys.values():
+            values.update((data.get("calibration") or {}).get(key) or {})
+        before = {p.name: p.get() for p in self.params}
         applied = 0
         for name, value in values.items():
             if not isinstance(value, (int, float)) or isinstance(value, bool):
@@ -153,6 +159,10 @@ class ParamStore:
             else:
                 applied += 1
         log.info("parameters file %s: %d overrides applied", self.path, applied)
+        shadowed = [f"{p.name} {p.get():g} (board file: {before[p.name]:g})" for p in self.params
+                    if p.group != "settings" and p.name in self.overridden and p.get() != before[p.name]]
+        if shadowed:
+            log.warning("parameters file %s overrides the board file: %s", self.path, ", ".join(shadowed))
         return applied
 
 
@@ -215,7 +225,7 @@ class CalibrationParams:
                else f"{what} {axis} scale: value = k * (volts - bias)")
         lo, hi = (0.0, self.calibration.board.vref_v) if field == "bias_v" else (-1e5, 1e5)
         name = f"CAL_{sensor}{axis.upper()}_{'BIAS' if field == 'bias_v' else 'K'}"
-        return Param(name, REAL32, unit, doc, get, apply, lo, hi, group="calibration")
+        return Param(name, REAL32, unit, doc, get, apply, lo, hi, group="range" if channel < 3 else "board")
 
     def _triple(self, channel: int):
         cal = self.calibration
@@ -226,9 +236,9 @@ class CalibrationParams:
         out.append(Param("CAL_ACC_RANGE_G", REAL32, "g", "accelerometer g-select range in use (--accel-range)",
                          lambda: float(self.calibration.accel_range.rstrip("g")), None))
         out.append(Param("MNT_AXES", INT32, "", "body x, y, z from board axes, digit per axis: 123 as is, 213 "
-                         "swaps x and y", self._get_axes, self._set_axes, 123, 321, group="calibration"))
+                         "swaps x and y", self._get_axes, self._set_axes, 123, 321, group="board"))
         out.append(Param("MNT_SIGNS", INT32, "", "bit 0, 1, 2 set: body x, y, z negated", self._get_signs,
-                         self._set_signs, 0, 7, group="calibration"))
+                         self._set_signs, 0, 7, group="board"))
         return out
 
     def _get_axes(self) -> float:

@@ -412,6 +412,8 @@ class MavlinkService:
 
     def _collect(self, t_s: float, counts: Sequence[int] | None, sample: Sequence[float], _attitude) -> None:
         cal = self._calibration
+        if cal is None:
+            return   # finished on an earlier frame of the same chunk
         if counts is None:
             self._finish_calibration("gyro calibration needs protocol 1 (raw counts)", mavlink.MAV_RESULT_FAILED)
             return
@@ -484,6 +486,12 @@ class MavlinkService:
 PUBLISHED_STREAMS = tuple(name for names in _DATA_STREAMS.values() for name in names)
 
 
+def board_key(board_path: str) -> str:
+    """How overrides name a board: the shipped ones by their config/ path, others by absolute path,
+    so a board file made by `calibrate` is never mistaken for the one it started from."""
+    return board_path if board_path.startswith("config/") else str(Path(board_path).resolve())
+
+
 def build_service(pipeline, endpoints: Sequence[Endpoint], params_path: str | None,
                   signing_key: bytes | None = None, unsigned_listeners: bool = False) -> MavlinkService:
     """The parameter table over a running pipeline (overrides applied) and the service answering for it."""
@@ -492,7 +500,7 @@ def build_service(pipeline, endpoints: Sequence[Endpoint], params_path: str | No
     cal = pipeline.calibration
     store = ParamStore(calibration.params() + estimator_params(pipeline.estimator)
                        + rate_params(publisher.defaults_hz, publisher.set_default_rate),
-                       params_path, calibration_key=f"{cal.board.name} {cal.accel_range}")
+                       params_path, board_key=board_key(cal.board.path), range_key=f"{board_key(cal.board.path)} {cal.accel_range}")
     store.load()
     return MavlinkService(publisher, store, endpoints, set_tap=lambda tap: setattr(pipeline, "tap", tap),
                           calibration=lambda: calibration.calibration, sample_rate_hz=pipeline.clock.rate_hz,
