@@ -43,10 +43,18 @@ def run_live(link: Link, pipeline: Pipeline, peers: Sequence[Service], stop: thr
     start = time.monotonic()
     last_frame = last_idle = last_log = last_poll = start
     warned_quiet = False
+    failures = 0
     while not stop.is_set():
         data = link.read(_READ_TIMEOUT_S)
         now = time.monotonic()
-        if data and pipeline.feed(data, now - start):
+        try:
+            fed = pipeline.feed(data, now - start) if data else 0
+        except Exception:  # a bug in a stage costs this chunk's frames, not the flight's telemetry
+            fed, failures = 0, failures + 1
+            if failures == 1 or failures % 100 == 0:
+                log.exception("a pipeline stage failed (%d times so far); its frames are lost, the gateway "
+                              "goes on", failures)
+        if fed:
             last_frame = now
             if warned_quiet:
                 log.info("frames from %s again", link.name)
