@@ -252,8 +252,14 @@ def test_hostile_datagrams_are_survived(start):
         junk.sendto(bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300))), gateway_addr)
         junk.sendto(b"\xfd\xff" + bytes(20), gateway_addr)    # a MAVLink 2 header with a lying length
     junk.close()
-    conn.mav.param_request_read_send(1, 1, b"SR_ATTITUDE", -1)
-    assert wait(conn, "PARAM_VALUE").param_id == "SR_ATTITUDE"
+    # the flood may overflow the socket's buffer and drop a request, as on a real link: ask again
+    # as a ground station does
+    for _ in range(5):
+        conn.mav.param_request_read_send(1, 1, b"SR_ATTITUDE", -1)
+        reply = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=1.0)
+        if reply is not None:
+            break
+    assert reply is not None and reply.param_id == "SR_ATTITUDE"
     assert gw.proc.poll() is None
 
 
