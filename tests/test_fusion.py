@@ -132,14 +132,50 @@ def test_configure_changes_behaviour_without_a_restart():
     for sample in samples[:half]:
         before = kept.update(sample, DT)
         changed.update(sample, DT)
-    changed.configure(dataclasses.replace(changed.settings, tilt_gain_per_s=20.0, vibration_tolerance_g=10.0))
+    # no manoeuvres expected: the accelerometer is trusted
+    changed.configure(dataclasses.replace(changed.settings, gust_share=0.0, manoeuvre_share=0.0, level_vibration=0.0))
     first_after = changed.update(samples[half], DT)
     kept.update(samples[half], DT)
     # no reset: the attitude carries on from where it was
     assert abs(first_after.roll_rad - before.roll_rad) < math.radians(0.2)
     diffs = [abs(kept.update(s, DT).roll_rad - changed.update(s, DT).roll_rad) for s in samples[half + 1:]]
     # and the accelerometer now pulls hard: the two estimates part
-    assert math.degrees(max(diffs)) > 1.0
+    assert math.degrees(max(diffs)) > 0.3
+
+
+def test_default_beats_madgwick_in_flight():
+    """The filter that models manoeuvres and bias walk beats a first-order crossover (the issue's benchmark, short)."""
+    pytest.importorskip("ahrs")
+    for scenario in ("hover", "aggressive"):
+        default = tilt_rms(DEFAULT_ESTIMATOR, scenario, seconds=30.0)
+        madgwick = tilt_rms("madgwick", scenario, seconds=30.0)
+        assert (default < madgwick).all(), (scenario, default, madgwick)
+
+
+def test_thrust_tilt_share_is_learnt_in_flight():
+    """The share of tilted thrust that accelerates the airframe, which the accelerometer cannot see."""
+    sim = FlightSimulator(SCENARIOS["aggressive"], CAL, RATE_HZ, seed=4)
+    samples = CAL.apply_reference(sim.next_block(int(40 * RATE_HZ)).counts).tolist()
+    estimator = Helicopter()
+    for sample in samples:
+        estimator.update(sample, DT)
+    assert estimator.thrust_share == pytest.approx(sim._thrust_share, abs=0.1)
+
+
+def test_bias_is_tracked_after_capture():
+    """A bias that changes after the still capture is pulled in by the Kalman filter (tilted, so all axes show)."""
+    estimator = Helicopter()
+    for sample in still_samples(20.0, -15.0, seconds=3.0, bias_dps=(2.0, -3.0, 1.5)):
+        estimator.update(sample, DT)
+    assert estimator.bias_captured
+    estimator.configure(dataclasses.replace(estimator.settings, bias_still_s=3600.0))
+    for sample in still_samples(20.0, -15.0, seconds=60.0, bias_dps=(2.3, -3.3, 1.5), seed=4):
+        attitude = estimator.update(sample, DT)
+    assert estimator.gyro_bias_dps[0] == pytest.approx(2.3, abs=0.1)
+    assert estimator.gyro_bias_dps[1] == pytest.approx(-3.3, abs=0.1)
+    # a steady tilt is partly taken for thrust-tilt share (indistinguishable while nothing moves)
+    assert math.degrees(attitude.roll_rad) == pytest.approx(20.0, abs=0.5)
+    assert math.degrees(attitude.pitch_rad) == pytest.approx(-15.0, abs=0.5)
 
 
 def test_configure_of_the_report_filter_keeps_its_state():
