@@ -2,20 +2,26 @@
 
 from __future__ import annotations
 
+import itertools
 import logging
 import os
+import struct
+import threading
+import time
 
 import numpy as np
 import pytest
 
 from gateway.errors import UserError
 from gateway.files import capture, detect_format, iter_capture_chunks, read_capture_header, read_samples
-from gateway.files.capture import CaptureWriter
+from gateway.files.capture import CaptureWriter, RecordingLink
+from gateway.files.replay import _Pacer
 from gateway.files.text import CSV_HEADER_LINE
-from gateway.files.tlog import RotatingTlogWriter, open_tlog, read_tlog
+from gateway.files.tlog import MIN_PART_BYTES, open_tlog, read_tlog
 from gateway.mavlink.endpoints import EndpointError, TlogWriter
 from gateway.simulator import SimBlock, encode_block
 from tests.support import HEADER, chunks_of, flight, write_capture
+
 
 def test_capture_chunks_and_header_read_back_exactly(tmp_path):
     chunks = chunks_of(flight(2.0))
@@ -59,6 +65,72 @@ def test_capture_with_a_cut_header_is_a_user_error_naming_the_file(tmp_path):
     path.write_bytes(path.read_bytes()[:20])
     with pytest.raises(UserError, match="f.imucap: capture header cut short"):
         read_capture_header(str(path))
+
+
+@pytest.mark.parametrize("fields", ["[1, 2]", '"ts2"', "7", "null"])
+def test_a_capture_header_that_is_not_a_json_object_is_a_user_error(tmp_path, fields):
+    path = tmp_path / "f.imucap"
+    text = fields.encode()
+    path.write_bytes(capture.MAGIC + struct.pack("<I", len(text)) + text)
+    with pytest.raises(UserError, match="f.imucap: capture header is not a JSON object"):
+        read_capture_header(str(path))
+
+
+def _chunk_offset(chunks: list[tuple[float, bytes]], index: int) -> int:
+    """Where chunk ``index`` starts in a capture written with HEADER."""
+    return len(HEADER.encode()) + sum(16 + len(data) for _, data in chunks[:index])
+
+
+@pytest.mark.parametrize("arrival_s", [float("nan"), float("inf"), float("-inf"), -1.0, 1e300, 1e9,
+                                       "10 s back"])
+def test_a_chunk_with_an_impossible_arrival_time_is_damage(tmp_path, caplog, arrival_s):
+    chunks = chunks_of(flight(1.0))
+    path = write_capture(tmp_path / "f.imucap", chunks)
+    damaged = 30
+    if arrival_s == "10 s back":
+        # a capture whose chunks were at 20 s, then one at 10 s: the monotonic clock never does that
+        chunks = [(t + 20.0, data) for t, data in chunks]
+        path = write_capture(tmp_path / "f.imucap", chunks)
+        arrival_s = chunks[damaged - 1][0] - 10.0
+    offset = _chunk_offset(chunks, damaged)
+    with open(path, "r+b") as file:
+        file.seek(offset)
+        file.write(struct.pack("<d", arrival_s))
+    with caplog.at_level(logging.WARNING, logger="imu-gateway"):
+        assert list(iter_capture_chunks(str(path))) == chunks[:damaged]
+    assert caplog.text.count("torn or damaged chunk") == 1 and f"at byte {offset}" in caplog.text
+
+
+def test_arrival_times_a_little_back_or_far_ahead_within_a_day_are_kept(tmp_path):
+    # recording started 5 s before the link gave bytes
+    chunks = [(t + 5.0, data) for t, data in chunks_of(flight(0.5))]
+    # a step back of a second, then a link quiet for an hour
+    chunks[10] = (chunks[10][0] - 1.0, chunks[10][1])
+    chunks[20:] = [(t + 3600.0, data) for t, data in chunks[20:]]
+    path = write_capture(tmp_path / "f.imucap", chunks)
+    assert list(iter_capture_chunks(str(path))) == chunks
+
+
+def test_the_pacer_waits_a_huge_gap_in_short_steps_and_stops_when_told(tmp_path):
+    stop = threading.Event()
+    pacer = _Pacer(1.0, stop)
+    pacer.wait(0.0)
+    failed: list[Exception] = []
+
+    def wait_far() -> None:
+        try:
+            pacer.wait(1e12)      # longer than any lock timeout: must not overflow
+        except Exception as exc:
+            failed.append(exc)
+    waiter = threading.Thread(target=wait_far)
+    waiter.start()
+    time.sleep(0.2)
+    assert waiter.is_alive() and not failed
+    started = time.monotonic()
+    stop.set()
+    waiter.join(5)
+    assert not waiter.is_alive() and not failed
+    assert time.monotonic() - started < 1.5
 
 
 def test_read_samples_gives_the_same_counts_from_capture_raw_and_text(tmp_path):
@@ -151,6 +223,64 @@ def test_recording_into_a_missing_folder_is_a_user_error(tmp_path):
         CaptureWriter(str(tmp_path / "gone" / "f.imucap"), HEADER)
 
 
+class _FrameLink:
+    """A link that gives one 12-byte frame per read, every ``period_s``, as a live serial port does."""
+
+    name = "frames"
+    at_end = False
+    realtime = True
+    reconnects = 0
+
+    def __init__(self, frames: int, period_s: float) -> None:
+        self.frames, self.period_s = frames, period_s
+        self.given: list[bytes] = []
+
+    def read(self, timeout_s: float) -> bytes:
+        time.sleep(self.period_s)
+        if len(self.given) == self.frames:
+            return b""
+        frame = bytes([0xFF, len(self.given) & 0x7F]) + bytes(9) + b"\xfc"
+        self.given.append(frame)
+        return frame
+
+    def close(self) -> None:
+        pass
+
+
+def test_recording_gathers_reads_into_chunks_of_50_ms_stamped_at_their_first_read(tmp_path):
+    link = _FrameLink(200, 0.002)
+    path = tmp_path / "f.imucap"
+    recording = RecordingLink(link, CaptureWriter(str(path), HEADER))
+    started = time.monotonic()
+    read_at = []
+    while len(link.given) < link.frames:
+        recording.read(0.02)
+        read_at.append(time.monotonic() - started)
+    elapsed_s = time.monotonic() - started
+    recording.close()
+
+    chunks = list(iter_capture_chunks(str(path)))
+    assert b"".join(data for _, data in chunks) == b"".join(link.given)
+    assert 2 <= len(chunks) <= elapsed_s / capture.COALESCE_S + 2
+    arrivals = [t for t, _ in chunks]
+    assert all(b - a >= capture.COALESCE_S for a, b in itertools.pairwise(arrivals))
+    assert arrivals[0] <= read_at[0] + 0.005
+    raw_bytes = sum(map(len, link.given))
+    assert path.stat().st_size - len(HEADER.encode()) < 1.2 * raw_bytes
+
+
+def test_a_quiet_link_still_gets_its_last_bytes_written_within_100_ms(tmp_path):
+    link = _FrameLink(3, 0.005)
+    path = tmp_path / "f.imucap"
+    recording = RecordingLink(link, CaptureWriter(str(path), HEADER))
+    deadline = time.monotonic() + 0.1
+    while time.monotonic() < deadline:
+        recording.read(0.02)       # the link goes quiet after three frames
+    # not closed yet: what a SIGKILL now would leave
+    assert b"".join(data for _, data in iter_capture_chunks(str(path))) == b"".join(link.given)
+    recording.close()
+
+
 # ------------------------------------------------------------------ tlog rotation
 
 def _packets(n: int) -> list[tuple[int, bytes]]:
@@ -166,12 +296,37 @@ def _write(endpoint, packets) -> None:
 
 
 def test_rotation_by_size_cuts_at_packets_and_loses_none(tmp_path):
-    packets = _packets(100)
-    _write(RotatingTlogWriter("tlog:x", str(tmp_path / "f.tlog"), max_bytes=500), packets)
+    packets = _packets(10_000)      # 23 bytes each: 230 kB
+    _write(open_tlog("tlog:x", f"{tmp_path / 'f.tlog'}?size=64k"), packets)
     parts = sorted(tmp_path.glob("f-*.tlog"))
-    assert len(parts) == 5 and all(p.stat().st_size <= 500 for p in parts)
+    assert len(parts) == 4 and all(0 < p.stat().st_size <= 64_000 for p in parts)
     got = [pkt for part in parts for pkt in read_tlog(str(part))]
     assert got == packets
+
+
+@pytest.mark.parametrize("size", ["10", "500", "63.9k"])
+def test_a_rotation_size_below_the_smallest_part_is_refused(tmp_path, size):
+    with pytest.raises(EndpointError, match="size must be at least 64k"):
+        open_tlog("tlog:x", f"{tmp_path / 'f.tlog'}?size={size}")
+    assert not list(tmp_path.iterdir())
+    assert MIN_PART_BYTES == 64_000
+
+
+def test_a_failed_rotation_is_logged_once_and_the_part_keeps_every_packet(tmp_path, caplog):
+    (tmp_path / "f-0002.tlog").mkdir()          # the next part cannot be opened
+    packets = _packets(100)                      # 2 s at 20 ms
+    with caplog.at_level(logging.ERROR, logger="imu-gateway"):
+        _write(open_tlog("tlog:x", f"{tmp_path / 'f.tlog'}?time=0.5s"), packets)
+    assert caplog.text.count("rotation stops") == 1
+    assert list(read_tlog(str(tmp_path / "f-0001.tlog"))) == packets
+
+
+def test_time_rotation_leaves_no_part_empty(tmp_path):
+    # packets an hour apart with parts of a second: one packet per part, never an empty one
+    packets = [(i * 3_600_000_000, packet) for i, (_, packet) in enumerate(_packets(3))]
+    _write(open_tlog("tlog:x", f"{tmp_path / 'f.tlog'}?time=1s"), packets)
+    parts = sorted(tmp_path.glob("f-*.tlog"))
+    assert [list(read_tlog(str(p))) for p in parts] == [[p] for p in packets]
 
 
 def test_rotation_by_time_uses_the_packets_timestamps(tmp_path):

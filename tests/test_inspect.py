@@ -5,9 +5,11 @@ from __future__ import annotations
 import re
 
 import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
 
+from gateway.mavlink.endpoints import TlogWriter
 from gateway.simulator import SimBlock, encode_block
-from tests.support import RATE_HZ, chunks_of, flight, write_capture
+from tests.support import CHUNK_FRAMES, RATE_HZ, chunks_of, flight, write_capture
 
 
 def _number_after(text: str, pattern: str) -> float:
@@ -75,3 +77,32 @@ def test_a_tlog_shows_its_messages_and_their_rates(tmp_path, imu_gateway):
     attitude_hz = _number_after(report, r"ATTITUDE\s+\d+\s+([\d.]+) Hz")
     assert abs(attitude_hz - 50) < 2
     assert "HEARTBEAT" in report
+
+
+def test_a_tlog_message_rate_counts_intervals_not_messages(tmp_path, imu_gateway):
+    # 51 ATTITUDE messages 20 ms apart: one second at exactly 50 Hz
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    tlog = tmp_path / "f.tlog"
+    writer = TlogWriter("tlog:x", str(tlog))
+    for i in range(51):
+        writer.send(mav.attitude_encode(i * 20, 0, 0, 0, 0, 0, 0).pack(mav), 1_000_000 + i * 20_000)
+    writer.close()
+    report = imu_gateway("inspect", str(tlog))
+    assert re.search(r"ATTITUDE\s+51\s+50\.00 Hz", report), report
+
+
+def _pieces(block: SimBlock) -> list[SimBlock]:
+    """The block in the pieces chunks_of cuts it into."""
+    return [SimBlock(*(column[i:i + CHUNK_FRAMES] for column in block)) for i in range(0, len(block.t_s), CHUNK_FRAMES)]
+
+
+def test_a_stream_without_counters_says_so_instead_of_counting_no_lost_frames(tmp_path, imu_gateway):
+    block = flight(2.0)
+    chunks = [(t, encode_block(piece, with_counter=False))
+              for (t, _), piece in zip(chunks_of(block), _pieces(block))]
+    path = write_capture(tmp_path / "nine.imucap", chunks)     # recorded with --frame-variant auto
+    report = imu_gateway("inspect", str(path))
+    assert f"{len(block.t_s)} frames, 0 decoder errors" in report
+    assert "counting the" not in report
+    assert "the stream has no frame counter" in report
+    assert abs(_number_after(report, r"sample rate: ([\d.]+) Hz from arrival times") - RATE_HZ) < 0.02 * RATE_HZ

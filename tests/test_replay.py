@@ -13,6 +13,7 @@ import os
 import resource
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import time
@@ -26,7 +27,8 @@ from pymavlink import mavutil
 
 from gateway.files import iter_capture_chunks, read_samples
 from gateway.files.tlog import read_tlog
-from tests.support import RATE_HZ, chunks_of, flight, write_capture
+from gateway.simulator import SimBlock, encode_block
+from tests.support import CHUNK_FRAMES, RATE_HZ, chunks_of, flight, free_udp_port, write_capture
 
 ROOT = Path(__file__).parents[1]
 START_TIMEOUT_S = 15.0
@@ -92,11 +94,6 @@ def test_record_kill9_inspect_replay_export_round_trip(tmp_path, imu_gateway):
     np.testing.assert_allclose(back.t_s, samples.t_s, atol=1e-9)
 
 
-def _attitudes(tlog: Path) -> list[bytes]:
-    """The ATTITUDE packets' payloads (msgid 30), timestamps aside."""
-    return [packet[10:-2] for _, packet in read_tlog(str(tlog)) if packet[0] == 0xFD and packet[7] == 30]
-
-
 def _messages(tlog: Path, kind: str) -> list:
     log = mavutil.mavlink_connection(str(tlog))
     out = []
@@ -109,11 +106,19 @@ def _messages(tlog: Path, kind: str) -> list:
 def test_csv_and_txt_exports_replay_to_the_same_attitudes_as_the_capture(tmp_path, imu_gateway):
     capture = write_capture(tmp_path / "f.imucap", chunks_of(flight(3.0)))
     imu_gateway("replay", str(capture), "--speed", "0", "--out", f"tlog:{tmp_path / 'cap.tlog'}", "-q")
+    from_capture = _messages(tmp_path / "cap.tlog", "ATTITUDE")
     for to in ("csv", "txt"):
         exported = tmp_path / f"f.{to}"
         imu_gateway("export", str(capture), "--to", to, "--output", str(exported), "-q")
         imu_gateway("replay", str(exported), "--speed", "0", "--out", f"tlog:{tmp_path / to}.tlog", "-q")
-        assert _attitudes(tmp_path / f"{to}.tlog") == _attitudes(tmp_path / "cap.tlog")
+        from_text = _messages(tmp_path / f"{to}.tlog", "ATTITUDE")
+        # the capture's clock follows its arrival times, which trail the samples by up to a chunk
+        # (20 ms); the export's is nominal: the same attitudes, sent at samples a few apart
+        assert len(from_text) == len(from_capture)
+        np.testing.assert_allclose([m.time_boot_ms for m in from_text], [m.time_boot_ms for m in from_capture],
+                                   atol=20)
+        np.testing.assert_allclose([(m.roll, m.pitch, m.yaw) for m in from_text],
+                                   [(m.roll, m.pitch, m.yaw) for m in from_capture], atol=0.01)
 
 
 def test_start_and_end_cut_the_output_and_stay_deterministic(tmp_path, imu_gateway):
@@ -254,3 +259,82 @@ def test_no_progress_bar_when_stderr_is_not_a_terminal(tmp_path, imu_gateway, mo
     monkeypatch.setattr(sys, "stderr", log)
     imu_gateway("replay", str(capture), "--speed", "0", "--out", f"tlog:{tmp_path / 'f.tlog'}", "-q")
     assert log.getvalue() == ""
+
+
+def _span_s(summary_line: str) -> float:
+    return float(summary_line.rsplit("span ", 1)[1].split(" s")[0])
+
+
+def test_an_outage_longer_than_a_counter_wrap_keeps_its_length_in_a_replay(tmp_path, imu_gateway):
+    block = flight(14.0)
+    keep = np.ones(len(block.t_s), bool)
+    keep[1020:1020 + 5100] = False           # 10 s lost after the first 2 s: 5100 frames, 19.9 counter wraps
+    kept = SimBlock(*(column[keep] for column in block))
+    capture = write_capture(tmp_path / "outage.imucap", chunks_of(kept))
+    true_span_s = float(kept.t_s[-1] - kept.t_s[0])
+
+    first, second = tmp_path / "1.tlog", tmp_path / "2.tlog"
+    for tlog in (first, second):
+        out = imu_gateway("replay", str(capture), "--speed", "0", "--out", f"tlog:{tlog}", "-q")
+        assert _span_s(out) == pytest.approx(true_span_s, abs=0.05)
+    assert first.read_bytes() == second.read_bytes()
+    times_ms = np.array([m.time_boot_ms for m in _messages(first, "ATTITUDE")])
+    assert np.diff(times_ms).max() == pytest.approx(10_000, abs=50)
+
+
+def test_a_tlog_replays_to_a_udpin_output_once_a_client_has_spoken(tmp_path, imu_gateway):
+    capture = write_capture(tmp_path / "f.imucap", chunks_of(flight(3.0)))
+    tlog = tmp_path / "f.tlog"
+    imu_gateway("replay", str(capture), "--speed", "0", "--out", f"tlog:{tlog}", "-q")
+    port = free_udp_port()
+    client = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255)
+    got = 0
+    with closing(client), child_process("replay", str(tlog), "--speed", "1", "-q", "--out",
+                                        f"udpin:127.0.0.1:{port}", stdout=subprocess.DEVNULL) as child:
+        deadline = time.monotonic() + START_TIMEOUT_S + 10
+        next_heartbeat = 0.0
+        while time.monotonic() < deadline and child.poll() is None:
+            if time.monotonic() >= next_heartbeat:   # a ground station's heartbeat, once a second
+                client.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID,
+                                          0, 0, 0)
+                next_heartbeat = time.monotonic() + 1.0
+            if client.recv_match(blocking=True, timeout=0.1) is not None:
+                got += 1
+        _, stderr = child.communicate(timeout=5)
+    assert child.returncode == 0, stderr
+    assert got > 0.5 * len(list(read_tlog(str(tlog))))
+
+
+@pytest.mark.parametrize("arrival_s", [1e300, 1e9, float("nan"), -5.0])
+def test_a_capture_with_a_damaged_arrival_time_replays_in_real_time_up_to_the_damage(tmp_path, arrival_s):
+    chunks = chunks_of(flight(1.0))
+    capture = write_capture(tmp_path / "f.imucap", chunks)
+    damaged = 25                                 # half a second in
+    offset = len(capture.read_bytes()) - sum(16 + len(data) for _, data in chunks[damaged:])
+    with open(capture, "r+b") as file:
+        file.seek(offset)
+        file.write(struct.pack("<d", arrival_s))
+    with child_process("replay", str(capture), "--speed", "1", "-q", "--out", "tlog:" + str(tmp_path / "f.tlog"),
+                       stdout=subprocess.PIPE) as child:
+        out, stderr = child.communicate(timeout=START_TIMEOUT_S + 10)
+    assert child.returncode == 0, stderr
+    assert stderr.count(f"torn or damaged chunk at byte {offset}") == 1
+    assert f"{damaged * CHUNK_FRAMES} frames" in out
+
+
+@pytest.mark.parametrize("fmt", ["raw", "txt", "capture"])
+def test_end_cuts_at_the_same_time_whatever_the_speed(tmp_path, imu_gateway, fmt):
+    block = flight(6.0)
+    capture = write_capture(tmp_path / "f.imucap", chunks_of(block))
+    if fmt == "raw":
+        path = tmp_path / "f.bin"
+        path.write_bytes(encode_block(block))
+    elif fmt == "txt":
+        path = tmp_path / "f.txt"
+        imu_gateway("export", str(capture), "--to", "txt", "--output", str(path), "-q")
+    else:
+        path = capture
+    tlog = tmp_path / "cut.tlog"
+    imu_gateway("replay", str(path), "--speed", "0", "--end", "2", "--out", f"tlog:{tlog}", "-q")
+    times_ms = [m.time_boot_ms for m in _messages(tlog, "ATTITUDE")]
+    assert 1960 <= times_ms[-1] - times_ms[0] <= 2000 + 1000 / RATE_HZ

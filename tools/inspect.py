@@ -14,7 +14,7 @@ from gateway.cli import add_pipeline_options, load_pipeline_config
 from gateway.files import detect_format, open_text, read_capture_header, text
 from gateway.files.replay import ReplaySource
 from gateway.files.tlog import read_tlog
-from gateway.framing import DecoderStats, make_decoder
+from gateway.framing import DecoderStats, Protocol1Decoder, make_decoder
 from gateway.runner import summary
 from tools.replay import apply_capture_header
 
@@ -33,7 +33,7 @@ def register(sub: argparse._SubParsersAction, summary: str) -> None:
                             description="Describe a recording.", epilog=_EPILOG,
                             formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("path", metavar="PATH", help="recording (capture, raw, txt, csv or tlog)")
-    add_pipeline_options(parser)
+    add_pipeline_options(parser, outputs=False, params_file=False)
     parser.set_defaults(func=inspect)
 
 
@@ -65,14 +65,14 @@ class ChannelStats:
         return out
 
 
-def _rate_line(samples: int, span_s: float | None, dropped: int | None, what: str) -> str:
-    """Samples over the time they took; with counters, the lost frames count as samples too."""
+def _rate_line(intervals: int, span_s: float | None, dropped: int | None, what: str) -> str:
+    """Sample intervals over the time they took; with counters, the lost frames count as samples too."""
     if not span_s:
         return "sample rate: not measured (no times in the file)"
-    line = f"sample rate: {samples / span_s:.2f} Hz from {what}"
+    line = f"sample rate: {intervals / span_s:.2f} Hz from {what}"
     if dropped is None:
         return line
-    return line + f", {(samples + dropped) / span_s:.2f} Hz counting the {dropped} frames lost (counters)"
+    return line + f", {(intervals + dropped) / span_s:.2f} Hz counting the {dropped} frames lost (counters)"
 
 
 def _inspect_bytes(source: ReplaySource, protocol: int, variant: int | None, rate_hz: float,
@@ -95,8 +95,13 @@ def _inspect_bytes(source: ReplaySource, protocol: int, variant: int | None, rat
         span = f"span {span_s:.2f} s at the nominal {rate_hz:g} Hz"
     else:
         span_s = last_s - first_s
-        rate = _rate_line(stats.frames - frames_by_first, span_s, stats.dropped if variant != 9 else None,
+        # the variant the decoder found (--frame-variant auto), not the one asked for
+        counters = isinstance(decoder, Protocol1Decoder) and decoder.variant == 10
+        # the frames after the first chunk's are the ones that arrived within the span
+        rate = _rate_line(stats.frames - frames_by_first, span_s, stats.dropped if counters else None,
                           "arrival times")
+        if span_s and not counters:
+            rate += "; the stream has no frame counter, so frames lost on the way are not counted"
         span = f"span {span_s:.2f} s of arrival times"
     return [summary(stats, span_s), span, rate, *channels.lines(volts_per_count)]
 
@@ -116,18 +121,29 @@ def _inspect_samples(source: ReplaySource, vref_v: float) -> list[str]:
             _rate_line(channels.n - 1, span_s, None, "the time column"), *channels.lines(vref_v / 4096)]
 
 
+def _message_rate(n: int, first_us: int, last_us: int) -> str:
+    """n messages make n - 1 intervals between the first and the last."""
+    return f"{(n - 1) * 1e6 / (last_us - first_us):.2f} Hz" if last_us > first_us else "-"
+
+
 def _inspect_tlog(path: str) -> list[str]:
     by_name: collections.Counter[str] = collections.Counter()
+    first_by_name: dict[str, int] = {}
+    last_by_name: dict[str, int] = {}
     first_us = last_us = None
     for time_us, packet in read_tlog(path):
         msgid = packet[5] if packet[0] == 0xFE else int.from_bytes(packet[7:10], "little")
         message = mavlink.mavlink_map.get(msgid)
-        by_name[message.msgname if message else f"id {msgid}"] += 1
+        name = message.msgname if message else f"id {msgid}"
+        by_name[name] += 1
+        first_by_name.setdefault(name, time_us)
+        last_by_name[name] = time_us
         first_us = time_us if first_us is None else first_us
         last_us = time_us
     span = (last_us - first_us) / 1e6 if first_us is not None else 0.0
     lines = [f"packets: {sum(by_name.values())}, span {span:.2f} s"]
-    lines += [f"  {name:<20}{n:>9}  {n / span if span else 0:.2f} Hz" for name, n in sorted(by_name.items())]
+    lines += [f"  {name:<20}{n:>9}  {_message_rate(n, first_by_name[name], last_by_name[name])}"
+              for name, n in sorted(by_name.items())]
     return lines
 
 

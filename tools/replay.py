@@ -31,7 +31,8 @@ PATH is a capture (imu-gateway run --record), raw serial bytes (cat /dev/rfcomm0
 played at the nominal rate), the report's 8-column text (.txt) or an imu-gateway CSV export
 (samples, replayed at the nominal rate), or a MAVLink tlog (re-sent to the outputs as it is).
 A capture replays with the board, range, protocol and rate it was recorded with unless flags
-say otherwise. Times come from the sample clock, so two replays of one file give the same tlog.
+say otherwise. Times come from the sample clock (steered by a capture's recorded arrival times,
+as it was live), so two replays of one file give the same tlog.
 Before --start the recording only warms the estimator up; nothing is sent.
 """
 
@@ -98,12 +99,14 @@ def replay(args: argparse.Namespace) -> int:
         # the file's own time, not the wall clock: the same file gives the same tlog
         epoch_us = int(os.stat(args.path).st_mtime) * 1_000_000
     cfg, calibration = load_pipeline_config(args)
-    paced = args.speed > 0 or args.start_s > 0
-    source = ReplaySource(args.path, fmt, PACED_RAW_CHUNK_BYTES if paced else RAW_CHUNK_BYTES,
+    # raw bytes are paced and cut on the clock: small reads keep that fine and the counts exact
+    fine = args.speed > 0 or args.start_s > 0 or math.isfinite(args.end_s)
+    source = ReplaySource(args.path, fmt, PACED_RAW_CHUNK_BYTES if fine else RAW_CHUNK_BYTES,
                           calibration.board.vref_v)
     with _progress(source, args.speed) as progress:
         loop = functools.partial(play_pipeline, window=window, loop=args.loop, progress=progress)
-        pipeline = serve(cfg, calibration, source, loop, track_arrivals=False, epoch_us=epoch_us,
+        # a capture's arrival times steer the clock as they did live (outages keep their length)
+        pipeline = serve(cfg, calibration, source, loop, track_arrivals=fmt == "capture", epoch_us=epoch_us,
                          config_path=args.config)
     print(f"{args.path}: {summary(pipeline.decoder.stats, pipeline.clock.t_s)}")
     return 0

@@ -11,10 +11,17 @@ Layout (all integers little-endian)::
                  crc32     u32 of the payload
                  payload   `length` bytes exactly as the link delivered them
 
-Each chunk goes to the operating system in one ``write`` as soon as it
-arrives, so a gateway killed with SIGKILL loses nothing it had read; only
-a chunk cut by a crash or power loss is incomplete, and readers stop there
-with a warning. The CRC tells a torn chunk from a complete one.
+A live recording gathers the link's reads for up to ``COALESCE_S`` (50 ms)
+into one chunk stamped with the arrival of its first read: one chunk per
+read would cost a 16-byte header per 12-byte frame and a ``write`` per
+frame. Each chunk goes to the operating system in one ``write`` at the
+first read 50 ms after its first, data or not (the live loop reads every
+20 ms), so a gateway killed with SIGKILL loses at most the chunk it was
+gathering: the bytes of the last 50 ms of reads. A chunk cut by a crash
+or power loss is incomplete, and readers stop there with a warning. The
+CRC tells a torn chunk from a complete one. A chunk whose arrival time no
+recording gives (not a number, negative, far back or far ahead of the
+chunks before it) is damage too: the CRC does not cover the header.
 """
 
 from __future__ import annotations
@@ -43,6 +50,12 @@ _CHUNK = struct.Struct("<dII")
 _MAX_HEADER_BYTES = 1 << 16
 # how often the writer checks that its file still has a name in a folder
 _LINK_CHECK_S = 1.0
+# a live recording's reads go into one chunk for this long (s)
+COALESCE_S = 0.05
+# arrival times come from a monotonic clock: a chunk further back than this (s) behind the
+# latest one, or further ahead than a day, is damage, not a recording
+_MAX_BACKWARDS_S = 2.0
+_MAX_GAP_S = 86400.0
 
 
 @dataclass(frozen=True)
@@ -134,13 +147,25 @@ class RecordingLink:
     """A link that records what it reads: ``--record`` without a change to the live loop.
 
     Arrival times are taken right after each read, on the monotonic clock,
-    from when recording started.
+    from when recording started. Reads are gathered for ``COALESCE_S`` into
+    one chunk stamped with its first read's arrival; the chunk is written at
+    the first read after that, empty or not, so a quiet link holds no bytes
+    back for longer than one read timeout more. A replay then plays a
+    chunk's later frames at most 50 ms early, well inside the jitter the
+    sample clock's tracker already averages out and far below the 0.5 s at
+    which it takes a gap for an outage.
     """
 
     def __init__(self, link: Link, recorder: CaptureWriter) -> None:
         self.link, self.recorder = link, recorder
         self.name = link.name
         self._start = time.monotonic()
+        self._pending: list[bytes] = []
+        self._pending_arrival_s = 0.0
+
+    @property
+    def realtime(self) -> bool:
+        return self.link.realtime
 
     @property
     def at_end(self) -> bool:
@@ -152,12 +177,23 @@ class RecordingLink:
 
     def read(self, timeout_s: float) -> bytes:
         data = self.link.read(timeout_s)
+        arrival_s = time.monotonic() - self._start
+        if self._pending and arrival_s - self._pending_arrival_s >= COALESCE_S:
+            self._flush()
         if data:
-            self.recorder.write(data, time.monotonic() - self._start)
+            if not self._pending:
+                self._pending_arrival_s = arrival_s
+            self._pending.append(data)
         return data
+
+    def _flush(self) -> None:
+        self.recorder.write(b"".join(self._pending), self._pending_arrival_s)
+        self._pending.clear()
 
     def close(self) -> None:
         self.link.close()
+        if self._pending:
+            self._flush()
         self.recorder.close()
 
 
@@ -176,6 +212,8 @@ def read_header(file: BinaryIO, path: str) -> CaptureHeader:
         raise UserError(f"{path}: capture header cut short")
     try:
         fields = json.loads(text)
+        if not isinstance(fields, dict):
+            raise UserError(f"{path}: capture header is not a JSON object: file damaged")
         if fields.get("format_version") != FORMAT_VERSION:
             raise UserError(f"{path}: capture format version {fields.get('format_version')!r} "
                             f"is not one this gateway reads ({FORMAT_VERSION})")
@@ -185,19 +223,24 @@ def read_header(file: BinaryIO, path: str) -> CaptureHeader:
 
 
 def iter_chunks(file: BinaryIO, path: str) -> Iterator[tuple[float, bytes]]:
-    """``(arrival_s, payload)`` of every complete chunk after the header; a torn tail is warned about."""
+    """``(arrival_s, payload)`` of every complete chunk after the header; a torn or damaged tail is
+    warned about."""
     header_size = _CHUNK.size
     unpack, crc32 = _CHUNK.unpack, zlib.crc32
     offset = file.tell()
+    latest_s = 0.0
     while True:
         head = file.read(header_size)
         if not head:
             return
         if len(head) == header_size:
             arrival_s, length, crc = unpack(head)
-            payload = file.read(length)
-            if len(payload) == length and crc32(payload) == crc:
+            # False for NaN and infinities too
+            plausible = max(0.0, latest_s - _MAX_BACKWARDS_S) <= arrival_s <= latest_s + _MAX_GAP_S
+            payload = file.read(length) if plausible else b""
+            if plausible and len(payload) == length and crc32(payload) == crc:
                 yield arrival_s, payload
+                latest_s = max(latest_s, arrival_s)
                 offset += header_size + length
                 continue
         rest = file.seek(0, os.SEEK_END) - offset

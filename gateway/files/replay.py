@@ -4,11 +4,15 @@ A recording is read as a stream of items, each stamped with the file's own
 time where it has one (a capture's arrival times, a text file's time
 column, a tlog's timestamps). Paced replays wait for each item's time, so
 ``speed`` 1 reproduces the original bursts and gaps. Files without times
-(raw bytes) are paced by the sample clock instead.
+(raw bytes) are paced by the sample clock instead. A capture's arrival
+times also go to the sample clock, as live, so an outage longer than a
+counter wrap keeps its length; they come from the file, so replays stay
+reproducible.
 """
 
 from __future__ import annotations
 
+import bisect
 import math
 import os
 import threading
@@ -18,7 +22,7 @@ from typing import Callable, Iterator, NamedTuple, Sequence
 
 from gateway.files import RAW_CHUNK_BYTES, capture, open_binary, open_text, text
 from gateway.files.tlog import iter_packets
-from gateway.framing import RawFrame
+from gateway.framing import RawFrame, ValueFrame
 from gateway.mavlink.endpoints import Endpoint
 from gateway.pipeline import Pipeline
 from gateway.runner import Pollable, poll_all
@@ -29,13 +33,20 @@ PACED_RAW_CHUNK_BYTES = 512
 # Text recordings go in as blocks of this many samples (0.1 s at 510 Hz).
 SAMPLES_PER_ITEM = 51
 _POLL_EVERY_S = 0.05
+# the pacer waits at most this long at once (s), so a long gap in a recording still
+# notices ``stop`` and no wait overflows the timeout a lock accepts
+_MAX_WAIT_S = 1.0
 
 
 class ReplayItem(NamedTuple):
-    """What goes in next, and when on the file's timeline (s); None where the file has no times."""
+    """What goes in next, and when on the file's timeline (s); None where the file has no times.
+
+    Samples from text carry each row's own time too, so ``--end`` cuts between rows.
+    """
 
     time_s: float | None
     data: bytes | list[RawFrame]
+    row_times_s: list[float] | None = None
 
 
 @dataclass(frozen=True)
@@ -94,7 +105,8 @@ def _sample_items(blocks: Iterator[text.SampleBlock]) -> Iterator[ReplayItem]:
         counts = block.counts.round().astype(int).clip(0, 4095).tolist()
         t = block.t_s.tolist()
         for i in range(0, len(t), SAMPLES_PER_ITEM):
-            yield ReplayItem(t[i], [RawFrame(tuple(c), None) for c in counts[i:i + SAMPLES_PER_ITEM]])
+            yield ReplayItem(t[i], [RawFrame(tuple(c), None) for c in counts[i:i + SAMPLES_PER_ITEM]],
+                             t[i:i + SAMPLES_PER_ITEM])
 
 
 Progress = Callable[[int], None]
@@ -113,20 +125,39 @@ class _Pacer:
         if self._origin is None:
             self._origin = (time.monotonic(), flight_s)
         wall_s, first_s = self._origin
-        ahead_s = wall_s + (flight_s - first_s) / self.speed - time.monotonic()
-        if ahead_s > 0:
-            self.stop.wait(ahead_s)
+        due_s = wall_s + (flight_s - first_s) / self.speed
+        while (ahead_s := due_s - time.monotonic()) > 0 and not self.stop.is_set():
+            self.stop.wait(min(ahead_s, _MAX_WAIT_S))
+
+
+def _feed_until(pipeline: Pipeline, frames: Sequence[RawFrame | ValueFrame], end_clock_s: float) -> int:
+    """Frames one at a time while the sample clock is not past ``end_clock_s``; returns how many went in.
+
+    Raw bytes have no times of their own, so only the clock tells where ``--end`` falls.
+    """
+    clock, feed_frames = pipeline.clock, pipeline.feed_frames
+    for fed, frame in enumerate(frames):
+        if clock.t_s > end_clock_s:
+            return fed
+        feed_frames((frame,))
+    return len(frames)
 
 
 def play_pipeline(source: ReplaySource, pipeline: Pipeline, peers: Sequence[Pollable],
                   stop: threading.Event, window: Window, loop: bool = False,
                   progress: Progress | None = None) -> None:
-    """Items through the pipeline; before ``start_s`` they only warm the estimator up (nothing is sent)."""
+    """Items through the pipeline; before ``start_s`` they only warm the estimator up (nothing is sent).
+
+    ``end_s`` cuts at the item for captures (all of a chunk arrived at its time), at the row for
+    text and at the frame for raw bytes.
+    """
     publisher, clock, stats = pipeline.publisher, pipeline.clock, pipeline.decoder.stats
-    feed, feed_frames = pipeline.feed, pipeline.feed_frames
+    decode, feed_frames = pipeline.decoder.feed, pipeline.feed_frames
+    cut = math.isfinite(window.end_s)
     while True:
         pacer, first_s, clock_start_s = _Pacer(window.speed, stop), None, clock.t_s
         next_poll = 0.0
+        ended = False
         for item in source.items():
             if stop.is_set():
                 return
@@ -142,11 +173,26 @@ def play_pipeline(source: ReplaySource, pipeline: Pipeline, peers: Sequence[Poll
             if playing:
                 pacer.wait(flight_s)
             if type(item.data) is bytes:
-                feed(item.data)
+                frames = decode(item.data)
+                if item.time_s is not None:
+                    # on the clock's timeline, so a --loop pass goes on from where the last one ended
+                    feed_frames(frames, clock_start_s + flight_s)
+                elif cut:
+                    fed = _feed_until(pipeline, frames, clock_start_s + window.end_s)
+                    stats.frames -= len(frames) - fed
+                    ended = fed < len(frames)
+                else:
+                    feed_frames(frames)
             else:
-                stats.frames += feed_frames(item.data)
+                frames = item.data
+                if cut and item.row_times_s is not None:
+                    frames = frames[:bisect.bisect_right(item.row_times_s, first_s + window.end_s)]
+                    ended = len(frames) < len(item.data)
+                stats.frames += feed_frames(frames)
             if progress is not None:
                 progress(source.position_bytes())
+            if ended:
+                break
             now = time.monotonic()
             if now >= next_poll:
                 next_poll = now + _POLL_EVERY_S
@@ -159,10 +205,14 @@ def play_pipeline(source: ReplaySource, pipeline: Pipeline, peers: Sequence[Poll
 
 def play_tlog(source: ReplaySource, endpoints: Sequence[Endpoint], stop: threading.Event, window: Window,
               loop: bool = False, progress: Progress | None = None) -> int:
-    """A tlog's packets to the outputs with their own timestamps and pacing; returns the packets sent."""
+    """A tlog's packets to the outputs with their own timestamps and pacing; returns the packets sent.
+
+    The endpoints are polled as the packets go, so ``udpin``/``tcpin`` outputs learn their clients.
+    """
     sent = 0
     while True:
         pacer, first_us = _Pacer(window.speed, stop), None
+        next_poll = 0.0
         for time_us, packet in source.packets():
             if stop.is_set():
                 return sent
@@ -173,6 +223,10 @@ def play_tlog(source: ReplaySource, endpoints: Sequence[Endpoint], stop: threadi
             if flight_s < window.start_s:
                 continue
             pacer.wait(flight_s)
+            now = time.monotonic()
+            if now >= next_poll:
+                next_poll = now + _POLL_EVERY_S
+                poll_all(endpoints)
             for endpoint in endpoints:
                 endpoint.send(packet, time_us)
             sent += 1

@@ -28,6 +28,8 @@ _SIZE = re.compile(r"(\d+(?:\.\d+)?)([kmg]?)b?")
 _SIZE_UNITS = {"": 1.0, "k": 1e3, "m": 1e6, "g": 1e9}
 _TIME = re.compile(r"(\d+(?:\.\d+)?)(s|min|h)")
 _TIME_UNITS = {"s": 1.0, "min": 60.0, "h": 3600.0}
+# the smallest part a size rotation makes ("64k" in the size syntax): below it, a file every few packets
+MIN_PART_BYTES = 64_000
 
 
 def iter_packets(file: BinaryIO, path: str) -> Iterator[tuple[int, bytes]]:
@@ -67,7 +69,10 @@ class RotatingTlogWriter:
     """A tlog in parts ``NAME-0001.tlog``, ``NAME-0002.tlog``…, each at most ``max_bytes`` or ``max_s`` long.
 
     Parts are cut at packet boundaries on the packets' own timestamps (the
-    sample clock), so a replay rotates at the same packets every time.
+    sample clock), so a replay rotates at the same packets every time. A
+    size below ``MIN_PART_BYTES`` is refused and no part is left empty. If
+    the next part cannot be opened, that is logged once and the current part
+    goes on growing: no packet is lost to a failed rotation.
     """
 
     signed_listeners_only = False
@@ -75,19 +80,22 @@ class RotatingTlogWriter:
     def __init__(self, url: str, path: str, max_bytes: int | None = None, max_s: float | None = None) -> None:
         if max_bytes is None and max_s is None:
             raise EndpointError(f"{url}: rotation needs a size or a time")
+        if max_bytes is not None and max_bytes < MIN_PART_BYTES:
+            raise EndpointError(f"{url}: parts of {max_bytes} bytes would make a file every few packets: "
+                                f"size must be at least {MIN_PART_BYTES // 1000}k")
         self.url = url
         self.max_bytes, self.max_us = max_bytes, None if max_s is None else int(max_s * 1e6)
         self._stem, self._ext = os.path.splitext(path)
         self._ext = self._ext or ".tlog"
-        self.part = 0
+        self.part = 1
         self._closed_errors = 0
-        self._writer = self._next_part()
+        self._writer = TlogWriter(url, self._part_path(self.part))
         self._bytes = 0
         self._first_us: int | None = None
+        self._rotating = True
 
-    def _next_part(self) -> TlogWriter:
-        self.part += 1
-        return TlogWriter(self.url, f"{self._stem}-{self.part:04d}{self._ext}")
+    def _part_path(self, part: int) -> str:
+        return f"{self._stem}-{part:04d}{self._ext}"
 
     @property
     def send_errors(self) -> int:
@@ -95,24 +103,27 @@ class RotatingTlogWriter:
 
     def send(self, packet: bytes, time_us: int) -> None:
         size = _STAMP.size + len(packet)
+        if self._bytes and self._rotating and (
+                (self.max_bytes is not None and self._bytes + size > self.max_bytes) or
+                (self.max_us is not None and time_us - self._first_us >= self.max_us)):
+            self._rotate()
         if self._first_us is None:
             self._first_us = time_us
-        elif (self.max_bytes is not None and self._bytes + size > self.max_bytes) or \
-                (self.max_us is not None and time_us - self._first_us >= self.max_us):
-            self._rotate(time_us)
         self._writer.send(packet, time_us)
         self._bytes += size
 
-    def _rotate(self, time_us: int) -> None:
+    def _rotate(self) -> None:
+        try:
+            writer = TlogWriter(self.url, self._part_path(self.part + 1))
+        except EndpointError as exc:
+            log.error("%s; rotation stops, %s goes on growing", exc, self._part_path(self.part))
+            self._rotating = False
+            return
         self._closed_errors += self._writer.send_errors
         self._writer.close()
-        try:
-            self._writer = self._next_part()
-        except EndpointError as exc:
-            log.error("%s", exc)
-            self._writer.send_errors += 1
-            return
-        self._bytes, self._first_us = 0, time_us
+        self._writer = writer
+        self.part += 1
+        self._bytes, self._first_us = 0, None
 
     def poll(self) -> list[tuple[bytes, Hashable]]:
         return self._writer.poll()
