@@ -27,6 +27,8 @@ class SampleClock:
             raise ValueError(f"sample rate must be positive, got {rate_hz!r} Hz")
         self.nominal_period_s = 1.0 / rate_hz
         self.period_s = self.nominal_period_s
+        self._period_limits_s = ((1 - _MAX_PERIOD_ERROR) * self.nominal_period_s,
+                                 (1 + _MAX_PERIOD_ERROR) * self.nominal_period_s)
         self.track_arrivals = track_arrivals
         self.index = -1
         self.t_s = 0.0
@@ -65,9 +67,15 @@ class SampleClock:
             steps += extra
             predicted += extra * self.period_s
             residual = arrival - predicted
-        # a correction smaller than half a period keeps time monotonic
-        correction = max(-0.5 * self.period_s, min(0.5 * self.period_s, _ALPHA * residual))
-        self.period_s += _BETA * residual / steps
-        lo, hi = (1 - _MAX_PERIOD_ERROR) * self.nominal_period_s, (1 + _MAX_PERIOD_ERROR) * self.nominal_period_s
-        self.period_s = min(hi, max(lo, self.period_s))
+        # a correction smaller than half a period keeps time monotonic (comparisons, not min/max:
+        # this runs for every frame of a live flight and of a capture replay)
+        half = 0.5 * self.period_s
+        correction = _ALPHA * residual
+        if correction > half:
+            correction = half
+        elif correction < -half:
+            correction = -half
+        period = self.period_s + _BETA * residual / steps
+        lo, hi = self._period_limits_s
+        self.period_s = lo if period < lo else hi if period > hi else period
         return predicted + correction, steps

@@ -291,14 +291,20 @@ class Helicopter:
         """Track stillness; after ``bias_still_s`` of it the bias is the mean gyro of the whole still period."""
         s = self.settings
         c, lp, anchor, bias = self._still_c, self._gyro_lp, self._still_anchor, self.gyro_bias_dps
-        still = abs(accel_mag_g - 1.0) < s.still_accel_g
         # the anchor is the mean filtered gyro of the still period so far: a steady reference
         k = 1.0 / (self._still_samples + 1.0)
-        for i in range(3):
-            lp[i] += c * (sample[3 + i] - lp[i])
-            anchor[i] += k * (lp[i] - anchor[i])
-            if abs(lp[i] - anchor[i]) > s.still_rate_dps or abs(lp[i] - bias[i]) > s.still_max_rate_dps:
-                still = False
+        lp0 = lp[0] + c * (sample[3] - lp[0])
+        lp1 = lp[1] + c * (sample[4] - lp[1])
+        lp2 = lp[2] + c * (sample[5] - lp[2])
+        lp[0], lp[1], lp[2] = lp0, lp1, lp2
+        a0 = anchor[0] + k * (lp0 - anchor[0])
+        a1 = anchor[1] + k * (lp1 - anchor[1])
+        a2 = anchor[2] + k * (lp2 - anchor[2])
+        anchor[0], anchor[1], anchor[2] = a0, a1, a2
+        drift, rate = s.still_rate_dps, s.still_max_rate_dps
+        still = (abs(accel_mag_g - 1.0) < s.still_accel_g
+                 and -drift < lp0 - a0 < drift and -drift < lp1 - a1 < drift and -drift < lp2 - a2 < drift
+                 and -rate < lp0 - bias[0] < rate and -rate < lp1 - bias[1] < rate and -rate < lp2 - bias[2] < rate)
         if not still:
             self._still_anchor = lp[:]
             self._still_samples = 0
@@ -394,7 +400,8 @@ class Helicopter:
         if self._t_s < self.settings.initial_average_s or self.q is None:
             return self._initialise(sample, dt_s)
         ax, ay, az, wx, wy, wz = sample
-        if dt_s != self._dt_s:
+        if abs(dt_s - self._dt_s) > 0.01 * self._dt_s:
+            # a lost frame, or a new configuration; the live clock's slow rate tracking is not
             self._coefficients(dt_s)
         s = self.settings
         w, x, y, z = self.q
