@@ -230,3 +230,21 @@ def test_cli_errors_say_what_to_do(bench, tmp_path, monkeypatch, capsys, argv, m
     assert run_cli("calibrate", *argv, "--board-out", str(out)) == 2
     assert message in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_calibrate_reads_the_captures_run_record_writes(bench, tmp_path):
+    """Captures carry their range in the header: the tumble needs no --range."""
+    from gateway.files.capture import CaptureHeader
+    from tests.support import write_capture
+    header = CaptureHeader("ts1", "4g", 1, None, 510.0, 1_800_000_000.0)
+    poses = []
+    for i in range(6):
+        data = (bench / f"pose{i}.bin").read_bytes()
+        chunks = [(k / 510 * 10, data[k * 120:(k + 1) * 120]) for k in range(len(data) // 120 + 1)]
+        poses.append(str(write_capture(tmp_path / f"pose{i}.imucap", chunks, header)))
+    out = str(tmp_path / "mine.yaml")
+    assert run_cli("calibrate", "static", *poses, "--board", "ts1", "--board-out", out) == 0
+    board = load_board(out)
+    for i, (bias, k) in enumerate(((1.82, 3.22), (1.87, 3.58), (1.82, 3.34))):
+        assert abs(board.accel["4g"][i].bias_v - bias) < BIAS_TOLERANCE_V
+        assert board.accel["4g"][i].k == pytest.approx(k, rel=K_TOLERANCE)
