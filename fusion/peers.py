@@ -23,6 +23,7 @@ How each is given a fair chance (FUSION-NOTES):
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import NamedTuple, Sequence
 
@@ -49,7 +50,7 @@ class StillStart(NamedTuple):
     gyro_dps: tuple[float, float, float]
 
 
-class _Peer:
+class _Peer(ABC):
     """Bias removed, units converted, quaternion turned into the gateway's Attitude."""
 
     name = ""
@@ -64,9 +65,9 @@ class _Peer:
     def _setup(self) -> None:
         """Build the library object for the current settings."""
 
+    @abstractmethod
     def _step(self, gyro_rads: np.ndarray, gravity_g: np.ndarray, dt_s: float) -> tuple[float, ...]:
         """One library update; the body FRD → NED quaternion (w, x, y, z)."""
-        raise NotImplementedError
 
     def update(self, sample: Sequence[float], dt_s: float) -> Attitude:
         bx, by, bz = self.gyro_bias_dps
