@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Protocol
+import logging
+import time
+from abc import ABC, abstractmethod
+from typing import Any, Protocol
 
 from gateway.errors import UserError
+
+log = logging.getLogger("imu-gateway")
 
 
 class LinkError(UserError):
@@ -25,3 +30,61 @@ class Link(Protocol):
         """What arrived, or b"" after ``timeout_s`` with nothing; never raises on a lost link."""
 
     def close(self) -> None: ...
+
+
+class Reconnecting(ABC):
+    """A link that reopens its device or connection once a second after losing it.
+
+    Subclasses say how to open (``_open``), what a failed open raises (``_OPEN_ERRORS``) and
+    how to close (``_close_handle``); ``read`` gets the handle from ``_handle_or_wait``.
+    """
+
+    at_end = False
+    realtime = True
+    RETRY_S = 1.0
+    _OPEN_ERRORS: tuple[type[Exception], ...] = (OSError,)
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.reconnects = 0
+        self._next_try = 0.0
+        self._handle: Any = None
+
+    @abstractmethod
+    def _open(self) -> Any:
+        """The device or connection, opened; raises one of ``_OPEN_ERRORS`` when it cannot be."""
+
+    def _close_handle(self, handle: Any) -> None:
+        handle.close()
+
+    def _handle_or_wait(self, timeout_s: float) -> Any:
+        """The open handle; after a loss, a reopen at most once a second, else a sleep and None."""
+        if self._handle is not None:
+            return self._handle
+        now = time.monotonic()
+        if now >= self._next_try:
+            self._next_try = now + self.RETRY_S
+            try:
+                self._handle = self._open()
+            except self._OPEN_ERRORS:
+                pass
+            else:
+                self.reconnects += 1
+                log.info("%s back", self.name)
+                return self._handle
+        time.sleep(timeout_s)
+        return None
+
+    def _lost(self, reason: str) -> None:
+        log.error("%s lost: %s; retrying every %.0f s", self.name, reason, self.RETRY_S)
+        try:
+            self._close_handle(self._handle)
+        except self._OPEN_ERRORS:
+            pass
+        self._handle = None
+        self._next_try = time.monotonic() + self.RETRY_S
+
+    def close(self) -> None:
+        if self._handle is not None:
+            self._close_handle(self._handle)
+            self._handle = None
