@@ -11,7 +11,7 @@ from gateway.clock import SampleClock
 from gateway.config import GatewayConfig
 from gateway.framing import Protocol1Decoder, Protocol2Decoder, RawFrame, ValueFrame, make_decoder
 from gateway.mavlink.endpoints import Endpoint
-from gateway.mavlink.publisher import DEFAULT_RATES_HZ, Identity, Publisher
+from gateway.mavlink.publisher import Identity, Publisher
 
 # (t_s, counts or None, calibrated sample, attitude) for each sample, e.g. for export or scoring
 SampleTap = Callable[[float, "Sequence[int] | None", Sequence[float], Attitude], None]
@@ -62,6 +62,6 @@ def build_pipeline(cfg: GatewayConfig, calibration: Calibration, endpoints: Sequ
     publisher = None
     if endpoints is not None:
         publisher = Publisher(Identity.for_component(cfg.component, cfg.sysid), endpoints, cfg.rate_hz,
-                              {**DEFAULT_RATES_HZ, **cfg.message_rates_hz}, decoder.stats, epoch_us)
+                              cfg.message_rates_hz, decoder.stats, epoch_us)
     return Pipeline(decoder, SampleClock(cfg.rate_hz, track_arrivals), calibration,
                     make_estimator(cfg.estimator), publisher, tap)

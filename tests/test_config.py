@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from gateway.config import ConfigError, load_config
+from gateway.config import ConfigError, load_config, shipped_defaults
+from gateway.mavlink.publisher import DEFAULT_RATES_HZ
 
 
 def write(tmp_path, text):
@@ -56,3 +57,7 @@ def test_flag_mistakes_say_command_line():
 def test_missing_file_is_reported():
     with pytest.raises(ConfigError, match="cannot read"):
         load_config("/nonexistent/gw.yaml", {})
+
+
+def test_the_shipped_config_documents_every_message_rate_the_publisher_falls_back_to():
+    assert shipped_defaults()["message_rates_hz"] == DEFAULT_RATES_HZ
