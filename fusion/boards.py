@@ -58,6 +58,8 @@ class Board:
     mounting: tuple[tuple[int, int], tuple[int, int], tuple[int, int]] = ((0, 1), (1, 1), (2, 1))
     # what ``imu-gateway calibrate`` did to this file, oldest first (method, date, recordings, results)
     calibration_log: tuple[dict, ...] = ()
+    # the gyros' rated full scale (°/s); None where the board file does not say
+    gyro_range_dps: float | None = None
 
     def calibration(self, accel_range: str) -> "Calibration":
         if accel_range not in self.accel:
@@ -222,7 +224,20 @@ def board_from_dict(data: Any, path: str) -> Board:
         gyro=_triple(data["gyro"], f"board file {path}: gyro", "k_dps_per_v"),
         mounting=_mounting(data.get("mounting"), f"board file {path}: mounting"),
         calibration_log=_calibration_log(data.get("calibration_log"), f"board file {path}: calibration_log"),
+        gyro_range_dps=_positive_or_none(data.get("gyro_range_dps"), f"board file {path}: gyro_range_dps"),
     )
+
+
+def _positive_or_none(entry: Any, where: str) -> float | None:
+    if entry is None:
+        return None
+    try:
+        value = float(entry)
+    except (TypeError, ValueError):
+        raise BoardError(f"{where}: expected a positive number, got {entry!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise BoardError(f"{where}: expected a positive number, got {entry!r}")
+    return value
 
 
 def load_board(name_or_path: str) -> Board:

@@ -30,7 +30,7 @@ POT_SMOOTHING_SAMPLES = 21
 class Updates(Protocol):
     """What scoring needs of a gateway estimator or a library peer."""
 
-    def update(self, sample: Sequence[float], dt_s: float) -> Attitude: ...
+    def update(self, sample: Sequence[float], dt_s: float, railed: int = 0) -> Attitude: ...
 
 
 @dataclass

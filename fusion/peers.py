@@ -69,7 +69,7 @@ class _Peer(ABC):
     def _step(self, gyro_rads: np.ndarray, gravity_g: np.ndarray, dt_s: float) -> tuple[float, ...]:
         """One library update; the body FRD → NED quaternion (w, x, y, z)."""
 
-    def update(self, sample: Sequence[float], dt_s: float) -> Attitude:
+    def update(self, sample: Sequence[float], dt_s: float, railed: int = 0) -> Attitude:
         bx, by, bz = self.gyro_bias_dps
         p, q, r = (sample[3] - bx) * _RAD, (sample[4] - by) * _RAD, (sample[5] - bz) * _RAD
         gravity_g = np.array([-sample[0], -sample[1], -sample[2]])

@@ -7,6 +7,7 @@ from typing import Callable, Sequence
 from fusion.boards import Calibration
 from fusion.estimators import make_estimator
 from fusion.estimators.base import Attitude, Estimator
+from fusion.saturation import RailDetector
 from gateway.clock import SampleClock
 from gateway.config import GatewayConfig
 from gateway.framing import Protocol1Decoder, Protocol2Decoder, RawFrame, ValueFrame, make_decoder
@@ -26,9 +27,15 @@ class Pipeline:
         self.decoder = decoder
         self.clock = clock
         self.calibration = calibration
+        self.rails = RailDetector(calibration)
         self.estimator = estimator
         self.publisher = publisher
         self.tap = tap
+
+    def set_calibration(self, calibration: Calibration) -> None:
+        """Calibrate from the next frame on with ``calibration`` (a parameter change, a gyro calibration)."""
+        self.calibration = calibration
+        self.rails = RailDetector(calibration)
 
     def feed(self, data: bytes, arrival_s: float | None = None) -> int:
         """Bytes from the link (arrival time on the monotonic clock, live only) → samples out."""
@@ -43,11 +50,12 @@ class Pipeline:
             if type(frame) is RawFrame:
                 counts, counter = frame.counts, frame.counter
                 sample = self.calibration.apply(counts)
+                railed = self.rails.check(counts)
             else:
-                counts, counter = None, None
+                counts, counter, railed = None, None, 0
                 sample = self.calibration.apply_values(frame.values)
             t_s, dt_s = stamp(counter, arrival_s)
-            attitude = estimate(sample, dt_s)
+            attitude = estimate(sample, dt_s, railed)
             if publish is not None:
                 publish(t_s, counts, sample, attitude)
             if tap is not None:

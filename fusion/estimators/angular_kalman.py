@@ -120,7 +120,7 @@ class AngularKalman:
         for axis in self._axes or ():
             axis.configure(settings)
 
-    def update(self, sample: Sequence[float], dt_s: float) -> Attitude:
+    def update(self, sample: Sequence[float], dt_s: float, railed: int = 0) -> Attitude:
         ax, ay, az, wx, wy, wz = sample
         roll_acc, pitch_acc = accel_tilt_rad(ax, ay, az)
         roll_acc *= _DEG

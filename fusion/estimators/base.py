@@ -27,13 +27,15 @@ class Estimator(Protocol):
 
     ``sample`` is ``(ax, ay, az, wx, wy, wz)``: specific force in g and body
     rates in °/s, body FRD; ``dt_s`` is the time since the previous sample on
-    the IMU's clock (larger where frames were lost).
+    the IMU's clock (larger where frames were lost); ``railed`` is the
+    :mod:`fusion.saturation` mask of channels at a sensor or ADC limit in
+    this sample (bits 0–2 accelerometer x, y, z; 3–5 gyro x, y, z).
     """
 
     name: str
     settings: Any
 
-    def update(self, sample: Sequence[float], dt_s: float) -> Attitude: ...
+    def update(self, sample: Sequence[float], dt_s: float, railed: int = 0) -> Attitude: ...
 
     def configure(self, settings: Any) -> None:
         """Apply new settings from the next sample on, keeping the attitude and bias estimates."""

@@ -29,7 +29,7 @@ class AccelOnly(_Untuned):
         self.settings = settings or NoSettings()
         self._yaw_rad = 0.0
 
-    def update(self, sample: Sequence[float], dt_s: float) -> Attitude:
+    def update(self, sample: Sequence[float], dt_s: float, railed: int = 0) -> Attitude:
         ax, ay, az, wx, wy, wz = sample
         roll, pitch = accel_tilt_rad(ax, ay, az)
         self._yaw_rad = wrap_pi(self._yaw_rad + dt_s * euler_rates(roll, pitch, wx, wy, wz)[2] * _RAD)
@@ -45,7 +45,7 @@ class GyroOnly(_Untuned):
         self.settings = settings or NoSettings()
         self._euler_rad: list[float] | None = None
 
-    def update(self, sample: Sequence[float], dt_s: float) -> Attitude:
+    def update(self, sample: Sequence[float], dt_s: float, railed: int = 0) -> Attitude:
         ax, ay, az, wx, wy, wz = sample
         if self._euler_rad is None:
             self._euler_rad = [*accel_tilt_rad(ax, ay, az), 0.0]

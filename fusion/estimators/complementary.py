@@ -38,7 +38,7 @@ class Complementary:
         """A new time constant from the next sample on; the angles carry on."""
         self.settings = settings
 
-    def update(self, sample: Sequence[float], dt_s: float) -> Attitude:
+    def update(self, sample: Sequence[float], dt_s: float, railed: int = 0) -> Attitude:
         ax, ay, az, wx, wy, wz = sample
         roll_acc, pitch_acc = accel_tilt_rad(ax, ay, az)
         if self._euler_rad is None:

@@ -396,7 +396,7 @@ class Helicopter:
         w, x, y, z = self.q
         self.q = (w - hx * x - hy * y, x + hx * w + hy * z, y - hx * z + hy * w, z + hx * y - hy * x)
 
-    def update(self, sample: Sequence[float], dt_s: float) -> Attitude:
+    def update(self, sample: Sequence[float], dt_s: float, railed: int = 0) -> Attitude:
         if self._t_s < self.settings.initial_average_s or self.q is None:
             return self._initialise(sample, dt_s)
         ax, ay, az, wx, wy, wz = sample

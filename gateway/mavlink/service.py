@@ -496,7 +496,7 @@ def build_service(pipeline, endpoints: Sequence[Endpoint], params_path: str | No
                   signing_key: bytes | None = None, unsigned_listeners: bool = False) -> MavlinkService:
     """The parameter table over a running pipeline (overrides applied) and the service answering for it."""
     publisher = pipeline.publisher
-    calibration = CalibrationParams(pipeline.calibration, install=lambda c: setattr(pipeline, "calibration", c))
+    calibration = CalibrationParams(pipeline.calibration, install=pipeline.set_calibration)
     cal = pipeline.calibration
     store = ParamStore(calibration.params() + estimator_params(pipeline.estimator)
                        + rate_params(publisher.defaults_hz, publisher.set_default_rate),
