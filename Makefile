@@ -26,7 +26,10 @@ $(TEST_STAMP): $(STAMP)
 	$(BIN)/pip install --quiet pillow defusedxml pynmeagps
 	touch $(TEST_STAMP)
 
+# lint and types first (configured in pyproject.toml), then the tests
 test: $(TEST_STAMP)
+	$(BIN)/ruff check --quiet .
+	$(BIN)/mypy
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
 # The speed and accuracy figures the issues name (several minutes).

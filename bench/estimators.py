@@ -34,7 +34,8 @@ from gateway.clock import SampleClock
 from gateway.framing import make_decoder
 from gateway.links.file import CHUNK_BYTES
 from gateway.pipeline import Pipeline
-from gateway.simulator import SCENARIOS as SIM_SCENARIOS, FlightSimulator, encode_block
+from gateway.simulator import SCENARIOS as SIM_SCENARIOS
+from gateway.simulator import FlightSimulator, encode_block
 
 SCENARIOS = ("bench", "hover", "aggressive")
 RATE_HZ = 510.0
@@ -132,7 +133,7 @@ def _tune_task(task: tuple[str, int, float]) -> tuple[str, int, float]:
             trial = _trial(sc, seconds, seed)
             peer = make_peer(name, still_start(trial.samples, trial.t_s, trial.still_s), RATE_HZ, settings)
             out = np.degrees([peer.update(tuple(s), dt)[:2] for s, dt in
-                              zip(trial.samples.tolist(), trial.dt_s.tolist())])
+                              zip(trial.samples.tolist(), trial.dt_s.tolist(), strict=False)])
             err = (out - trial.reference_deg[:, :2] + 180.0) % 360.0 - 180.0
             rms.append(np.sqrt((err[trial.t_s >= 1.0] ** 2).mean(axis=0)).mean())
     return name, index, float(np.mean(rms))

@@ -15,6 +15,7 @@ import time
 
 from fusion.boards import load_board
 from fusion.estimators import DEFAULT_ESTIMATOR, make_estimator
+from fusion.estimators.base import Attitude
 from gateway.clock import SampleClock
 from gateway.framing import Protocol1Decoder
 from gateway.mavlink.endpoints import open_endpoint
@@ -68,7 +69,7 @@ def main() -> None:
         for c in counts:
             apply(c)
 
-    attitudes = []
+    attitudes: list[Attitude] = []
 
     def fuse():
         estimator = make_estimator(args.estimator)

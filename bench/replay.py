@@ -90,8 +90,7 @@ def measure(capture: str, tlog: str, flight_s: float, estimator: str) -> None:
             break
         time.sleep(_SAMPLE_EVERY_S)
     elapsed = time.perf_counter() - started
-    out = child.stdout.read().strip()
-    child.wait()
+    out = child.communicate()[0].strip()
     cpu_s = _children_cpu_s() - cpu_before
     if child.returncode:
         sys.exit(f"replay failed with status {child.returncode}: {out}")

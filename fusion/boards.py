@@ -156,16 +156,17 @@ def _axis(entry: Any, where: str, k_key: str) -> AxisCalibration:
     return AxisCalibration(bias, k)
 
 
-def _triple(entry: Any, where: str, k_key: str) -> tuple[AxisCalibration, ...]:
+def _triple(entry: Any, where: str, k_key: str) -> tuple[AxisCalibration, AxisCalibration, AxisCalibration]:
     if not isinstance(entry, dict):
         raise BoardError(f"{where}: expected a mapping with x, y and z, got {entry!r}")
     missing = [a for a in AXES if a not in entry]
     if missing:
         raise BoardError(f"{where}: axis {', '.join(missing)} missing")
-    return tuple(_axis(entry[a], f"{where}.{a}", k_key) for a in AXES)
+    x, y, z = (_axis(entry[a], f"{where}.{a}", k_key) for a in AXES)
+    return x, y, z
 
 
-def _mounting(entry: Any, where: str) -> tuple[tuple[int, int], ...]:
+def _mounting(entry: Any, where: str) -> tuple[tuple[int, int], tuple[int, int], tuple[int, int]]:
     if entry is None:
         return ((0, 1), (1, 1), (2, 1))
     if not isinstance(entry, dict) or set(entry) != set(AXES):
@@ -180,7 +181,7 @@ def _mounting(entry: Any, where: str) -> tuple[tuple[int, int], ...]:
         out.append((AXES.index(name), sign))
     if sorted(a for a, _ in out) != [0, 1, 2]:
         raise BoardError(f"{where}: each board axis must be used once, got {entry!r}")
-    return tuple(out)
+    return out[0], out[1], out[2]
 
 
 def _calibration_log(entry: Any, where: str) -> tuple[dict, ...]:

@@ -92,7 +92,7 @@ def find_plateaus(volts: np.ndarray, rate_hz: float) -> list[slice]:
     slope[:half], slope[-half:] = slope[half], slope[-half - 1]
     still = np.abs(slope) < _PLATEAU_MAX_V_PER_S
     edges = np.flatnonzero(np.diff(np.concatenate(([0], still.astype(np.int8), [0]))))
-    runs = [slice(a, b) for a, b in zip(edges[::2], edges[1::2]) if b - a >= _PLATEAU_MIN_S * rate_hz]
+    runs = [slice(a, b) for a, b in zip(edges[::2], edges[1::2], strict=False) if b - a >= _PLATEAU_MIN_S * rate_hz]
     merged: list[slice] = []
     for run in runs:
         if merged and abs(np.mean(volts[run]) - np.mean(volts[merged[-1]])) < _PLATEAU_MERGE_V:
@@ -381,7 +381,7 @@ _OFF_DIAGONAL = ((0, 1), (0, 2), (1, 2))
 
 def _scale_matrix(params: np.ndarray) -> np.ndarray:
     m = np.diag(params[3:6])
-    for value, (i, j) in zip(params[6:], _OFF_DIAGONAL):
+    for value, (i, j) in zip(params[6:], _OFF_DIAGONAL, strict=False):
         m[i, j] = m[j, i] = value
     return m
 

@@ -41,7 +41,7 @@ def rig_motion(marks_deg: tuple[float, ...], rate_hz: float = RATE_HZ, dwell_s: 
     t_s = np.arange(int(len(marks_deg) * (dwell_s + move_s) * rate_hz)) / rate_hz
     angle = np.full(len(t_s), float(marks_deg[0]))
     rate = np.zeros(len(t_s))
-    for i, (a, b) in enumerate(zip(marks_deg, marks_deg[1:])):
+    for i, (a, b) in enumerate(zip(marks_deg, marks_deg[1:], strict=False)):
         start = i * (dwell_s + move_s) + dwell_s
         moving = (t_s >= start) & (t_s < start + move_s)
         phase = (t_s[moving] - start) / move_s * math.pi
@@ -95,7 +95,7 @@ def common_bias_board(bias_v: tuple[float, float, float], sensitivity_scale: tup
     data, path = read_board_data(template)
     data["accel"] = {
         rng: {a: {"bias_v": bias, "k_g_per_v": 1.0 / (v_per_g * scale)}
-              for a, bias, scale in zip(AXES, bias_v, sensitivity_scale)}
+              for a, bias, scale in zip(AXES, bias_v, sensitivity_scale, strict=False)}
         for rng, v_per_g in ACCEL_SENSITIVITY_V_PER_G.items()
     }
     return board_from_dict(data, path)

@@ -124,7 +124,7 @@ def run(name: str, trial: Trial) -> Run:
     update, clock = estimator.update, time.perf_counter_ns
     out = []
     costs_ns = []
-    for sample, dt_s in zip(trial.samples.tolist(), trial.dt_s.tolist()):
+    for sample, dt_s in zip(trial.samples.tolist(), trial.dt_s.tolist(), strict=False):
         start = clock()
         attitude = update(tuple(sample), dt_s)
         costs_ns.append(clock() - start)
@@ -144,7 +144,7 @@ def errors(result: Run, trial: Trial) -> tuple[np.ndarray, np.ndarray]:
 def score(results: Sequence[Run], trials: Sequence[Trial], skip_s: float = 1.0) -> Score:
     """RMS over all trials of one estimator (pooled: the root of the mean square over every sample)."""
     angle_sq, rate_sq = [], []
-    for result, trial in zip(results, trials):
+    for result, trial in zip(results, trials, strict=False):
         keep = trial.t_s - trial.t_s[0] >= skip_s
         angle_err, rate_err = errors(result, trial)
         angle_sq.append(angle_err[keep] ** 2)

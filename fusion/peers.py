@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import NamedTuple, Sequence
+from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 
@@ -62,7 +62,7 @@ class _Peer(ABC):
         self._q = np.array(tilt_quaternion(*still.accel_g))
         self._setup()
 
-    def _setup(self) -> None:
+    def _setup(self) -> None:  # noqa: B027 - a peer without settings to apply keeps this empty default
         """Build the library object for the current settings."""
 
     @abstractmethod
@@ -102,7 +102,7 @@ class FusionAhrs(_Peer):
 class _AhrsImuPeer(_Peer):
     """An ``ahrs`` filter stepped with ``updateIMU(q, rad/s, m/s², dt)``."""
 
-    _filter: object
+    _filter: Any   # the ahrs filter object (the library is untyped)
 
     def _step(self, gyro_rads: np.ndarray, gravity_g: np.ndarray, dt_s: float) -> tuple[float, ...]:
         self._q = self._filter.updateIMU(self._q, gyro_rads, gravity_g * _G_MS2, dt_s)

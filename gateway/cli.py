@@ -1,45 +1,35 @@
-"""``imu-gateway``: the one console command, with subcommands."""
+"""``imu-gateway``: the one console command, with subcommands.
+
+``run`` lives here; the offline commands (replay, export, inspect, …) live in
+``tools/`` and register themselves as entry points of the group
+``imu_gateway.commands`` (pyproject.toml), so the gateway package never
+imports the tools layer. Only the command being run is imported: ``run``
+does not load the offline tools (it does load scipy, through the default
+estimator).
+"""
 
 from __future__ import annotations
 
 import argparse
 import importlib
 import logging
-import math
 import os
-import signal
 import sys
-import threading
 import time
-from typing import Any, Callable, Sequence
+from importlib import metadata
+from typing import Sequence
 
-from fusion.boards import ACCEL_RANGES, BoardError, Calibration, load_board
-from fusion.estimators import ESTIMATORS
+from fusion.boards import BoardError
 from gateway import __version__
-from gateway.config import COMPONENTS, GatewayConfig, load_config
+from gateway.commandline import add_pipeline_options, load_pipeline_config, serve
 from gateway.errors import UserError
 from gateway.files.capture import record_link
-from gateway.links import SOURCE_FORMS, Link, open_link
-from gateway.mavlink.endpoints import Endpoint, EndpointError, open_endpoint
-from gateway.mavlink.parameters import default_params_path
-from gateway.mavlink.service import build_service, load_signing_key
-from gateway.pipeline import Pipeline, build_pipeline
-from gateway.runner import Service, run_live, summary
+from gateway.links import SOURCE_FORMS, open_link
+from gateway.runner import run_live, summary
 
 log = logging.getLogger("imu-gateway")
 
-# Offline commands: name → (module, one-line summary). Each module has
-# ``register(subparsers, summary)`` that adds its parser and sets ``func(args) -> exit status``.
-# Only the command being run is imported, so `run` does not wait for scipy.
-TOOL_COMMANDS: dict[str, tuple[str, str]] = {
-    "replay": ("tools.replay", "replay a recording (capture, raw, txt, csv or tlog)"),
-    "export": ("tools.export", "write a recording's samples as CSV or the report's text"),
-    "inspect": ("tools.inspect", "show what a recording holds: span, rate, losses, channels"),
-    "calibrate": ("tools.calibrate", "calibrate a sensor board from bench recordings"),
-    "thdn": ("tools.thdn", "THD+N of one channel from recordings of a sine test signal"),
-    "evaluate": ("tools.evaluate", "score estimators side by side against simulated truth or a rig's reference"),
-    "params": ("tools.params", "list the MAVLink parameters (calibration, mounting, tuning, rates)"),
-}
+COMMAND_GROUP = "imu_gateway.commands"
 
 _EPILOG_RUN = """\
 examples:
@@ -59,61 +49,9 @@ outputs: udpout:HOST:PORT (send; replies arrive on the same socket), udpin:[HOST
 """
 
 
-def positive_float(text: str) -> float:
-    """argparse type: a finite number above 0 (argparse turns the error into exit status 2)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be a number above 0")
-    return value
-
-
-def positive_int(text: str) -> int:
-    """argparse type: a whole number from 1."""
-    if not text.isdigit() or int(text) < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} must be a whole number from 1")
-    return int(text)
-
-
-def add_pipeline_options(parser: argparse.ArgumentParser, outputs: bool = True, params_file: bool = True) -> None:
-    """The options that shape the pipeline; ``outputs`` adds the MAVLink ones (--out, ids, signing).
-
-    A command that publishes nothing does not list options it would ignore.
-    """
-    parser.add_argument("--config", metavar="FILE", help="YAML config file; flags override it")
-    parser.add_argument("--board", metavar="ts1|ts2|PATH", help="sensor board calibration file (default ts2)")
-    parser.add_argument("--accel-range", choices=ACCEL_RANGES,
-                        help="accelerometer g-select range set on the board (default 4g)")
-    parser.add_argument("--rate", type=positive_float, metavar="HZ", dest="rate_hz",
-                        help="IMU sample rate per channel (default 510)")
-    parser.add_argument("--protocol", type=int, choices=(1, 2),
-                        help="wire protocol: 1 raw ADC counts (default), 2 ASCII floats")
-    parser.add_argument("--frame-variant", choices=("auto", "9", "10"),
-                        help="protocol-1 payload: 9 bytes, 10 with a frame counter, or auto (default)")
-    parser.add_argument("--estimator", choices=list(ESTIMATORS),
-                        help="attitude estimator (default helicopter, a Kalman filter that models manoeuvres "
-                             "and gyro-bias walk; angular-kalman is the report's filter)")
-    if outputs:
-        parser.add_argument("--out", action="append", metavar="URL", dest="outputs",
-                            help="MAVLink output, repeatable (default udpout:127.0.0.1:14550)")
-        parser.add_argument("--sysid", type=int, metavar="N", help="MAVLink system id (default 1)")
-        parser.add_argument("--component", choices=COMPONENTS,
-                            help="vehicle: component 1, a helicopter (default); imu: component 200 beside an "
-                                 "autopilot")
-    if params_file:
-        parser.add_argument("--params-file", metavar="FILE",
-                            help="parameter overrides: read at start, PARAM_SET persists here (run's default: "
-                                 "next to --config, or ~/.config/imu-gateway/params.yaml; replay's: none)")
-    if outputs:
-        parser.add_argument("--signing-key", metavar="FILE",
-                            help="MAVLink 2 signing secret (32 bytes raw or 64 hex digits): sign what goes out, "
-                                 "refuse unsigned writes")
-        parser.add_argument("--signing-unsigned-listeners", action="store_true", default=None,
-                            help="with --signing-key, send telemetry to udpin/tcpin clients that never signed")
-    parser.add_argument("-v", "--verbose", action="store_true", help="log more")
-    parser.add_argument("-q", "--quiet", action="store_true", help="log only warnings and errors")
+def tool_commands() -> dict[str, metadata.EntryPoint]:
+    """The offline commands installed with the package: name → entry point of its ``register``."""
+    return {ep.name: ep for ep in metadata.entry_points(group=COMMAND_GROUP)}
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
@@ -136,93 +74,17 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     add_pipeline_options(run)
     run.set_defaults(func=_run)
 
-    for name, (module, one_line) in TOOL_COMMANDS.items():
-        if name == command:
-            importlib.import_module(module).register(sub, one_line)
+    for name, entry_point in tool_commands().items():
+        if name == command or command is None:
+            # a command's module says its one-line summary (SUMMARY) beside its register(sub, summary)
+            module = importlib.import_module(entry_point.module)
+            if name == command:
+                entry_point.load()(sub, module.SUMMARY)
+            else:
+                sub.add_parser(name, help=module.SUMMARY, add_help=False)
         else:
-            sub.add_parser(name, help=one_line, add_help=False)
+            sub.add_parser(name, add_help=False)
     return parser
-
-
-def config_overrides(args: argparse.Namespace) -> dict[str, Any]:
-    keys = ("source", "board", "accel_range", "rate_hz", "protocol", "frame_variant", "estimator",
-            "outputs", "sysid", "component", "params_file", "signing_key", "signing_unsigned_listeners")
-    return {key: getattr(args, key, None) for key in keys}
-
-
-def open_endpoints(urls: Sequence[str]) -> list[Endpoint]:
-    """All outputs, or none: one that cannot open closes the ones before it."""
-    opened: list[Endpoint] = []
-    try:
-        for url in urls:
-            opened.append(open_endpoint(url))
-    except EndpointError:
-        for endpoint in opened:
-            endpoint.close()
-        raise
-    return opened
-
-
-def stop_on_signals() -> threading.Event:
-    """SIGINT and SIGTERM set the event, so the loop ends between frames and files close whole."""
-    stop = threading.Event()
-
-    def handler(signum: int, _frame: Any) -> None:
-        log.info("%s: stopping", signal.Signals(signum).name)
-        stop.set()
-
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
-    return stop
-
-
-Loop = Callable[[Link, Pipeline, Sequence[Service], threading.Event], None]
-
-
-def serve(cfg: GatewayConfig, calibration: Calibration, link: Link, loop: Loop,
-          track_arrivals: bool, epoch_us: int, config_path: str | None = None,
-          overrides_by_default: bool = False) -> Pipeline:
-    """Open the outputs, build the pipeline and its MAVLink service, run ``loop`` until it ends or a
-    signal; close everything.
-
-    Parameter overrides come from ``--params-file``; the live gateway also reads and writes the
-    default overrides file (``overrides_by_default``), a replay does not, so that a replay gives
-    the same output on every machine and a ground station watching it changes nothing for later.
-    """
-    try:
-        key = load_signing_key(cfg.signing_key) if cfg.signing_key else None
-        endpoints = open_endpoints(cfg.outputs)
-    except UserError:
-        link.close()
-        raise
-    pipeline = build_pipeline(cfg, calibration, endpoints, track_arrivals=track_arrivals, epoch_us=epoch_us)
-    try:
-        params_path = cfg.params_file or (default_params_path(config_path) if overrides_by_default else None)
-        service = build_service(pipeline, endpoints, params_path, key, cfg.signing_unsigned_listeners)
-    except UserError:
-        link.close()
-        for endpoint in endpoints:
-            endpoint.close()
-        raise
-    log.info("%d MAVLink parameters (overrides: %s)%s", len(service.params),
-             service.params.path or "none, changes last until the end", ", signing on" if key else "")
-    log.info("board %s at %s (%s), %s, %s -> %s", calibration.board.name, cfg.accel_range,
-             calibration.board.path, cfg.estimator, link.name, ", ".join(cfg.outputs) or "no outputs")
-    try:
-        # the service polls the endpoints and answers what arrives
-        loop(link, pipeline, [service], stop_on_signals())
-        log.info("%s", service.describe())
-    finally:
-        link.close()
-        for endpoint in endpoints:
-            endpoint.close()
-    return pipeline
-
-
-def load_pipeline_config(args: argparse.Namespace) -> tuple[GatewayConfig, Calibration]:
-    """The merged config and the calibration it selects, from a command's flags."""
-    cfg = load_config(args.config, config_overrides(args))
-    return cfg, load_board(cfg.board).calibration(cfg.accel_range)
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -145,7 +145,7 @@ def _validate(raw: dict[str, Any], origin: dict[str, str]) -> GatewayConfig:
         accel_range=choice("accel_range", ACCEL_RANGES),
         rate_hz=number("rate_hz", 1, 10000),
         estimator=choice("estimator", list(ESTIMATORS)),
-        sysid=number("sysid", 1, 255, integer=True),
+        sysid=int(number("sysid", 1, 255, integer=True)),
         component=choice("component", COMPONENTS),
         outputs=list(outputs),
         message_rates_hz=checked_rates,

@@ -46,8 +46,9 @@ class Pipeline:
         stamp, estimate = self.clock.stamp, self.estimator.update
         publish = self.publisher.on_sample if self.publisher is not None else None
         tap = self.tap
+        sample: Sequence[float]
         for frame in frames:
-            if type(frame) is RawFrame:
+            if isinstance(frame, RawFrame):
                 counts, counter = frame.counts, frame.counter
                 sample = self.calibration.apply(counts)
                 railed = self.rails.check(counts)

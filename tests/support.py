@@ -54,7 +54,7 @@ class Gateway:
             return self.proc.wait(timeout_s)
         except subprocess.TimeoutExpired:
             self.kill()
-            raise AssertionError(f"gateway still running {timeout_s} s after SIGTERM:\n{self.stderr()}")
+            raise AssertionError(f"gateway still running {timeout_s} s after SIGTERM:\n{self.stderr()}") from None
 
     def kill(self) -> None:
         if self.proc.poll() is None:

@@ -12,11 +12,22 @@ import yaml
 import gateway.cli
 from fusion.boards import CHANNELS, BoardError, load_board, read_board_data, write_board_data
 from fusion.calibration import (
-    CalibrationError, RigAccelProblem, RigGyroProblem, fit_potentiometer, fit_sensitivity_bias, fit_six_position,
+    CalibrationError,
+    RigAccelProblem,
+    RigGyroProblem,
+    fit_potentiometer,
+    fit_sensitivity_bias,
+    fit_six_position,
     rig_reference_deg,
 )
 from fusion.calibration_sim import (
-    RATE_HZ, REPORT_MARKS_DEG, common_bias_board, rig_recording, six_pose_recordings, still_recording, write_raw,
+    RATE_HZ,
+    REPORT_MARKS_DEG,
+    common_bias_board,
+    rig_recording,
+    six_pose_recordings,
+    still_recording,
+    write_raw,
     write_report_text,
 )
 
@@ -206,7 +217,7 @@ def test_cli_sensitivity_writes_all_four_ranges(bench, tmp_path, capsys):
                    "--board-out", out) == 0
     board = load_board(out)
     for rng in ("1.5g", "2g", "4g", "6g"):
-        for axis, bias in zip(range(3), (1.846, 1.832, 1.819)):
+        for axis, bias in zip(range(3), (1.846, 1.832, 1.819), strict=False):
             assert abs(board.accel[rng][axis].bias_v - bias) < BIAS_TOLERANCE_V
     # k is the datasheet's (the method gives none)
     assert board.accel["4g"][0].k == pytest.approx(1 / 0.3, rel=1e-5)

@@ -76,10 +76,10 @@ def test_protocol1_round_trip_both_variants(counts, counter):
 )
 def test_protocol1_stream_split_anywhere_decodes_every_frame(frames, with_counter, first, cuts):
     counters = [(first + i) & 0xFF if with_counter else None for i in range(len(frames))]
-    stream = b"".join(encode_protocol1(c, n) for c, n in zip(frames, counters))
+    stream = b"".join(encode_protocol1(c, n) for c, n in zip(frames, counters, strict=False))
     decoder = Protocol1Decoder()
     got = feed_all(decoder, split_at(stream, cuts))
-    assert got == [RawFrame(c, n) for c, n in zip(frames, counters)]
+    assert got == [RawFrame(c, n) for c, n in zip(frames, counters, strict=False)]
     assert decoder.stats.as_dict() == DecoderStats(frames=len(frames)).as_dict()
 
 

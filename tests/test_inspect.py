@@ -99,7 +99,7 @@ def _pieces(block: SimBlock) -> list[SimBlock]:
 def test_a_stream_without_counters_says_so_instead_of_counting_no_lost_frames(tmp_path, imu_gateway):
     block = flight(2.0)
     chunks = [(t, encode_block(piece, with_counter=False))
-              for (t, _), piece in zip(chunks_of(block), _pieces(block))]
+              for (t, _), piece in zip(chunks_of(block), _pieces(block), strict=False)]
     path = write_capture(tmp_path / "nine.imucap", chunks)     # recorded with --frame-variant auto
     report = imu_gateway("inspect", str(path))
     assert f"{len(block.t_s)} frames, 0 decoder errors" in report

@@ -227,7 +227,8 @@ class PtyFeeder(threading.Thread):
             while (self.sent < n or pending) and not self._halt.is_set():
                 now = time.monotonic()
                 if now > deadline:
-                    raise TimeoutError(f"pty writes stalled: {self.sent} of {n} frames after {now - self.t_start:.1f} s")
+                    raise TimeoutError(
+                        f"pty writes stalled: {self.sent} of {n} frames after {now - self.t_start:.1f} s")
                 due = min(n, int((now - self.t_start) * self.rate_hz) + 1)
                 if due > self.sent:
                     pending += b"".join(self.frames[self.sent:due])

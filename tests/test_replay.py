@@ -193,7 +193,7 @@ def test_a_tlog_replays_to_a_listener_with_its_original_pacing(tmp_path, imu_gat
     assert len(got) == len(stamps)
     tlog_span_s = (stamps[-1] - stamps[0]) / 1e6
     assert got[-1] - got[0] == pytest.approx(tlog_span_s, rel=0.05)
-    lateness = [(a - got[0]) - (s - stamps[0]) / 1e6 for a, s in zip(got, stamps)]
+    lateness = [(a - got[0]) - (s - stamps[0]) / 1e6 for a, s in zip(got, stamps, strict=False)]
     assert max(abs(x) for x in lateness) < 0.05 * tlog_span_s
 
 

@@ -13,14 +13,25 @@ import numpy as np
 
 from fusion.boards import ACCEL_RANGES, AXES, CHANNELS, Board, board_from_dict, read_board_data, write_board_data
 from fusion.calibration import (
-    ACCEL_SENSITIVITY_V_PER_G, REPORT_POTENTIOMETER, CalibrationError, PotentiometerFit, RigAccelProblem,
-    RigGyroProblem, error_surface, fit_potentiometer, fit_sensitivity_bias, fit_six_position, rig_reference_deg,
+    ACCEL_SENSITIVITY_V_PER_G,
+    REPORT_POTENTIOMETER,
+    CalibrationError,
+    PotentiometerFit,
+    RigAccelProblem,
+    RigGyroProblem,
+    error_surface,
+    fit_potentiometer,
+    fit_sensitivity_bias,
+    fit_six_position,
+    rig_reference_deg,
 )
 from fusion.quality import rate_from_times
-from gateway.cli import positive_float, positive_int
+from gateway.commandline import positive_float, positive_int
 from gateway.errors import UserError
 from gateway.files import Recording, read_samples
 from tools.bench_output import format_table, pyplot, save_figure
+
+SUMMARY = "calibrate a sensor board from bench recordings"
 
 # Where a new board file starts when neither --board nor an existing --board-out is given (the gateway's default).
 DEFAULT_START_BOARD = "ts2"
@@ -32,7 +43,8 @@ _EPILOG = """\
 examples:
   imu-gateway calibrate rig pitch.bin --reference-channel wz --axis ax --range 4g --board ts1 --board-out mine.yaml
   imu-gateway calibrate rig pitch.bin --reference-channel wz --axis wy --board-out mine.yaml --surface wy.png
-  imu-gateway calibrate rig marks.bin --reference-channel wz --axis az --range 4g --marks=-30,0,30,60,90 --board-out mine.yaml
+  imu-gateway calibrate rig marks.bin --reference-channel wz --axis az --range 4g --marks=-30,0,30,60,90 \
+      --board-out mine.yaml
   imu-gateway calibrate sensitivity still_1.5g.bin still_2g.bin still_4g.bin still_6g.bin --board-out mine.yaml
   imu-gateway calibrate static pose*.bin --range 4g --board-out mine.yaml
 
@@ -149,7 +161,7 @@ class _Session:
         """--range, else the range every recording's header names."""
         if given:
             return given
-        named = {r.header.get("accel_range") for r in self.recordings}
+        named = {str(r.header.get("accel_range")) for r in self.recordings}
         if len(named) == 1 and named <= set(ACCEL_RANGES):
             return named.pop()
         raise UserError("which g-select range were the recordings made at? pass --range "
@@ -332,7 +344,7 @@ def calibrate_sensitivity(args: argparse.Namespace) -> int:
     if len(ranges) != len(args.recordings) or len(set(ranges)) != len(ranges):
         raise UserError(f"--ranges names {len(ranges)} ranges for {len(args.recordings)} recordings; "
                         "give one distinct range per recording")
-    means = {r: rec.volts[:, :3].mean(axis=0) for r, rec in zip(ranges, session.recordings)}
+    means = {r: rec.volts[:, :3].mean(axis=0) for r, rec in zip(ranges, session.recordings, strict=False)}
     fit = fit_sensitivity_bias(means)
     print(format_table(("range", "sensitivity (V/g)", "ax (V)", "ay (V)", "az (V)"),
                        [(r, f"{ACCEL_SENSITIVITY_V_PER_G[r]:.3f}", *(f"{v:.4f}" for v in means[r]))
@@ -343,7 +355,8 @@ def calibrate_sensitivity(args: argparse.Namespace) -> int:
     for r in fit.ranges:
         for i, a in enumerate(AXES):
             session.set_axis("accel", a, {"bias_v": fit.bias_v[i], "k_g_per_v": 1.0 / ACCEL_SENSITIVITY_V_PER_G[r]}, r)
-    print(f"k of each range: the datasheet's ({', '.join(f'{r} {1 / ACCEL_SENSITIVITY_V_PER_G[r]:.4g} g/V' for r in fit.ranges)})")
+    ks = ", ".join(f"{r} {1 / ACCEL_SENSITIVITY_V_PER_G[r]:.4g} g/V" for r in fit.ranges)
+    print(f"k of each range: the datasheet's ({ks})")
     session.write("sensitivity", {"ranges": list(fit.ranges), "bias_v": fit.bias_v, "gravity_g": fit.gravity_g,
                                   "line_rms_error_v": fit.rms_error_v, "k": "datasheet"})
     return 0
@@ -356,7 +369,8 @@ def calibrate_static(args: argparse.Namespace) -> int:
     session = _Session(args, args.recordings)
     accel_range = session.accel_range(args.range)
     fit = fit_six_position([r.volts for r in session.recordings])
-    print(format_table(("recording", "pose"), [(p, str(pose)) for p, pose in zip(args.recordings, fit.poses)]))
+    print(format_table(("recording", "pose"),
+                       [(p, str(pose)) for p, pose in zip(args.recordings, fit.poses, strict=True)]))
     print(format_table(("axis", "range", "bias (V)", "k (g/V)", "1/k (V/g)", "RMS error (g)"),
                        [(f"a{a}", accel_range, f"{fit.bias_v[i]:.4f}", f"{fit.k[i]:.4f}", f"{1 / fit.k[i]:.4f}",
                          f"{fit.rms_error_g[i]:.4f}") for i, a in enumerate(AXES)]))
@@ -373,7 +387,7 @@ def calibrate_static(args: argparse.Namespace) -> int:
     if fit.cross_axis_g_per_v is not None:
         print("cross-axis terms (g/V, logged; the gateway applies bias and k only):")
         print(format_table(("", "x", "y", "z"), [(a, *(f"{v:+.4f}" for v in row))
-                                                 for a, row in zip(AXES, fit.cross_axis_g_per_v)]))
+                                                 for a, row in zip(AXES, fit.cross_axis_g_per_v, strict=False)]))
         results["cross_axis_g_per_v"] = fit.cross_axis_g_per_v
     session.write("static", results)
     return 0

@@ -7,12 +7,14 @@ import importlib.util
 
 from fusion.boards import ACCEL_RANGES, CHANNELS, load_board
 from fusion.estimators import ESTIMATORS
-from fusion.evaluation import (AXES, Run, Trial, evaluate as evaluate_trials, format_table, potentiometer_trial, run,
-                               simulated_trial)
+from fusion.evaluation import AXES, Run, Trial, format_table, potentiometer_trial, run, simulated_trial
+from fusion.evaluation import evaluate as evaluate_trials
 from fusion.peers import PEER_MODULES, PEERS
-from gateway.cli import positive_float
+from gateway.commandline import positive_float
 from gateway.errors import UserError
 from gateway.simulator import SCENARIOS
+
+SUMMARY = "score estimators side by side against simulated truth or a rig's reference"
 
 _EPILOG = """\
 examples:
@@ -42,7 +44,8 @@ def register(sub: argparse._SubParsersAction, summary: str) -> None:
                         help="recording with a reference channel (any format gateway.files reads)")
     parser.add_argument("--scenario", choices=list(SCENARIOS), default="bench",
                         help="simulated flight when no RECORDING is given (default bench)")
-    parser.add_argument("--seconds", type=positive_float, default=60.0, metavar="S", help="simulated length (default 60)")
+    parser.add_argument("--seconds", type=positive_float, default=60.0, metavar="S",
+                        help="simulated length (default 60)")
     parser.add_argument("--seed", type=int, default=0, metavar="N", help="first simulation seed (default 0)")
     parser.add_argument("--seeds", type=int, default=1, metavar="K", help="flights, seeds N..N+K-1 (default 1)")
     parser.add_argument("--estimators", metavar="A,B,...",

@@ -10,7 +10,7 @@ from typing import Sequence, TextIO
 
 from fusion.boards import STANDARD_GRAVITY_MS2
 from fusion.estimators.base import Attitude
-from gateway.cli import add_pipeline_options, load_pipeline_config
+from gateway.commandline import add_pipeline_options, load_pipeline_config
 from gateway.errors import UserError
 from gateway.files import detect_format
 from gateway.files.replay import ReplaySource, Window, play_pipeline
@@ -18,7 +18,9 @@ from gateway.files.text import CsvWriter, TxtWriter
 from gateway.pipeline import build_pipeline
 from tools.replay import apply_capture_header
 
-WRITERS = {"csv": CsvWriter, "txt": TxtWriter}
+SUMMARY = "write a recording's samples as CSV or the report's text"
+
+WRITERS: dict[str, type[CsvWriter] | type[TxtWriter]] = {"csv": CsvWriter, "txt": TxtWriter}
 _RAD = math.pi / 180.0
 
 _EPILOG = """\
@@ -54,11 +56,12 @@ def export_rows(args: argparse.Namespace, out: TextIO) -> int:
     cfg, calibration = load_pipeline_config(args)
     if cfg.protocol != 1:
         raise UserError(f"{args.path}: protocol 2 carries no ADC counts to export")
-    writer = WRITERS[args.to](out)
+    writer: CsvWriter | TxtWriter = WRITERS[args.to](out)
     volts_per_count = calibration.volts_per_count
     g = STANDARD_GRAVITY_MS2
 
     def row(t_s: float, counts: Sequence[int] | None, sample: Sequence[float], attitude: Attitude) -> None:
+        assert counts is not None, "protocol 1 frames carry their counts"
         ax, ay, az, wx, wy, wz = sample
         writer.write(t_s, counts, [c * volts_per_count for c in counts],
                      (ax * g, ay * g, az * g, wx * _RAD, wy * _RAD, wz * _RAD), attitude)

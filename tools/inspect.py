@@ -10,13 +10,15 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from gateway.cli import add_pipeline_options, load_pipeline_config
+from gateway.commandline import add_pipeline_options, load_pipeline_config
 from gateway.files import detect_format, open_text, read_capture_header, text
 from gateway.files.replay import ReplaySource
 from gateway.files.tlog import read_tlog
-from gateway.framing import DecoderStats, Protocol1Decoder, make_decoder
+from gateway.framing import DecoderStats, Protocol1Decoder, RawFrame, make_decoder
 from gateway.runner import summary
 from tools.replay import apply_capture_header
+
+SUMMARY = "show what a recording holds: span, rate, losses, channels"
 
 _EPILOG = """\
 examples:
@@ -80,12 +82,15 @@ def _inspect_bytes(source: ReplaySource, protocol: int, variant: int | None, rat
     decoder = make_decoder(protocol, variant)
     stats: DecoderStats = decoder.stats
     channels = ChannelStats()
-    first_s = last_s = None
+    first_s: float | None = None
+    last_s = 0.0
     frames_by_first = 0
     for item in source.items():
+        assert isinstance(item.data, bytes), "byte recordings give bytes"
         frames = decoder.feed(item.data)
-        if protocol == 1 and frames:
-            channels.add(np.array([f.counts for f in frames], dtype=float))
+        counts = [f.counts for f in frames if isinstance(f, RawFrame)]
+        if counts:
+            channels.add(np.array(counts, dtype=float))
         if item.time_s is not None:
             if first_s is None:
                 first_s, frames_by_first = item.time_s, stats.frames
@@ -130,7 +135,8 @@ def _inspect_tlog(path: str) -> list[str]:
     by_name: collections.Counter[str] = collections.Counter()
     first_by_name: dict[str, int] = {}
     last_by_name: dict[str, int] = {}
-    first_us = last_us = None
+    first_us: int | None = None
+    last_us = 0
     for time_us, packet in read_tlog(path):
         msgid = packet[5] if packet[0] == 0xFE else int.from_bytes(packet[7:10], "little")
         message = mavlink.mavlink_map.get(msgid)

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import argparse
 
-from gateway.cli import add_pipeline_options, load_pipeline_config
+from gateway.commandline import add_pipeline_options, load_pipeline_config
 from gateway.mavlink.parameters import INT32, default_params_path
 from gateway.mavlink.service import build_service
 from gateway.pipeline import build_pipeline
+
+SUMMARY = "list the MAVLink parameters (calibration, mounting, tuning, rates)"
 
 
 def register(sub: argparse._SubParsersAction, summary: str) -> None:

@@ -13,11 +13,13 @@ from typing import Iterator
 
 from tqdm import tqdm
 
-from gateway.cli import add_pipeline_options, load_pipeline_config, open_endpoints, serve, stop_on_signals
+from gateway.commandline import add_pipeline_options, load_pipeline_config, open_endpoints, serve, stop_on_signals
 from gateway.errors import UserError
 from gateway.files import RAW_CHUNK_BYTES, detect_format, read_capture_header
 from gateway.files.replay import PACED_RAW_CHUNK_BYTES, Progress, ReplaySource, Window, play_pipeline, play_tlog
 from gateway.runner import summary
+
+SUMMARY = "replay a recording (capture, raw, txt, csv or tlog)"
 
 _EPILOG = """\
 examples:

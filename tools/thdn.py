@@ -10,10 +10,12 @@ import numpy as np
 
 from fusion.boards import CHANNELS
 from fusion.quality import ThdnResult, rate_from_times, thdn
-from gateway.cli import positive_float
+from gateway.commandline import positive_float
 from gateway.errors import UserError
 from gateway.files import read_samples
 from tools.bench_output import format_table, pyplot, save_figure
+
+SUMMARY = "THD+N of one channel from recordings of a sine test signal"
 
 _EPILOG = """\
 examples:

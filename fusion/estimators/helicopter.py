@@ -259,7 +259,7 @@ class Helicopter:
         These samples open the first still period, so they count towards the bias capture too.
         """
         self._accumulate_still(sample, dt_s)
-        sums = [a + b + c for a, b, c in zip(self._still_sums, self._pending_sums, self._block_sums)]
+        sums = [a + b + c for a, b, c in zip(self._still_sums, self._pending_sums, self._block_sums, strict=False)]
         n = sums[6]
         ax, ay, az = sums[0] / n, sums[1] / n, sums[2] / n
         self.q = tilt_quaternion(ax, ay, az)
@@ -272,7 +272,8 @@ class Helicopter:
         self.gyro_bias_dps = [sums[3] / n, sums[4] / n, sums[5] / n]
         self._gyro_lp = self.gyro_bias_dps[:]
         self._still_anchor = self.gyro_bias_dps[:]
-        self._rate_rads = tuple((sample[3 + i] - self.gyro_bias_dps[i]) * _RAD for i in range(3))
+        bias = self.gyro_bias_dps
+        self._rate_rads = ((sample[3] - bias[0]) * _RAD, (sample[4] - bias[1]) * _RAD, (sample[5] - bias[2]) * _RAD)
         self._t_s += dt_s
         return quaternion_attitude(*self.q, *self._rate_rads)
 
@@ -284,7 +285,7 @@ class Helicopter:
         self._block_s += dt_s
         self._still_s += dt_s
         if self._block_s >= self.settings.still_guard_s:
-            self._still_sums = [a + b for a, b in zip(self._still_sums, self._pending_sums)]
+            self._still_sums = [a + b for a, b in zip(self._still_sums, self._pending_sums, strict=False)]
             self._pending_sums, self._block_sums, self._block_s = block, [0.0] * 7, 0.0
 
     def _still(self, sample: Sequence[float], accel_mag_g: float, dt_s: float) -> None:
@@ -327,7 +328,7 @@ class Helicopter:
             self._p[2:5, :] = 0.0
             self._p[:, 2:5] = 0.0
             self._p[2:5, 2:5] = np.eye(3) * (s.bias_initial_dps * _RAD) ** 2
-        if not self.bias_captured:
+        if not self.bias_captured and self.q is not None:
             # the first still window also levels the attitude, keeping yaw
             self.q = tilt_quaternion(sums[0] / n, sums[1] / n, sums[2] / n, quaternion_yaw(*self.q))
             self.bias_captured = True
@@ -338,7 +339,9 @@ class Helicopter:
 
     def _kalman(self, lx: float, ly: float, lz: float, rows: tuple[float, ...]) -> None:
         """One predict and correct from the low-passed NED specific force (g); tilt and bias errors reset."""
-        s, kf, m = self.settings, self._filter, self._filter.m
+        s, kf = self.settings, self._filter
+        assert kf is not None, "_coefficients builds the filter before the first update"
+        m = kf.m
         r00, r01, r02, r10, r11, r12, r22 = rows
         if self._p is None:
             self._p = kf.initial_covariance(s)
@@ -393,6 +396,7 @@ class Helicopter:
 
     def _correct(self, hx: float, hy: float) -> None:
         """Rotate the attitude by the small NED rotation (2 hx, 2 hy, 0): yaw is never touched."""
+        assert self.q is not None, "corrections follow the initial levelling"
         w, x, y, z = self.q
         self.q = (w - hx * x - hy * y, x + hx * w + hy * z, y - hx * z + hy * w, z + hx * y - hy * x)
 

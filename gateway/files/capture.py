@@ -112,14 +112,17 @@ class CaptureWriter:
             self._check_linked()
 
     def _write(self, block: bytes) -> None:
+        fd = self._fd
+        assert fd is not None, "writes stop when the file closes"
         view = memoryview(block)
         try:
             while view:
-                view = view[os.write(self._fd, view):]
+                view = view[os.write(fd, view):]
         except OSError as exc:
             self._stop(f"writing failed ({exc.strerror})")
 
     def _check_linked(self) -> None:
+        assert self._fd is not None, "checked only while open"
         try:
             removed = os.fstat(self._fd).st_nlink == 0
         except OSError as exc:

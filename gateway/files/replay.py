@@ -18,7 +18,7 @@ import os
 import threading
 import time
 from dataclasses import dataclass
-from typing import Callable, Iterator, NamedTuple, Sequence
+from typing import BinaryIO, Callable, Iterator, NamedTuple, Sequence, TextIO
 
 from gateway.files import RAW_CHUNK_BYTES, capture, open_binary, open_text, text
 from gateway.files.tlog import iter_packets
@@ -66,13 +66,13 @@ class ReplaySource:
         self.name = f"{fmt}:{path}"
         self.chunk_bytes, self.vref_v = chunk_bytes, vref_v
         self.size_bytes = os.path.getsize(path)
-        self._file = None
+        self._file: BinaryIO | TextIO | None = None
 
     def items(self) -> Iterator[ReplayItem]:
         self.close()
         if self.format in ("txt", "csv"):
-            self._file = open_text(self.path)
-            yield from _sample_items(text.read_blocks(self._file, self.path, self.format, self.vref_v))
+            self._file = text_file = open_text(self.path)
+            yield from _sample_items(text.read_blocks(text_file, self.path, self.format, self.vref_v))
             return
         self._file = file = open_binary(self.path)
         if self.format == "raw":
@@ -85,8 +85,8 @@ class ReplaySource:
     def packets(self) -> Iterator[tuple[int, bytes]]:
         """A tlog's ``(time_us, packet)`` from the beginning."""
         self.close()
-        self._file = open_binary(self.path)
-        yield from iter_packets(self._file, self.path)
+        self._file = file = open_binary(self.path)
+        yield from iter_packets(file, self.path)
 
     def position_bytes(self) -> int:
         """How far into the file reading has got, for the progress bar."""
@@ -172,8 +172,8 @@ def play_pipeline(source: ReplaySource, pipeline: Pipeline, peers: Sequence[Poll
             pipeline.publisher = publisher if playing else None
             if playing:
                 pacer.wait(flight_s)
-            if type(item.data) is bytes:
-                frames = decode(item.data)
+            if isinstance(item.data, bytes):
+                frames: Sequence[RawFrame | ValueFrame] = decode(item.data)
                 if item.time_s is not None:
                     # on the clock's timeline, so a --loop pass goes on from where the last one ended
                     feed_frames(frames, clock_start_s + flight_s)
@@ -185,7 +185,7 @@ def play_pipeline(source: ReplaySource, pipeline: Pipeline, peers: Sequence[Poll
                     feed_frames(frames)
             else:
                 frames = item.data
-                if cut and item.row_times_s is not None:
+                if cut and item.row_times_s is not None and first_s is not None:
                     frames = frames[:bisect.bisect_right(item.row_times_s, first_s + window.end_s)]
                     ended = len(frames) < len(item.data)
                 stats.frames += feed_frames(frames)

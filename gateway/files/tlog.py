@@ -103,9 +103,10 @@ class RotatingTlogWriter:
 
     def send(self, packet: bytes, time_us: int) -> None:
         size = _STAMP.size + len(packet)
+        first_us = time_us if self._first_us is None else self._first_us
         if self._bytes and self._rotating and (
                 (self.max_bytes is not None and self._bytes + size > self.max_bytes) or
-                (self.max_us is not None and time_us - self._first_us >= self.max_us)):
+                (self.max_us is not None and time_us - first_us >= self.max_us)):
             self._rotate()
         if self._first_us is None:
             self._first_us = time_us

@@ -17,14 +17,22 @@ class LinkError(UserError):
 
 
 class Link(Protocol):
-    name: str
-    # True once a finite source (a file) has nothing more to give
-    at_end: bool
-    # bytes come at the IMU's own pace (a port, a socket, the simulator); a file's come at once,
-    # so the live loop paces it on the sample clock
-    realtime: bool
-    # times the link was lost and reopened
-    reconnects: int
+    # read-only members, so a wrapper (the capture's RecordingLink) may pass them through as properties
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def at_end(self) -> bool:
+        """True once a finite source (a file) has nothing more to give."""
+
+    @property
+    def realtime(self) -> bool:
+        """Bytes come at the IMU's own pace (a port, a socket, the simulator); a file's come at once,
+        so the live loop paces it on the sample clock."""
+
+    @property
+    def reconnects(self) -> int:
+        """Times the link was lost and reopened."""
 
     def read(self, timeout_s: float) -> bytes:
         """What arrived, or b"" after ``timeout_s`` with nothing; never raises on a lost link."""

@@ -13,7 +13,7 @@ import logging
 import socket
 import struct
 import time
-from typing import Hashable, Protocol
+from typing import Hashable, Protocol, cast
 
 from gateway.errors import UserError
 
@@ -32,7 +32,10 @@ class EndpointError(UserError):
 
 class Endpoint(Protocol):
     url: str
-    send_errors: int
+
+    @property
+    def send_errors(self) -> int: ...
+
     # with signing on, a listener that has not sent a good signature gets nothing
     signed_listeners_only: bool
 
@@ -115,8 +118,8 @@ class _UdpEndpoint:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setblocking(False)
 
-    def _recv_all(self) -> list[tuple[bytes, tuple[str, int]]]:
-        got = []
+    def _recv_all(self) -> list[tuple[bytes, Hashable]]:
+        got: list[tuple[bytes, Hashable]] = []
         while len(got) < 256:
             try:
                 got.append(self.sock.recvfrom(_MAX_DATAGRAM))
@@ -128,9 +131,9 @@ class _UdpEndpoint:
                 break
         return got
 
-    def _sendto(self, packet: bytes, addr: tuple[str, int]) -> None:
+    def _sendto(self, packet: bytes, addr: Hashable) -> None:
         try:
-            self.sock.sendto(packet, addr)
+            self.sock.sendto(packet, cast("tuple[str, int]", addr))
         except OSError:
             self.send_errors += 1
 
@@ -147,7 +150,8 @@ class UdpOut(_UdpEndpoint):
         host, port = parse_host_port(target, url)
         super().__init__(url)
         try:
-            self.target = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0][4]
+            address = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0][4]
+            self.target = (str(address[0]), int(address[1]))
         except socket.gaierror as exc:
             self.close()
             raise EndpointError(f"{url}: cannot resolve host ({exc.strerror})") from None
@@ -325,5 +329,6 @@ def open_endpoint(url: str) -> Endpoint:
             from gateway.files.tlog import open_tlog
             return open_tlog(url, rest)
     raise EndpointError(
-        f"output {url!r} not understood: use udpout:HOST:PORT, udpin:[HOST:]PORT, tcpin:[HOST:]PORT or tlog:PATH[?size=100M&time=1h]"
+        f"output {url!r} not understood: use udpout:HOST:PORT, udpin:[HOST:]PORT, tcpin:[HOST:]PORT "
+        "or tlog:PATH[?size=100M&time=1h]"
     )

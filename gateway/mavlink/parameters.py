@@ -253,7 +253,7 @@ class CalibrationParams:
             raise ValueError(f"{int(value)} is not one of {', '.join(map(str, MOUNT_PERMUTATIONS))}")
         digits = [int(d) - 1 for d in str(int(value))]
         signs = [sign for _, sign in self.calibration.board.mounting]
-        self._rebuild(mounting=tuple(zip(digits, signs)))
+        self._rebuild(mounting=tuple(zip(digits, signs, strict=False)))
 
     def _set_signs(self, value: float) -> None:
         bits = int(value)
@@ -266,7 +266,8 @@ class CalibrationParams:
 _UNIT_TOKENS = {"hz", "s", "s2", "deg", "deg2", "dps", "dps2", "g", "per", "v", "rad"}
 _SHORT_WORDS = {"accel": "ACC", "lowpass": "LPF", "tolerance": "TOL", "vibration": "VIB", "window": "WIN",
                 "initial": "INIT", "average": "AVG", "startup": "START", "error": "ERR", "limit": "LIM",
-                "still": "STL", "angle": "ANG", "manoeuvre": "MAN", "constant": "CONST", "threshold": "THR", "magnitude": "MAG"}
+                "still": "STL", "angle": "ANG", "manoeuvre": "MAN", "constant": "CONST", "threshold": "THR",
+                "magnitude": "MAG"}
 
 
 def estimator_param_name(field_name: str) -> str:
@@ -303,6 +304,9 @@ def estimator_params(estimator: Any) -> list[Param]:
 
 def rate_params(defaults_hz: dict[str, float], set_default: Callable[[str, float], None]) -> list[Param]:
     """SR_*: each message's rate on every link (a link's own MAV_CMD_SET_MESSAGE_INTERVAL comes on top)."""
-    return [Param(RATE_PARAM_NAMES[name], REAL32, "Hz", f"{name} messages per second, 0 off",
-                  lambda name=name: defaults_hz[name], lambda hz, name=name: set_default(name, hz), 0.0, 1000.0)
+    def param(name: str) -> Param:
+        return Param(RATE_PARAM_NAMES[name], REAL32, "Hz", f"{name} messages per second, 0 off",
+                     lambda: defaults_hz[name], lambda hz: set_default(name, hz), 0.0, 1000.0)
+
+    return [param(name)
             for name in RATE_PARAM_NAMES]

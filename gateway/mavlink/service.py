@@ -302,6 +302,7 @@ class MavlinkService:
             self._statustext(endpoint, mavlink.MAV_SEVERITY_WARNING, f"no parameter {msg.param_id}")
             return
         index, param = found
+        refused: str | None
         if msg.param_type not in (param.kind, 0) and not (param.kind == INT32 and msg.param_type in (
                 mavlink.MAV_PARAM_TYPE_INT8, mavlink.MAV_PARAM_TYPE_INT16, mavlink.MAV_PARAM_TYPE_UINT8,
                 mavlink.MAV_PARAM_TYPE_UINT16, mavlink.MAV_PARAM_TYPE_UINT32)):
@@ -366,7 +367,7 @@ class MavlinkService:
                 if name != "ATTITUDE_QUATERNION" or self.publisher.defaults_hz[name] > 0:
                     self.publisher.set_rate(endpoint, name, float(msg.req_message_rate))
 
-    def _request_message(self, endpoint: Endpoint, msg: mavlink.MAVLink_message, msg_id: int) -> None:
+    def _request_message(self, endpoint: Endpoint, msg: mavlink.MAVLink_message, msg_id: int | None) -> None:
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             reply = self._autopilot_version()
         elif msg_id == ProtocolVersionMessage.id:
@@ -424,9 +425,10 @@ class MavlinkService:
             self._finish_gyro_calibration()
 
     def _finish_gyro_calibration(self) -> None:
-        import numpy as np   # only here: the calibration is rare, the service per-frame free
+        import numpy as np  # only here: the calibration is rare, the service per-frame free
 
         cal = self._calibration
+        assert cal is not None, "called while a calibration collects"
         rate_std = np.std(np.asarray(cal.rates_dps), axis=0).max()
         accel_std = np.std(np.asarray(cal.accel_g), axis=0).max()
         if rate_std > GYRO_STILL_STD_DPS or accel_std > ACCEL_STILL_STD_G:
@@ -434,7 +436,7 @@ class MavlinkService:
                                      mavlink.MAV_RESULT_FAILED)
             return
         volts = np.mean(np.asarray(cal.gyro_counts, dtype=float), axis=0) * self.calibration().volts_per_count
-        for axis, bias_v in zip("XYZ", volts):
+        for axis, bias_v in zip("XYZ", volts, strict=False):
             refused = self.params.set(f"CAL_W{axis}_BIAS", float(bias_v))
             if refused:
                 self._finish_calibration(f"gyro calibration failed: {refused}", mavlink.MAV_RESULT_FAILED)
@@ -451,6 +453,7 @@ class MavlinkService:
 
     def _finish_calibration(self, text: str, result: int) -> None:
         cal = self._calibration
+        assert cal is not None, "called while a calibration collects"
         self._calibration = None
         self._set_tap(None)
         if result != mavlink.MAV_RESULT_ACCEPTED:
@@ -500,7 +503,8 @@ def build_service(pipeline, endpoints: Sequence[Endpoint], params_path: str | No
     cal = pipeline.calibration
     store = ParamStore(calibration.params() + estimator_params(pipeline.estimator)
                        + rate_params(publisher.defaults_hz, publisher.set_default_rate),
-                       params_path, board_key=board_key(cal.board.path), range_key=f"{board_key(cal.board.path)} {cal.accel_range}")
+                       params_path, board_key=board_key(cal.board.path),
+                       range_key=f"{board_key(cal.board.path)} {cal.accel_range}")
     store.load()
     return MavlinkService(publisher, store, endpoints, set_tap=lambda tap: setattr(pipeline, "tap", tap),
                           calibration=lambda: calibration.calibration, sample_rate_hz=pipeline.clock.rate_hz,
