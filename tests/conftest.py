@@ -2,11 +2,36 @@
 
 from __future__ import annotations
 
+import os
 import signal
+from pathlib import Path
 
 import pytest
 
 from gateway import cli
+
+# `-n auto` (pyproject.toml) starts this many workers per core: most of the suite's time is
+# real-time tests (gateway subprocesses, paced replays) that wait on sockets and clocks, so
+# more workers than cores overlap those waits instead of queueing them.
+WORKERS_PER_CORE = 2
+
+
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
+    return WORKERS_PER_CORE * (os.cpu_count() or 1)
+
+
+@pytest.fixture(autouse=True)
+def isolated_home(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """HOME and XDG_CONFIG_HOME in a fresh temporary folder for every test.
+
+    No test reads or writes the user's ``~/.config/imu-gateway/params.yaml``
+    (a user's earlier ``param set`` would change the results). Subprocesses
+    inherit the environment, so gateways a test starts are isolated too.
+    """
+    home = tmp_path_factory.mktemp("home")
+    monkeypatch.setenv("HOME", str(home))
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(home / ".config"))
+    return home
 
 
 @pytest.fixture

@@ -25,9 +25,15 @@ def free_udp_port() -> int:
 
 
 class Gateway:
-    """``python -m gateway.cli ARGS`` with stdout and stderr in files (never a full pipe)."""
+    """``python -m gateway.cli ARGS`` with stdout and stderr in files (never a full pipe).
+
+    ``run`` gets a ``--params-file`` in ``log_dir`` unless the test names one, so no gateway a test
+    starts reads or writes the user's overrides (HOME is a temporary folder too: tests/conftest.py).
+    """
 
     def __init__(self, args: list[str], log_dir: Path, n: int) -> None:
+        if args[:1] == ["run"] and "--params-file" not in args:
+            args = [*args, "--params-file", str(log_dir / f"gateway{n}.params.yaml")]
         self.args = args
         self.out_path = log_dir / f"gateway{n}.stdout"
         self.err_path = log_dir / f"gateway{n}.stderr"

@@ -64,11 +64,17 @@ def test_rig_recovers_accelerometer_bias_and_k(axis):
     pot = fit_potentiometer(volts[:, CHANNELS.index("wz")], RATE_HZ, list(REPORT_MARKS_DEG))
     reference = rig_reference_deg(volts[:, CHANNELS.index("wz")], pot)
     channel = CHANNELS.index(axis)
-    fit = RigAccelProblem(volts[:, channel], reference, axis).fit()
-    assert abs(fit.bias_v - TS1_4G.bias_v[channel]) < BIAS_TOLERANCE_V
-    assert fit.k == pytest.approx(TS1_4G.k[channel], rel=K_TOLERANCE)
-    # the report's noise gives the report's residuals (Table 6.6: 0.017-0.066)
-    assert 0.017 <= fit.rms_error_g <= 0.066
+    problem = RigAccelProblem(volts[:, channel], reference, axis)
+    fit = problem.fit()
+    true_bias, true_k = TS1_4G.bias_v[channel], TS1_4G.k[channel]
+    assert abs(fit.bias_v - true_bias) < BIAS_TOLERANCE_V
+    assert fit.k == pytest.approx(true_k, rel=K_TOLERANCE)
+    # the reported residual is the fitted constants' own, and a minimum: no worse than the true
+    # constants' (the noise is the floor), clearly better than a 5 % error in k or 20 mV in bias
+    assert fit.rms_error_deg == pytest.approx(problem.rms_deg(fit.bias_v, fit.k))
+    assert fit.rms_error_deg <= problem.rms_deg(true_bias, true_k) + 1e-6
+    assert problem.rms_deg(true_bias, 1.05 * true_k) > 1.2 * fit.rms_error_deg
+    assert problem.rms_deg(true_bias + 0.02, true_k) > 1.2 * fit.rms_error_deg
 
 
 @pytest.mark.parametrize("axis, table_k", [("wx", 133.30), ("wy", 130.00), ("wz", 130.80)])
@@ -203,7 +209,9 @@ def test_cli_calibrates_a_board_and_replay_accepts_it(bench, tmp_path, capsys):
     assert [e["method"] for e in board.calibration_log] == ["rig", "rig", "static"]
     assert board.calibration_log[0]["recordings"] == [str(bench / "pitch.bin")]
     written = yaml.safe_load(open(out))
-    assert 0.017 <= written["accel"]["4g"]["x"]["rms_error_g"] <= 0.066
+    # the 4g x entry was last written by the static run: its residual is that run's, as logged
+    assert written["accel"]["4g"]["x"]["rms_error_g"] == board.calibration_log[2]["rms_error_g"][0]
+    assert "rms_error_deg" not in written["accel"]["4g"]["x"]
     assert (tmp_path / "ax.png").stat().st_size > 0
     # the gateway runs on it
     assert run_cli("replay", str(bench / "pose0.bin"), "--board", out, "--accel-range", "4g", "--speed", "0",

@@ -102,17 +102,6 @@ def test_still_board_converges_to_true_tilt(tilt):
     assert math.degrees(att.pitch_rad) == pytest.approx(tilt[1], abs=0.5)
 
 
-def test_report_ordering_on_a_1dof_rig():
-    """Tables 6.9-6.10: gyro-only ≫ accelerometer-only > Kalman, on motion without manoeuvres."""
-    block, samples = _simulate("bench", 20.0, seed=4)
-    gyro = _tilt_rms_deg("gyro-only", block, samples)[0]
-    accel = _tilt_rms_deg("accel-only", block, samples)[0]
-    kalman = _tilt_rms_deg("angular-kalman", block, samples)[0]
-    assert gyro > 5 * accel
-    assert accel > kalman
-    assert kalman < 1.0
-
-
 def test_lost_frames_advance_the_filter_by_the_real_time_step():
     # a filter told the true Δt across a 50-frame gap stays on a 20 °/s ramp
     settings = AngularKalmanSettings()

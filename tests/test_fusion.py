@@ -49,6 +49,7 @@ def test_report_ordering_on_the_bench_rig():
                                     for n in ("gyro-only", "accel-only", "angular-kalman", DEFAULT_ESTIMATOR))
     assert gyro > 5 * accel
     assert accel > kalman
+    assert kalman < 1.0
     assert default < accel
 
 

@@ -34,6 +34,9 @@ from fusion.boards import load_board
 from gateway.simulator import SCENARIOS, FlightSimulator, SimBlock, encode_block
 from tests.support import ROOT, START_TIMEOUT_S, Gateway
 
+# real time: gateway subprocesses and their sockets
+pytestmark = pytest.mark.slow
+
 RATE_HZ = 510
 SEED = 20100
 SENSORS = mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -527,7 +530,8 @@ BAD_INPUTS = {
 def test_bad_input_is_one_error_line_and_exit_2(case, tmp_path, listener):
     make_args, named = BAD_INPUTS[case]
     # a good output first, so a gateway that wrongly starts talks to us, not to 14550
-    done = run_cli("run", "--out", listener.url, *make_args(tmp_path), timeout_s=10.0)
+    done = run_cli("run", "--out", listener.url, "--params-file", str(tmp_path / "params.yaml"),
+                   *make_args(tmp_path), timeout_s=10.0)
     assert done.returncode == 2, (done.returncode, done.stderr)
     assert "Traceback" not in done.stderr, done.stderr
     lines = done.stderr.splitlines()

@@ -24,6 +24,9 @@ from fusion.boards import load_board
 from gateway.simulator import SCENARIOS, FlightSimulator
 from tests.support import Gateway, free_udp_port
 
+# real time: gateway subprocesses and their sockets
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).parents[1]
 TIMEOUT_S = 10.0
 

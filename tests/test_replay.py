@@ -62,6 +62,7 @@ def _recorded_s(capture: Path) -> float:
     return max((t for t, _ in iter_capture_chunks(str(capture))), default=0.0)
 
 
+@pytest.mark.slow
 def test_record_kill9_inspect_replay_export_round_trip(tmp_path, imu_gateway):
     capture, live_tlog = tmp_path / "flight.imucap", tmp_path / "live.tlog"
     with child_process("run", "--source", "sim", "--record", str(capture), "--out", f"tlog:{live_tlog}", "-q") as child:
@@ -183,6 +184,7 @@ def replay_to_listener(*args: str) -> list[float]:
     return got
 
 
+@pytest.mark.slow
 def test_a_tlog_replays_to_a_listener_with_its_original_pacing(tmp_path, imu_gateway):
     capture = write_capture(tmp_path / "f.imucap", chunks_of(flight(3.0)))
     tlog = tmp_path / "f.tlog"
@@ -197,6 +199,7 @@ def test_a_tlog_replays_to_a_listener_with_its_original_pacing(tmp_path, imu_gat
     assert max(abs(x) for x in lateness) < 0.05 * tlog_span_s
 
 
+@pytest.mark.slow
 def test_a_capture_at_speed_1_keeps_its_gaps(tmp_path):
     block = flight(2.0)
     chunks = chunks_of(block)
@@ -217,6 +220,7 @@ def _small_disk() -> None:
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
 
 
+@pytest.mark.slow
 def test_a_full_disk_stops_the_recording_and_the_live_gateway_keeps_publishing(tmp_path, caplog):
     capture = tmp_path / "full.imucap"
     listener, port = _listen()
@@ -282,6 +286,7 @@ def test_an_outage_longer_than_a_counter_wrap_keeps_its_length_in_a_replay(tmp_p
     assert np.diff(times_ms).max() == pytest.approx(10_000, abs=50)
 
 
+@pytest.mark.slow
 def test_a_tlog_replays_to_a_udpin_output_once_a_client_has_spoken(tmp_path, imu_gateway):
     capture = write_capture(tmp_path / "f.imucap", chunks_of(flight(3.0)))
     tlog = tmp_path / "f.tlog"
@@ -305,6 +310,7 @@ def test_a_tlog_replays_to_a_udpin_output_once_a_client_has_spoken(tmp_path, imu
     assert got > 0.5 * len(list(read_tlog(str(tlog))))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("arrival_s", [1e300, 1e9, float("nan"), -5.0])
 def test_a_capture_with_a_damaged_arrival_time_replays_in_real_time_up_to_the_damage(tmp_path, arrival_s):
     chunks = chunks_of(flight(1.0))
