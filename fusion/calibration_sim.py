@@ -17,7 +17,6 @@ import numpy as np
 from fusion.boards import AXES, CHANNELS, Board, Calibration, board_from_dict, read_board_data
 from fusion.calibration import ACCEL_SENSITIVITY_V_PER_G, REPORT_POTENTIOMETER, PotentiometerFit
 from fusion.frames import body_rates, specific_force_body
-from gateway.framing import encode_protocol1
 
 RATE_HZ = 510.0
 ACCEL_NOISE_G = 0.03
@@ -112,16 +111,3 @@ def _sensor_counts(calibration: Calibration, accel_g: np.ndarray, rate_dps: np.n
 def _to_counts(calibration: Calibration, volts: np.ndarray) -> np.ndarray:
     full_scale = (1 << calibration.board.adc_bits) - 1
     return np.clip(np.rint(volts / calibration.volts_per_count), 0, full_scale).astype(np.int64)
-
-
-def write_raw(path: str, counts: np.ndarray) -> None:
-    """Protocol-1 bytes with frame counters, as ``cat /dev/rfcomm0 > PATH`` records them."""
-    with open(path, "wb") as file:
-        file.write(b"".join(encode_protocol1(c, i % 256) for i, c in enumerate(counts.tolist())))
-
-
-def write_report_text(path: str, recording: SimRecording, volts_per_count: float) -> None:
-    """The report's 8 whitespace-separated columns: six channels in volts, time (s), unused (SPEC §6)."""
-    volts = recording.counts * volts_per_count
-    rows = np.column_stack([volts, recording.t_s, np.zeros(len(recording.t_s))])
-    np.savetxt(path, rows, fmt="%.6f")

@@ -1,5 +1,9 @@
-"""The one error type a command turns into ``imu-gateway: error: …`` and exit status 2."""
+"""The error types a command turns into ``imu-gateway: error: …`` and exit status 2."""
 
 
 class UserError(ValueError):
     """Something the user gave (a flag, a file, a device) that cannot be used; the message says what and where."""
+
+
+class EndpointError(UserError):
+    """An output URL that does not parse or cannot be opened (a socket, or a tlog file)."""

@@ -27,9 +27,9 @@ from fusion.calibration_sim import (
     rig_recording,
     six_pose_recordings,
     still_recording,
-    write_raw,
-    write_report_text,
 )
+from gateway.files import write_raw
+from gateway.files.text import write_report_text
 
 ROOT = Path(__file__).resolve().parents[1]
 TS1_4G = load_board("ts1").calibration("4g")
@@ -175,7 +175,7 @@ def bench(tmp_path_factory):
     tmp_path = tmp_path_factory.mktemp("bench")
     rec = rig_recording(TS1_4G, "y", "wz", seed=7)
     write_raw(str(tmp_path / "pitch.bin"), rec.counts)
-    write_report_text(str(tmp_path / "pitch.txt"), rec, TS1_4G.volts_per_count)
+    write_report_text(str(tmp_path / "pitch.txt"), rec.t_s, rec.counts * TS1_4G.volts_per_count)
     for i, pose in enumerate(six_pose_recordings(TS1_4G, seed=8)):
         write_raw(str(tmp_path / f"pose{i}.bin"), pose.counts)
     board = common_bias_board((1.846, 1.832, 1.819), (1.0, 1.0, 1.0))

@@ -7,7 +7,7 @@ import re
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from gateway.mavlink.endpoints import TlogWriter
+from gateway.files.tlog import TlogWriter
 from gateway.simulator import SimBlock, encode_block
 from tests.support import CHUNK_FRAMES, RATE_HZ, chunks_of, flight, write_capture
 

@@ -8,8 +8,10 @@ import re
 import numpy as np
 import pytest
 
-from fusion.calibration_sim import RATE_HZ, SimRecording, write_raw, write_report_text
+from fusion.calibration_sim import RATE_HZ, SimRecording
 from fusion.quality import thdn
+from gateway.files import write_raw
+from gateway.files.text import write_report_text
 from tests.test_calibrate import run_cli
 
 VOLTS_PER_COUNT = 3.3 / 4096
@@ -75,7 +77,8 @@ def test_cli_sweep_prints_table_6_4_layout_in_frequency_order(tmp_path, capsys):
     expected = {}
     for name, freq in (("b.txt", 150.0), ("a.txt", 25.0), ("c.txt", 75.0)):
         volts, expected[freq] = sine(freq, seconds=4.0, harmonics=((2, 0.1),))
-        write_report_text(str(sweep / name), _recording(volts, 0), VOLTS_PER_COUNT)
+        recording = _recording(volts, 0)
+        write_report_text(str(sweep / name), recording.t_s, recording.counts * VOLTS_PER_COUNT)
     (sweep / "notes.md").write_text("not a recording\n")
     assert run_cli("thdn", str(sweep), "--channel", "ax", "--sweep", "--plot", str(tmp_path / "sweep.png")) == 0
     captured = capsys.readouterr()

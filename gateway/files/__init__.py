@@ -21,7 +21,7 @@ import numpy as np
 from gateway.clock import SampleClock
 from gateway.errors import UserError
 from gateway.files import capture, text
-from gateway.framing import Protocol1Decoder, RawFrame
+from gateway.framing import Protocol1Decoder, RawFrame, encode_protocol1
 
 FORMATS = ("capture", "raw", "txt", "csv", "tlog")
 EXTENSIONS = {".imucap": "capture", ".bin": "raw", ".raw": "raw", ".txt": "txt", ".dat": "txt",
@@ -61,6 +61,12 @@ def detect_format(path: str) -> str:
         return "raw"
     raise UserError(f"{path}: not a recording this gateway knows (formats: {', '.join(FORMATS)}; "
                     f"extensions: {', '.join(EXTENSIONS)})")
+
+
+def write_raw(path: str, counts: np.ndarray) -> None:
+    """N×6 counts as protocol-1 bytes with frame counters, as ``cat /dev/rfcomm0 > PATH`` records them."""
+    with open(path, "wb") as file:
+        file.write(b"".join(encode_protocol1(c, i % 256) for i, c in enumerate(counts.tolist())))
 
 
 def iter_raw_chunks(path: str, chunk_bytes: int = RAW_CHUNK_BYTES) -> Iterator[bytes]:

@@ -33,12 +33,14 @@ import struct
 import time
 import zlib
 from dataclasses import asdict, dataclass
-from typing import BinaryIO, Iterator
+from typing import TYPE_CHECKING, BinaryIO, Iterator
 
 from gateway import __version__
-from gateway.config import GatewayConfig
 from gateway.errors import UserError
 from gateway.links.base import Link
+
+if TYPE_CHECKING:   # the type only: reading files does not import the config (nor, through it, the MAVLink layer)
+    from gateway.config import GatewayConfig
 
 log = logging.getLogger("imu-gateway")
 

@@ -1,7 +1,9 @@
 """MAVLink telemetry logs: reading them packet by packet, and writing them in rotated parts.
 
-A tlog is each packet after its 8-byte big-endian timestamp in µs
-(``TlogWriter`` in :mod:`gateway.mavlink.endpoints`). Packets are cut by
+A tlog is each packet after its 8-byte big-endian timestamp in µs. This
+module is the format's one owner: ``TlogWriter`` writes it (an output
+endpoint, ``--out tlog:PATH``), ``RotatingTlogWriter`` cuts it into parts,
+``iter_packets``/``read_tlog`` read it back. Packets are cut by
 their MAVLink length fields, with no dialect needed, so any tlog replays.
 """
 
@@ -13,8 +15,8 @@ import re
 import struct
 from typing import BinaryIO, Hashable, Iterator
 
+from gateway.errors import EndpointError
 from gateway.files import open_binary
-from gateway.mavlink.endpoints import EndpointError, TlogWriter
 
 log = logging.getLogger("imu-gateway")
 
@@ -57,6 +59,42 @@ def iter_packets(file: BinaryIO, path: str) -> Iterator[tuple[int, bytes]]:
         tail = file.seek(0, os.SEEK_END) - offset
         log.warning("%s: no whole MAVLink packet at byte %d; the last %d bytes are ignored", path, offset, tail)
         return
+
+
+class TlogWriter:
+    """A MAVLink telemetry log: each packet after its 8-byte big-endian µs timestamp."""
+
+    signed_listeners_only = False
+
+    def __init__(self, url: str, path: str) -> None:
+        self.url = url
+        self.send_errors = 0
+        try:
+            self.file = open(path, "wb")
+        except OSError as exc:
+            raise EndpointError(f"{url}: cannot write {path} ({exc.strerror})") from None
+
+    def send(self, packet: bytes, time_us: int) -> None:
+        try:
+            self.file.write(_STAMP.pack(time_us) + packet)
+        except (OSError, ValueError):
+            self.send_errors += 1
+
+    def poll(self) -> list[tuple[bytes, Hashable]]:
+        try:
+            self.file.flush()
+        except OSError:
+            self.send_errors += 1
+        return []
+
+    def trust(self, client: Hashable) -> None:
+        pass
+
+    def close(self) -> None:
+        try:
+            self.file.close()
+        except OSError as exc:
+            log.error("%s: closing the log failed (%s)", self.url, exc.strerror)
 
 
 def read_tlog(path: str) -> Iterator[tuple[int, bytes]]:

@@ -11,23 +11,18 @@ from __future__ import annotations
 
 import logging
 import socket
-import struct
 import time
 from typing import Hashable, Protocol, cast
 
-from gateway.errors import UserError
+from gateway.addresses import parse_host_port
+from gateway.errors import EndpointError
 
 log = logging.getLogger("imu-gateway")
 
-_TLOG_STAMP = struct.Struct(">Q")
 CLIENT_TIMEOUT_S = 10.0
 _MAX_DATAGRAM = 65535
 _TCP_BACKLOG_BYTES = 256 * 1024   # a client this far behind loses packets, whole ones
 _MAX_CLIENTS = 32
-
-
-class EndpointError(UserError):
-    """An output URL that does not parse or cannot be opened."""
 
 
 class Endpoint(Protocol):
@@ -45,17 +40,9 @@ class Endpoint(Protocol):
     def close(self) -> None: ...
 
 
-def parse_host_port(text: str, what: str) -> tuple[str, int]:
-    """``HOST:PORT`` → (host, port), with an error that shows the expected form."""
-    host, sep, port = text.rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise EndpointError(f"{what}: expected HOST:PORT with a port 1-65535, got {text!r}")
-    return host, int(port)
-
-
 def _listen_address(text: str, url: str) -> tuple[str, int]:
     """``PORT`` alone listens on 127.0.0.1; ``HOST:PORT`` where asked."""
-    return ("127.0.0.1", int(text)) if text.isdigit() else parse_host_port(text, url)
+    return ("127.0.0.1", int(text)) if text.isdigit() else parse_host_port(text, url, EndpointError)
 
 
 class _Clients:
@@ -147,7 +134,7 @@ class UdpOut(_UdpEndpoint):
     signed_listeners_only = False   # the user named this target
 
     def __init__(self, url: str, target: str) -> None:
-        host, port = parse_host_port(target, url)
+        host, port = parse_host_port(target, url, EndpointError)
         super().__init__(url)
         try:
             address = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0][4]
@@ -278,42 +265,6 @@ class TcpIn(_Listening):
         self.server.close()
 
 
-class TlogWriter:
-    """A MAVLink telemetry log: each packet after its 8-byte big-endian µs timestamp."""
-
-    signed_listeners_only = False
-
-    def __init__(self, url: str, path: str) -> None:
-        self.url = url
-        self.send_errors = 0
-        try:
-            self.file = open(path, "wb")
-        except OSError as exc:
-            raise EndpointError(f"{url}: cannot write {path} ({exc.strerror})") from None
-
-    def send(self, packet: bytes, time_us: int) -> None:
-        try:
-            self.file.write(_TLOG_STAMP.pack(time_us) + packet)
-        except (OSError, ValueError):
-            self.send_errors += 1
-
-    def poll(self) -> list[tuple[bytes, Hashable]]:
-        try:
-            self.file.flush()
-        except OSError:
-            self.send_errors += 1
-        return []
-
-    def trust(self, client: Hashable) -> None:
-        pass
-
-    def close(self) -> None:
-        try:
-            self.file.close()
-        except OSError as exc:
-            log.error("%s: closing the log failed (%s)", self.url, exc.strerror)
-
-
 def open_endpoint(url: str) -> Endpoint:
     """An endpoint from a mavutil-style URL."""
     scheme, sep, rest = url.partition(":")
@@ -325,7 +276,7 @@ def open_endpoint(url: str) -> Endpoint:
         if scheme == "tcpin":
             return TcpIn(url, rest)
         if scheme == "tlog":
-            # rotation lives with the other file formats; it builds on TlogWriter above
+            # the tlog format (writing, rotating, reading) lives with the other file formats
             from gateway.files.tlog import open_tlog
             return open_tlog(url, rest)
     raise EndpointError(
