@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from gateway.errors import EndpointError, UserError
-from gateway.files import capture, detect_format, iter_capture_chunks, read_capture_header, read_samples
+from gateway.files import capture, detect_format, iter_capture_chunks, open_recording, read_capture_header
 from gateway.files.capture import CaptureWriter, RecordingLink
 from gateway.files.replay import _Pacer
 from gateway.files.text import CSV_HEADER_LINE
@@ -142,13 +142,13 @@ def test_read_samples_gives_the_same_counts_from_capture_raw_and_text(tmp_path):
     np.savetxt(txt, np.column_stack([volts, block.t_s, np.zeros(len(block.t_s))]))
 
     for path, fmt in ((cap, "capture"), (raw, "raw"), (txt, "txt")):
-        recording = read_samples(str(path))
+        recording = open_recording(str(path)).read()
         assert recording.format == fmt
         np.testing.assert_allclose(recording.counts, block.counts, atol=1e-6)
         np.testing.assert_allclose(recording.volts, volts, atol=1e-9)
         np.testing.assert_allclose(recording.t_s, block.t_s, atol=1e-6)
-    assert read_samples(str(cap)).header["board"] == "ts2"
-    assert read_samples(str(raw)).header == {}
+    assert open_recording(str(cap)).read().header["board"] == "ts2"
+    assert open_recording(str(raw)).read().header == {}
 
 
 def test_read_samples_leaves_gaps_where_frames_were_lost(tmp_path):
@@ -157,14 +157,14 @@ def test_read_samples_leaves_gaps_where_frames_were_lost(tmp_path):
     keep[100:110] = False
     raw = tmp_path / "gappy.bin"
     raw.write_bytes(encode_block(SimBlock(*(column[keep] for column in block))))
-    recording = read_samples(str(raw))
+    recording = open_recording(str(raw)).read()
     np.testing.assert_allclose(recording.t_s, block.t_s[keep], atol=1e-9)
 
 
 def test_read_samples_of_the_report_text_without_a_txt_extension(tmp_path):
     path = tmp_path / "ensayo1"
     path.write_text("1.65 1.65 1.2 1.35 1.35 1.35 0.000 0\n1.66 1.64 1.2 1.35 1.36 1.35 0.002 0\n")
-    recording = read_samples(str(path))
+    recording = open_recording(str(path)).read()
     assert recording.format == "txt"
     np.testing.assert_allclose(recording.volts[1], [1.66, 1.64, 1.2, 1.35, 1.36, 1.35])
     np.testing.assert_allclose(recording.t_s, [0.0, 0.002])
@@ -178,27 +178,27 @@ def test_unknown_files_are_user_errors_naming_the_file(tmp_path, content, messag
     path = tmp_path / "mystery"
     path.write_bytes(content)
     with pytest.raises(UserError, match=f"mystery.*{message}"):
-        read_samples(str(path))
+        open_recording(str(path)).read()
 
 
 def test_text_with_the_wrong_columns_names_the_file_and_line(tmp_path):
     path = tmp_path / "bad.txt"
     path.write_text("1 2 3 4 5 6 7 8\n1 2 3\n")
     with pytest.raises(UserError, match="bad.txt: lines 1-2"):
-        read_samples(str(path))
+        open_recording(str(path)).read()
 
 
 def test_a_csv_that_is_not_an_export_is_refused(tmp_path):
     path = tmp_path / "other.csv"
     path.write_text("time,ax\n0,1\n")
     with pytest.raises(UserError, match="other.csv: not an imu-gateway CSV export"):
-        read_samples(str(path))
+        open_recording(str(path)).read()
     assert CSV_HEADER_LINE.startswith("t_s,ax_counts")
 
 
 def test_missing_file_is_a_user_error(tmp_path):
     with pytest.raises(UserError, match="nope.imucap: cannot read"):
-        read_samples(str(tmp_path / "nope.imucap"))
+        open_recording(str(tmp_path / "nope.imucap")).read()
 
 
 def test_a_removed_capture_stops_recording_with_an_error_and_writes_go_on(tmp_path, caplog, monkeypatch):

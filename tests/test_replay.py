@@ -9,7 +9,9 @@ has a deadline.
 from __future__ import annotations
 
 import io
+import logging
 import os
+import re
 import resource
 import signal
 import socket
@@ -25,7 +27,7 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from gateway.files import iter_capture_chunks, read_samples
+from gateway.files import iter_capture_chunks, open_recording
 from gateway.files.tlog import read_tlog
 from gateway.simulator import SimBlock, encode_block
 from tests.support import CHUNK_FRAMES, RATE_HZ, chunks_of, flight, free_udp_port, write_capture
@@ -74,7 +76,7 @@ def test_record_kill9_inspect_replay_export_round_trip(tmp_path, imu_gateway):
     chunks = list(iter_capture_chunks(str(capture)))
     arrivals = [t for t, _ in chunks]
     assert arrivals == sorted(arrivals) and arrivals[-1] >= 1.4
-    samples = read_samples(str(capture))
+    samples = open_recording(str(capture)).read()
     frames = len(samples.t_s)
     assert frames >= 0.9 * RATE_HZ * arrivals[-1]
 
@@ -90,7 +92,7 @@ def test_record_kill9_inspect_replay_export_round_trip(tmp_path, imu_gateway):
 
     exported = tmp_path / "flight.csv"
     imu_gateway("export", str(capture), "--to", "csv", "--output", str(exported), "-q")
-    back = read_samples(str(exported))
+    back = open_recording(str(exported)).read()
     np.testing.assert_array_equal(back.counts, samples.counts)
     np.testing.assert_allclose(back.t_s, samples.t_s, atol=1e-9)
 
@@ -249,12 +251,26 @@ class _Terminal(io.StringIO):
         return True
 
 
-def test_a_progress_bar_shows_on_a_terminal_when_not_real_time(tmp_path, imu_gateway, monkeypatch):
-    capture = write_capture(tmp_path / "f.imucap", chunks_of(flight(1.0)))
+def test_a_progress_bar_counts_flight_seconds_on_a_terminal_and_log_lines_do_not_tear_it(
+        tmp_path, imu_gateway, monkeypatch, caplog):
+    capture = write_capture(tmp_path / "f.imucap", chunks_of(flight(3.0)))
     terminal = _Terminal()
     monkeypatch.setattr(sys, "stderr", terminal)
-    imu_gateway("replay", str(capture), "--speed", "0", "--out", f"tlog:{tmp_path / 'f.tlog'}", "-q")
-    assert "f.imucap:" in terminal.getvalue() and "%|" in terminal.getvalue()
+    # the log on the terminal, as logging.basicConfig sets it up outside pytest
+    handler = logging.StreamHandler(terminal)
+    handler.setFormatter(logging.Formatter("LOG %(message)s"))
+    logging.getLogger().addHandler(handler)
+    caplog.set_level(logging.INFO)
+    try:
+        imu_gateway("replay", str(capture), "--speed", "0", "--end", "2", "--out", f"tlog:{tmp_path / 'f.tlog'}")
+    finally:
+        logging.getLogger().removeHandler(handler)
+    shown = terminal.getvalue()
+    seconds = [float(s) for s in re.findall(r"f\.imucap: ([0-9.]+) s of flight", shown)]
+    assert seconds and max(seconds) == pytest.approx(2.0, abs=0.05)   # seconds of flight, up to --end
+    # each log line starts on a cleared line and ends its own, the bar is drawn again below it
+    logged = [piece for piece in shown.split("\r") if "LOG " in piece]
+    assert logged and all(piece.startswith("LOG ") and piece.endswith("\n") for piece in logged), logged
 
 
 def test_no_progress_bar_when_stderr_is_not_a_terminal(tmp_path, imu_gateway, monkeypatch):

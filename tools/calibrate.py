@@ -28,7 +28,7 @@ from fusion.calibration import (
 from fusion.quality import rate_from_times
 from gateway.commandline import positive_float, positive_int
 from gateway.errors import UserError
-from gateway.files import Recording, read_samples
+from gateway.files import Recording, open_recording
 from tools.bench_output import format_table, pyplot, save_figure
 
 SUMMARY = "calibrate a sensor board from bench recordings"
@@ -154,8 +154,8 @@ class _Session:
         self.recordings = [self.read(p) for p in paths]
 
     def read(self, path: str) -> Recording:
-        return read_samples(path, rate_hz=self.args.rate_hz, frame_variant=self.args.frame_variant,
-                            vref_v=self.start.vref_v)
+        return open_recording(path, self.start.vref_v).read(rate_hz=self.args.rate_hz,
+                                                            frame_variant=self.args.frame_variant)
 
     def accel_range(self, given: str | None) -> str:
         """--range, else the range every recording's header names."""

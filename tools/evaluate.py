@@ -91,9 +91,9 @@ def _trials(args: argparse.Namespace) -> list[Trial]:
                 for seed in range(args.seed, args.seed + args.seeds)]
     if args.reference_channel is None:
         raise UserError("a recording needs --reference-channel: the ADC channel carrying the potentiometer")
-    from gateway.files import read_samples
+    from gateway.files import open_recording
     variant = None if args.frame_variant == "auto" else int(args.frame_variant)
-    recording = read_samples(args.path, rate_hz=args.rate_hz, frame_variant=variant)
+    recording = open_recording(args.path).read(rate_hz=args.rate_hz, frame_variant=variant)
     return [potentiometer_trial(args.path, recording.t_s, recording.counts, calibration, args.reference_channel,
                                 args.reference_axis, args.still_s, args.rate_hz)]
 

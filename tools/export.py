@@ -12,7 +12,7 @@ from fusion.boards import STANDARD_GRAVITY_MS2
 from fusion.estimators.base import Attitude
 from gateway.commandline import add_pipeline_options, load_pipeline_config
 from gateway.errors import UserError
-from gateway.files import detect_format
+from gateway.files import open_recording
 from gateway.files.replay import ReplaySource, Window, play_pipeline
 from gateway.files.text import CsvWriter, TxtWriter
 from gateway.pipeline import build_pipeline
@@ -48,11 +48,11 @@ def register(sub: argparse._SubParsersAction, summary: str) -> None:
 
 def export_rows(args: argparse.Namespace, out: TextIO) -> int:
     """Every sample of ``args.path`` through the pipeline (no outputs) into ``out``; returns the rows."""
-    fmt = detect_format(args.path)
-    if fmt == "tlog":
+    recording = open_recording(args.path)
+    if recording.format == "tlog":
         raise UserError(f"{args.path}: a tlog holds MAVLink messages, not samples: replay it instead")
-    if fmt == "capture":
-        apply_capture_header(args)
+    if recording.format == "capture":
+        apply_capture_header(args, recording)
     cfg, calibration = load_pipeline_config(args)
     if cfg.protocol != 1:
         raise UserError(f"{args.path}: protocol 2 carries no ADC counts to export")
@@ -67,7 +67,8 @@ def export_rows(args: argparse.Namespace, out: TextIO) -> int:
                      (ax * g, ay * g, az * g, wx * _RAD, wy * _RAD, wz * _RAD), attitude)
 
     pipeline = build_pipeline(cfg, calibration, None, tap=row)
-    source = ReplaySource(args.path, fmt, vref_v=calibration.board.vref_v)
+    recording.vref_v = calibration.board.vref_v
+    source = ReplaySource(recording)
     try:
         play_pipeline(source, pipeline, [], threading.Event(), Window())
     finally:

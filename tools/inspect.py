@@ -4,16 +4,13 @@ from __future__ import annotations
 
 import argparse
 import collections
-import os
 from dataclasses import dataclass, field
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from gateway.commandline import add_pipeline_options, load_pipeline_config
-from gateway.files import detect_format, open_text, read_capture_header, text
-from gateway.files.replay import ReplaySource
-from gateway.files.tlog import read_tlog
+from gateway.files import RecordingFile, open_recording, text
 from gateway.framing import DecoderStats, Protocol1Decoder, RawFrame, make_decoder
 from gateway.runner import summary
 from tools.replay import apply_capture_header
@@ -77,7 +74,7 @@ def _rate_line(intervals: int, span_s: float | None, dropped: int | None, what: 
     return line + f", {(intervals + dropped) / span_s:.2f} Hz counting the {dropped} frames lost (counters)"
 
 
-def _inspect_bytes(source: ReplaySource, protocol: int, variant: int | None, rate_hz: float,
+def _inspect_bytes(recording: RecordingFile, protocol: int, variant: int | None, rate_hz: float,
                    volts_per_count: float) -> list[str]:
     decoder = make_decoder(protocol, variant)
     stats: DecoderStats = decoder.stats
@@ -85,16 +82,15 @@ def _inspect_bytes(source: ReplaySource, protocol: int, variant: int | None, rat
     first_s: float | None = None
     last_s = 0.0
     frames_by_first = 0
-    for item in source.items():
-        assert isinstance(item.data, bytes), "byte recordings give bytes"
-        frames = decoder.feed(item.data)
+    for arrival_s, data in recording.chunks():
+        frames = decoder.feed(data)
         counts = [f.counts for f in frames if isinstance(f, RawFrame)]
         if counts:
             channels.add(np.array(counts, dtype=float))
-        if item.time_s is not None:
+        if arrival_s is not None:
             if first_s is None:
-                first_s, frames_by_first = item.time_s, stats.frames
-            last_s = item.time_s
+                first_s, frames_by_first = arrival_s, stats.frames
+            last_s = arrival_s
     if first_s is None:
         span_s, rate = (stats.frames + stats.dropped) / rate_hz, _rate_line(0, None, None, "")
         span = f"span {span_s:.2f} s at the nominal {rate_hz:g} Hz"
@@ -111,19 +107,18 @@ def _inspect_bytes(source: ReplaySource, protocol: int, variant: int | None, rat
     return [summary(stats, span_s), span, rate, *channels.lines(volts_per_count)]
 
 
-def _inspect_samples(source: ReplaySource, vref_v: float) -> list[str]:
+def _inspect_samples(recording: RecordingFile) -> list[str]:
     channels = ChannelStats()
     first_s = last_s = None
-    with open_text(source.path) as file:
-        for block in text.read_blocks(file, source.path, source.format, vref_v):
-            channels.add(block.counts)
-            first_s = block.t_s[0] if first_s is None else first_s
-            last_s = block.t_s[-1]
+    for block in recording.blocks():
+        channels.add(block.counts)
+        first_s = block.t_s[0] if first_s is None else first_s
+        last_s = block.t_s[-1]
     if first_s is None:
         return ["samples: 0"]
     span_s = last_s - first_s
     return [f"samples: {channels.n}", f"span {span_s:.3f} s (time column)",
-            _rate_line(channels.n - 1, span_s, None, "the time column"), *channels.lines(vref_v / 4096)]
+            _rate_line(channels.n - 1, span_s, None, "the time column"), *channels.lines(recording.vref_v / 4096)]
 
 
 def _message_rate(n: int, first_us: int, last_us: int) -> str:
@@ -131,13 +126,13 @@ def _message_rate(n: int, first_us: int, last_us: int) -> str:
     return f"{(n - 1) * 1e6 / (last_us - first_us):.2f} Hz" if last_us > first_us else "-"
 
 
-def _inspect_tlog(path: str) -> list[str]:
+def _inspect_tlog(recording: RecordingFile) -> list[str]:
     by_name: collections.Counter[str] = collections.Counter()
     first_by_name: dict[str, int] = {}
     last_by_name: dict[str, int] = {}
     first_us: int | None = None
     last_us = 0
-    for time_us, packet in read_tlog(path):
+    for time_us, packet in recording.packets():
         msgid = packet[5] if packet[0] == 0xFE else int.from_bytes(packet[7:10], "little")
         message = mavlink.mavlink_map.get(msgid)
         name = message.msgname if message else f"id {msgid}"
@@ -155,23 +150,23 @@ def _inspect_tlog(path: str) -> list[str]:
 
 def describe(args: argparse.Namespace) -> list[str]:
     """The lines ``inspect`` prints for ``args.path``."""
-    fmt = detect_format(args.path)
-    lines = [f"{args.path}: {fmt}, {os.path.getsize(args.path)} bytes"]
-    if fmt == "tlog":
-        return lines + _inspect_tlog(args.path)
-    if fmt == "capture":
-        apply_capture_header(args)
-        header = read_capture_header(args.path)
-        lines.append("recorded: " + ", ".join(f"{k} {v}" for k, v in vars(header).items()))
-    cfg, calibration = load_pipeline_config(args)
-    source = ReplaySource(args.path, fmt, vref_v=calibration.board.vref_v)
+    recording = open_recording(args.path)
+    fmt = recording.format
+    lines = [f"{args.path}: {fmt}, {recording.size_bytes} bytes"]
     try:
+        if fmt == "tlog":
+            return lines + _inspect_tlog(recording)
+        if fmt == "capture":
+            apply_capture_header(args, recording)
+            lines.append("recorded: " + ", ".join(f"{k} {v}" for k, v in recording.header.items()))
+        cfg, calibration = load_pipeline_config(args)
+        recording.vref_v = calibration.board.vref_v
         if fmt in ("txt", "csv"):
-            return lines + _inspect_samples(source, calibration.board.vref_v)
-        return lines + _inspect_bytes(source, cfg.protocol, cfg.frame_variant, cfg.rate_hz,
+            return lines + _inspect_samples(recording)
+        return lines + _inspect_bytes(recording, cfg.protocol, cfg.frame_variant, cfg.rate_hz,
                                       calibration.volts_per_count)
     finally:
-        source.close()
+        recording.close()
 
 
 def inspect(args: argparse.Namespace) -> int:

@@ -12,10 +12,11 @@ from contextlib import contextmanager
 from typing import Iterator
 
 from tqdm import tqdm
+from tqdm.contrib.logging import logging_redirect_tqdm
 
 from gateway.commandline import add_pipeline_options, load_pipeline_config, open_endpoints, serve, stop_on_signals
 from gateway.errors import UserError
-from gateway.files import RAW_CHUNK_BYTES, detect_format, read_capture_header
+from gateway.files import RAW_CHUNK_BYTES, RecordingFile, open_recording
 from gateway.files.replay import PACED_RAW_CHUNK_BYTES, Progress, ReplaySource, Window, play_pipeline, play_tlog
 from gateway.runner import summary
 
@@ -66,9 +67,10 @@ def _window(args: argparse.Namespace) -> Window:
     return Window(args.speed, args.start_s, args.end_s)
 
 
-def apply_capture_header(args: argparse.Namespace) -> int:
+def apply_capture_header(args: argparse.Namespace, recording: RecordingFile) -> int:
     """Flags left unset take the capture's recorded settings; returns the capture's start in µs."""
-    header = read_capture_header(args.path)
+    header = recording.capture_header
+    assert header is not None, "only captures have a header"
     for key in _CAPTURE_DEFAULTS:
         if getattr(args, key) is None:
             setattr(args, key, getattr(header, key))
@@ -78,34 +80,42 @@ def apply_capture_header(args: argparse.Namespace) -> int:
 
 
 @contextmanager
-def _progress(source: ReplaySource, speed: float) -> Iterator[Progress | None]:
-    """A bar over the file's bytes when someone watches stderr and the replay is not real time."""
-    if not sys.stderr.isatty() or speed == 1:
+def _progress(source: ReplaySource, window: Window) -> Iterator[Progress | None]:
+    """A bar over the seconds of flight played, when someone watches stderr and the replay is not real time.
+
+    Its total is ``--end`` when given (a file's length in flight seconds is only known at its end).
+    Log lines go above the bar instead of tearing it.
+    """
+    if not sys.stderr.isatty() or window.speed == 1:
         yield None
         return
-    with tqdm(total=source.size_bytes, unit="B", unit_scale=True, desc=os.path.basename(source.path),
-              leave=False) as bar:
-        def update(position: int) -> None:
-            bar.update(position - bar.n)
+    total = window.end_s if math.isfinite(window.end_s) else None
+    shape = "{desc}: {n:.1f} s of flight " + ("{bar} " if total else "") + "[{elapsed}, {rate_fmt}]"
+    with logging_redirect_tqdm(), tqdm(total=total, unit="s", leave=False, desc=os.path.basename(source.path),
+                                       bar_format=shape) as bar:
+        def update(flight_s: float) -> None:
+            bar.update(flight_s - bar.n)
         yield update
+        bar.refresh()   # the last state, even when it came within tqdm's redraw interval
 
 
 def replay(args: argparse.Namespace) -> int:
     window = _window(args)
-    fmt = detect_format(args.path)
+    recording = open_recording(args.path)
+    fmt = recording.format
     if fmt == "tlog":
-        return _replay_tlog(args, window)
+        return _replay_tlog(args, recording, window)
     if fmt == "capture":
-        epoch_us = apply_capture_header(args)
+        epoch_us = apply_capture_header(args, recording)
     else:
         # the file's own time, not the wall clock: the same file gives the same tlog
         epoch_us = int(os.stat(args.path).st_mtime) * 1_000_000
     cfg, calibration = load_pipeline_config(args)
     # raw bytes are paced and cut on the clock: small reads keep that fine and the counts exact
     fine = args.speed > 0 or args.start_s > 0 or math.isfinite(args.end_s)
-    source = ReplaySource(args.path, fmt, PACED_RAW_CHUNK_BYTES if fine else RAW_CHUNK_BYTES,
-                          calibration.board.vref_v)
-    with _progress(source, args.speed) as progress:
+    recording.vref_v = calibration.board.vref_v
+    source = ReplaySource(recording, PACED_RAW_CHUNK_BYTES if fine else RAW_CHUNK_BYTES)
+    with _progress(source, window) as progress:
         loop = functools.partial(play_pipeline, window=window, loop=args.loop, progress=progress)
         # a capture's arrival times steer the clock as they did live (outages keep their length)
         pipeline = serve(cfg, calibration, source, loop, track_arrivals=fmt == "capture", epoch_us=epoch_us,
@@ -114,13 +124,13 @@ def replay(args: argparse.Namespace) -> int:
     return 0
 
 
-def _replay_tlog(args: argparse.Namespace, window: Window) -> int:
+def _replay_tlog(args: argparse.Namespace, recording: RecordingFile, window: Window) -> int:
     cfg, _ = load_pipeline_config(args)
-    source = ReplaySource(args.path, "tlog")
+    source = ReplaySource(recording)
     endpoints = open_endpoints(cfg.outputs)
     stop: threading.Event = stop_on_signals()
     try:
-        with _progress(source, args.speed) as progress:
+        with _progress(source, window) as progress:
             sent = play_tlog(source, endpoints, stop, window, args.loop, progress)
     finally:
         source.close()

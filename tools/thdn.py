@@ -12,7 +12,7 @@ from fusion.boards import CHANNELS
 from fusion.quality import ThdnResult, rate_from_times, thdn
 from gateway.commandline import positive_float
 from gateway.errors import UserError
-from gateway.files import read_samples
+from gateway.files import open_recording
 from tools.bench_output import format_table, pyplot, save_figure
 
 SUMMARY = "THD+N of one channel from recordings of a sine test signal"
@@ -45,7 +45,7 @@ def register(sub: argparse._SubParsersAction, summary: str) -> None:
 
 def measure(path: str, channel: str, rate_hz: float) -> ThdnResult:
     """THD+N of ``channel`` in the recording at ``path``, at the rate its time stamps give."""
-    recording = read_samples(path, rate_hz=rate_hz)
+    recording = open_recording(path).read(rate_hz=rate_hz)
     try:
         return thdn(recording.volts[:, CHANNELS.index(channel)], rate_from_times(recording.t_s))
     except ValueError as exc:

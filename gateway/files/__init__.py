@@ -69,13 +69,6 @@ def write_raw(path: str, counts: np.ndarray) -> None:
         file.write(b"".join(encode_protocol1(c, i % 256) for i, c in enumerate(counts.tolist())))
 
 
-def iter_raw_chunks(path: str, chunk_bytes: int = RAW_CHUNK_BYTES) -> Iterator[bytes]:
-    """The bytes of a raw file, ``chunk_bytes`` at a time."""
-    with open_binary(path) as file:
-        while chunk := file.read(chunk_bytes):
-            yield chunk
-
-
 def open_binary(path: str) -> BinaryIO:
     """A recording opened for reading, with the path in the error."""
     try:
@@ -105,52 +98,104 @@ def iter_capture_chunks(path: str) -> Iterator[tuple[float, bytes]]:
         yield from capture.iter_chunks(file, path)
 
 
-def _frames_to_arrays(frames: list[RawFrame], rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
-    clock = SampleClock(rate_hz)
-    t_s = np.array([clock.stamp(f.counter)[0] for f in frames])
-    counts = np.array([f.counts for f in frames], dtype=float).reshape(-1, 6)
-    return t_s, counts
+class RecordingFile:
+    """A recording opened by its format: what its header says, and its contents as the format holds them.
 
-
-def read_samples(path: str, protocol: int = 1, rate_hz: float = 510.0, frame_variant: int | None = None,
-                 vref_v: float = 3.3) -> Recording:
-    """Every sample of a recording, decoded.
-
-    Byte files are decoded as protocol 1 and timed by the sample clock
-    (frame counters leave gaps where frames were lost); a capture's own
-    header overrides ``protocol``, ``rate_hz`` and ``frame_variant``. Text
-    files keep their own time column.
+    The one reader of every format: replay and export stream it (``chunks``,
+    ``blocks``, ``packets``), inspect walks it, and ``read`` gives the whole
+    recording as arrays (calibrate, thdn, evaluate). Each stream starts the
+    file from the beginning (``--loop``); one is open at a time.
     """
-    fmt = detect_format(path)
-    header: dict = {}
-    if fmt in ("capture", "raw"):
-        if fmt == "capture":
-            head = read_capture_header(path)
-            header = vars(head).copy()
-            protocol, rate_hz, frame_variant = head.protocol, head.rate_hz, head.frame_variant
-            chunks: Iterator[bytes] = (data for _, data in iter_capture_chunks(path))
-        else:
-            chunks = iter_raw_chunks(path)
-        if protocol != 1:
-            raise UserError(f"{path}: protocol {protocol} carries calibrated values, not ADC counts")
-        decoder = Protocol1Decoder(frame_variant)
-        frames: list[RawFrame] = []
-        for chunk in chunks:
-            frames.extend(decoder.feed(chunk))
-        if not frames:
-            raise UserError(f"{path}: no protocol-1 frames found ({decoder.stats.errors} decoder errors, "
-                            f"{decoder.stats.garbage_bytes} garbage bytes)")
-        t_s, counts = _frames_to_arrays(frames, rate_hz)
-    elif fmt in ("txt", "csv"):
-        with open_text(path) as file:
-            blocks = list(text.read_blocks(file, path, fmt, vref_v))
-        if not blocks:
-            raise UserError(f"{path}: no samples in the file")
-        t_s = np.concatenate([b.t_s for b in blocks])
-        counts = np.concatenate([b.counts for b in blocks])
-    else:
-        raise UserError(f"{path}: a {fmt} file holds MAVLink messages, not IMU samples")
-    return Recording(t_s, counts, counts * (vref_v / 4096), fmt, header)
+
+    def __init__(self, path: str, vref_v: float = 3.3) -> None:
+        # the board's ADC reference turns text files' volts into counts: set it once the board is known
+        self.path, self.vref_v = path, vref_v
+        self.format = detect_format(path)
+        self.name = f"{self.format}:{path}"
+        self.size_bytes = os.path.getsize(path)
+        self.capture_header = read_capture_header(path) if self.format == "capture" else None
+        # what the file says of itself (board, range, rate...); {} for files without a header
+        self.header: dict = vars(self.capture_header).copy() if self.capture_header else {}
+        self._file: BinaryIO | TextIO | None = None
+
+    def chunks(self, chunk_bytes: int = RAW_CHUNK_BYTES) -> Iterator[tuple[float | None, bytes]]:
+        """``(arrival_s, bytes)`` of a capture, ``(None, bytes)`` of a raw file, ``chunk_bytes`` at a time."""
+        self.close()
+        if self.format not in ("capture", "raw"):
+            raise UserError(f"{self.path}: a {self.format} file holds no serial bytes")
+        self._file = file = open_binary(self.path)
+        if self.format == "raw":
+            while chunk := file.read(chunk_bytes):
+                yield None, chunk
+            return
+        capture.read_header(file, self.path)
+        yield from capture.iter_chunks(file, self.path)
+
+    def blocks(self) -> Iterator[text.SampleBlock]:
+        """The samples of a txt or csv file, with their own times."""
+        self.close()
+        if self.format not in ("txt", "csv"):
+            raise UserError(f"{self.path}: a {self.format} file holds no text samples")
+        self._file = file = open_text(self.path)
+        yield from text.read_blocks(file, self.path, self.format, self.vref_v)
+
+    def packets(self) -> Iterator[tuple[int, bytes]]:
+        """A tlog's ``(time_us, packet)``."""
+        from gateway.files.tlog import iter_packets  # tlog builds on this module's open_binary
+
+        self.close()
+        if self.format != "tlog":
+            raise UserError(f"{self.path}: a {self.format} file holds no MAVLink packets")
+        self._file = file = open_binary(self.path)
+        yield from iter_packets(file, self.path)
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+    def read(self, protocol: int = 1, rate_hz: float = 510.0, frame_variant: int | None = None) -> Recording:
+        """Every sample, decoded, as arrays.
+
+        Byte files are decoded as protocol 1 and timed by the sample clock
+        (frame counters leave gaps where frames were lost); a capture's own
+        header overrides ``protocol``, ``rate_hz`` and ``frame_variant``. Text
+        files keep their own time column.
+        """
+        path = self.path
+        try:
+            if self.format in ("capture", "raw"):
+                if self.capture_header is not None:
+                    head = self.capture_header
+                    protocol, rate_hz, frame_variant = head.protocol, head.rate_hz, head.frame_variant
+                if protocol != 1:
+                    raise UserError(f"{path}: protocol {protocol} carries calibrated values, not ADC counts")
+                decoder = Protocol1Decoder(frame_variant)
+                frames: list[RawFrame] = []
+                for _, chunk in self.chunks():
+                    frames.extend(decoder.feed(chunk))
+                if not frames:
+                    raise UserError(f"{path}: no protocol-1 frames found ({decoder.stats.errors} decoder errors, "
+                                    f"{decoder.stats.garbage_bytes} garbage bytes)")
+                clock = SampleClock(rate_hz)
+                t_s = np.array([clock.stamp(f.counter)[0] for f in frames])
+                counts = np.array([f.counts for f in frames], dtype=float).reshape(-1, 6)
+            elif self.format in ("txt", "csv"):
+                blocks = list(self.blocks())
+                if not blocks:
+                    raise UserError(f"{path}: no samples in the file")
+                t_s = np.concatenate([b.t_s for b in blocks])
+                counts = np.concatenate([b.counts for b in blocks])
+            else:
+                raise UserError(f"{path}: a {self.format} file holds MAVLink messages, not IMU samples")
+        finally:
+            self.close()
+        return Recording(t_s, counts, counts * (self.vref_v / 4096), self.format, self.header)
 
 
-__all__ = ["Recording", "FORMATS", "detect_format", "read_samples"]
+def open_recording(path: str, vref_v: float = 3.3) -> RecordingFile:
+    """The recording at ``path``, its format detected (``vref_v`` turns text files' volts into counts)."""
+    return RecordingFile(path, vref_v)
+
+
+__all__ = ["Recording", "RecordingFile", "FORMATS", "detect_format", "open_recording"]

@@ -14,14 +14,12 @@ from __future__ import annotations
 
 import bisect
 import math
-import os
 import threading
 import time
 from dataclasses import dataclass
-from typing import BinaryIO, Callable, Iterator, NamedTuple, Sequence, TextIO
+from typing import Callable, Iterator, NamedTuple, Sequence
 
-from gateway.files import RAW_CHUNK_BYTES, capture, open_binary, open_text, text
-from gateway.files.tlog import iter_packets
+from gateway.files import RAW_CHUNK_BYTES, RecordingFile, text
 from gateway.framing import RawFrame, ValueFrame
 from gateway.mavlink.endpoints import Endpoint
 from gateway.pipeline import Pipeline
@@ -59,44 +57,24 @@ class Window:
 
 
 class ReplaySource:
-    """A recording opened for replay; ``items()`` starts it from the beginning each time (``--loop``)."""
+    """A recording as the pipeline takes it in; ``items()`` starts it from the beginning each time (``--loop``)."""
 
-    def __init__(self, path: str, fmt: str, chunk_bytes: int = RAW_CHUNK_BYTES, vref_v: float = 3.3) -> None:
-        self.path, self.format = path, fmt
-        self.name = f"{fmt}:{path}"
-        self.chunk_bytes, self.vref_v = chunk_bytes, vref_v
-        self.size_bytes = os.path.getsize(path)
-        self._file: BinaryIO | TextIO | None = None
+    def __init__(self, recording: RecordingFile, chunk_bytes: int = RAW_CHUNK_BYTES) -> None:
+        self.recording, self.chunk_bytes = recording, chunk_bytes
+        self.path, self.format, self.name = recording.path, recording.format, recording.name
 
     def items(self) -> Iterator[ReplayItem]:
-        self.close()
         if self.format in ("txt", "csv"):
-            self._file = text_file = open_text(self.path)
-            yield from _sample_items(text.read_blocks(text_file, self.path, self.format, self.vref_v))
-            return
-        self._file = file = open_binary(self.path)
-        if self.format == "raw":
-            while chunk := file.read(self.chunk_bytes):
-                yield ReplayItem(None, chunk)
-            return
-        capture.read_header(file, self.path)
-        yield from (ReplayItem(t, data) for t, data in capture.iter_chunks(file, self.path))
+            yield from _sample_items(self.recording.blocks())
+        else:
+            yield from (ReplayItem(t, data) for t, data in self.recording.chunks(self.chunk_bytes))
 
     def packets(self) -> Iterator[tuple[int, bytes]]:
         """A tlog's ``(time_us, packet)`` from the beginning."""
-        self.close()
-        self._file = file = open_binary(self.path)
-        yield from iter_packets(file, self.path)
-
-    def position_bytes(self) -> int:
-        """How far into the file reading has got, for the progress bar."""
-        file = self._file
-        return os.lseek(file.fileno(), 0, os.SEEK_CUR) if file is not None and not file.closed else 0
+        return self.recording.packets()
 
     def close(self) -> None:
-        if self._file is not None:
-            self._file.close()
-            self._file = None
+        self.recording.close()
 
 
 def _sample_items(blocks: Iterator[text.SampleBlock]) -> Iterator[ReplayItem]:
@@ -109,7 +87,8 @@ def _sample_items(blocks: Iterator[text.SampleBlock]) -> Iterator[ReplayItem]:
                              t[i:i + SAMPLES_PER_ITEM])
 
 
-Progress = Callable[[int], None]
+# told the seconds of flight played so far (from the first item), for a progress bar
+Progress = Callable[[float], None]
 
 
 class _Pacer:
@@ -190,7 +169,7 @@ def play_pipeline(source: ReplaySource, pipeline: Pipeline, peers: Sequence[Poll
                     ended = len(frames) < len(item.data)
                 stats.frames += feed_frames(frames)
             if progress is not None:
-                progress(source.position_bytes())
+                progress(flight_s)
             if ended:
                 break
             now = time.monotonic()
@@ -231,7 +210,7 @@ def play_tlog(source: ReplaySource, endpoints: Sequence[Endpoint], stop: threadi
                 endpoint.send(packet, time_us)
             sent += 1
             if progress is not None:
-                progress(source.position_bytes())
+                progress(flight_s)
         poll_all(endpoints)
         if not loop or stop.is_set():
             return sent
