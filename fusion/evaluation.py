@@ -16,15 +16,12 @@ from typing import Callable, Protocol, Sequence
 import numpy as np
 
 from fusion.boards import CHANNELS, Calibration
+from fusion.calibration import REPORT_POTENTIOMETER, smooth
 from fusion.estimators import ESTIMATORS, Attitude, make_estimator
 from fusion.peers import PEERS, make_peer, still_start
 
 AXES = ("roll", "pitch", "yaw")
 RATE_AXES = ("p", "q", "r")
-# the report's potentiometer (§6.2.3): angle = 69.5 V − 54.3, smoothed over 21 samples
-POT_DEG_PER_V = 69.5
-POT_OFFSET_DEG = -54.3
-POT_SMOOTHING_SAMPLES = 21
 
 
 class Updates(Protocol):
@@ -79,12 +76,6 @@ def simulated_trial(scenario: str, seconds: float, seed: int, calibration: Calib
                  np.degrees(block.body_rate_rads), SCENARIOS[scenario].still_start_s, rate_hz)
 
 
-def moving_average(values: np.ndarray, samples: int) -> np.ndarray:
-    """Centred moving average over ``samples`` (odd); the ends average what they have."""
-    kernel = np.ones(samples)
-    return np.convolve(values, kernel, "same") / np.convolve(np.ones(len(values)), kernel, "same")
-
-
 def potentiometer_trial(name: str, t_s: np.ndarray, counts: np.ndarray, calibration: Calibration,
                         reference_channel: str, reference_axis: str, still_s: float,
                         rate_hz: float = 510.0) -> Trial:
@@ -96,7 +87,8 @@ def potentiometer_trial(name: str, t_s: np.ndarray, counts: np.ndarray, calibrat
     ch = CHANNELS.index(reference_channel)
     axis = AXES.index(reference_axis)
     volts = counts[:, ch] * calibration.volts_per_count
-    angle_deg = moving_average(POT_DEG_PER_V * volts + POT_OFFSET_DEG, POT_SMOOTHING_SAMPLES)
+    # the report's potentiometer and its 21-sample smoothing, as the rig calibration reads them
+    angle_deg = smooth(REPORT_POTENTIOMETER.angle_deg(volts))
     sensor_counts = counts.copy()
     # the count that calibrates to zero on the potentiometer's channel
     sensor_counts[:, ch] = calibration.bias_v[ch] / calibration.volts_per_count

@@ -13,6 +13,9 @@ import numpy as np
 
 # Keeps tanθ and 1/cosθ finite near ±90° pitch, where ZYX Euler rates are singular.
 _MIN_COS_PITCH = 1e-6
+# the one degree ↔ radian factor of the project
+RAD_PER_DEG = math.pi / 180.0
+DEG_PER_RAD = 180.0 / math.pi
 
 
 def accel_tilt_rad(ax: float, ay: float, az: float) -> tuple[float, float]:

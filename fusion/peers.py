@@ -22,7 +22,6 @@ How each is given a fair chance (FUSION-NOTES):
 
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any, NamedTuple, Sequence
@@ -30,9 +29,9 @@ from typing import Any, NamedTuple, Sequence
 import numpy as np
 
 from fusion.estimators.base import Attitude, Settings, setting
+from fusion.frames import RAD_PER_DEG as _RAD
 from fusion.quaternions import quaternion_attitude, tilt_quaternion
 
-_RAD = math.pi / 180.0
 _G_MS2 = 9.80665
 
 

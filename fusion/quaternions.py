@@ -1,4 +1,4 @@
-"""Body FRD → NED unit quaternions (w, x, y, z): from a still accelerometer, and to ZYX Euler angles."""
+"""Body FRD → NED unit quaternions (w, x, y, z): from ZYX Euler angles or a still accelerometer, and back."""
 
 from __future__ import annotations
 
@@ -11,8 +11,13 @@ def tilt_quaternion(ax: float, ay: float, az: float, yaw_rad: float = 0.0) -> tu
     """The attitude a still accelerometer reads (specific force, any unit), with the given yaw."""
     roll = math.atan2(-ay, -az)
     pitch = math.atan2(ax, math.sqrt(ay * ay + az * az))
-    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    return quaternion_from_euler(roll, pitch, yaw_rad)
+
+
+def quaternion_from_euler(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple[float, float, float, float]:
+    """(w, x, y, z) of the ZYX rotation body FRD → NED (as MAVLink's ATTITUDE_QUATERNION carries it)."""
+    cr, sr = math.cos(0.5 * roll_rad), math.sin(0.5 * roll_rad)
+    cp, sp = math.cos(0.5 * pitch_rad), math.sin(0.5 * pitch_rad)
     cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
     return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
             cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)

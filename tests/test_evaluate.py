@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from fusion.boards import load_board
-from fusion.evaluation import POT_DEG_PER_V, POT_OFFSET_DEG, moving_average
+from fusion.calibration import REPORT_POTENTIOMETER, smooth
 from gateway.simulator import SCENARIOS, FlightSimulator, encode_block
 from tools import evaluate as evaluate_tool
 
@@ -48,7 +48,7 @@ def write_rig_recording(path, seconds: float) -> np.ndarray:
     cal = load_board("ts2").calibration("4g")
     block = FlightSimulator(SCENARIOS["bench"], cal, RATE_HZ, seed=11).next_block(int(seconds * RATE_HZ))
     roll_deg = np.degrees(block.euler_rad[:, 0])
-    pot_volts = (roll_deg - POT_OFFSET_DEG) / POT_DEG_PER_V
+    pot_volts = (roll_deg - REPORT_POTENTIOMETER.offset_deg) / REPORT_POTENTIOMETER.deg_per_v
     counts = block.counts.copy()
     counts[:, 0] = np.rint(pot_volts / cal.volts_per_count)
     path.write_bytes(encode_block(block._replace(counts=counts)))
@@ -76,10 +76,12 @@ def test_recording_needs_a_reference_channel(tmp_path):
 
 def test_reference_smoothing_is_a_centred_21_sample_average():
     ramp = np.arange(100.0)
-    smoothed = moving_average(ramp, 21)
+    smoothed = smooth(ramp)
     assert np.allclose(smoothed[10:-10], ramp[10:-10])   # centred: a ramp is unchanged
     step = np.r_[np.zeros(50), np.ones(50)]
-    assert moving_average(step, 21)[50] == pytest.approx(11 / 21)
+    assert smooth(step)[50] == pytest.approx(11 / 21)
+    # the ends repeat the edge value: a constant stays constant to the last sample
+    assert np.allclose(smooth(np.full(30, 2.5)), 2.5)
 
 
 def test_peers_run_with_the_conventions_right(capsys):

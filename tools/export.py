@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import threading
 from typing import Sequence, TextIO
 
 from fusion.boards import STANDARD_GRAVITY_MS2
 from fusion.estimators.base import Attitude
+from fusion.frames import RAD_PER_DEG as _RAD
 from gateway.commandline import add_pipeline_options, load_pipeline_config
 from gateway.errors import UserError
 from gateway.files import open_recording
@@ -21,7 +21,6 @@ from tools.replay import apply_capture_header
 SUMMARY = "write a recording's samples as CSV or the report's text"
 
 WRITERS: dict[str, type[CsvWriter] | type[TxtWriter]] = {"csv": CsvWriter, "txt": TxtWriter}
-_RAD = math.pi / 180.0
 
 _EPILOG = """\
 examples:

@@ -8,15 +8,13 @@ this is the Kalman filter, ``P⁻ = Φ P Φᵀ + Q`` (SPEC errata).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Sequence
 
 from fusion.estimators.base import Attitude, Settings, setting
+from fusion.frames import DEG_PER_RAD as _DEG
+from fusion.frames import RAD_PER_DEG as _RAD
 from fusion.frames import accel_tilt_rad, euler_rates, wrap_180
-
-_RAD = math.pi / 180.0
-_DEG = 180.0 / math.pi
 
 
 @dataclass(frozen=True)

@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import math
 from typing import Sequence
 
 from fusion.estimators.base import Attitude, NoSettings
+from fusion.frames import RAD_PER_DEG as _RAD
 from fusion.frames import accel_tilt_rad, euler_rates, wrap_pi
-
-_RAD = math.pi / 180.0
 
 
 class _Untuned:

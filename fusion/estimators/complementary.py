@@ -9,14 +9,12 @@ error of ``b · τ``.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Sequence
 
 from fusion.estimators.base import Attitude, Settings, setting
+from fusion.frames import RAD_PER_DEG as _RAD
 from fusion.frames import accel_tilt_rad, euler_rates, wrap_pi
-
-_RAD = math.pi / 180.0
 
 
 @dataclass(frozen=True)

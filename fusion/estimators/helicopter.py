@@ -57,12 +57,12 @@ import numpy as np
 from scipy.linalg import expm
 
 from fusion.estimators.base import Attitude, Settings, setting
+from fusion.frames import DEG_PER_RAD as _DEG
+from fusion.frames import RAD_PER_DEG as _RAD
 from fusion.quaternions import quaternion_attitude, quaternion_yaw, tilt_quaternion
 
 log = logging.getLogger("imu-gateway")
 
-_RAD = math.pi / 180.0
-_DEG = 180.0 / math.pi
 _SQRT2 = math.sqrt(2.0)
 _RESONATORS = 8
 

@@ -8,7 +8,6 @@ number of links due, and only when some link is due.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
@@ -16,6 +15,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from fusion.boards import STANDARD_GRAVITY_MS2
 from fusion.estimators.base import Attitude
+from fusion.frames import RAD_PER_DEG as _RAD
+from fusion.quaternions import quaternion_from_euler
 from gateway.framing import DecoderStats
 from gateway.mavlink.endpoints import Endpoint
 
@@ -24,7 +25,6 @@ DEFAULT_RATES_HZ = {"HEARTBEAT": 1.0, "SYS_STATUS": 1.0, "SYSTEM_TIME": 1.0, "AT
 PUBLISHED = tuple(DEFAULT_RATES_HZ)
 MESSAGE_IDS = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in PUBLISHED}
 
-_RAD = math.pi / 180.0
 _SENSORS = mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
 _HIGHRES_ACCEL_GYRO_FIELDS = 0b111111  # xacc..zgyro updated
 _NEVER = float("inf")
@@ -50,15 +50,6 @@ class Identity:
 
 def _int16(x: float) -> int:
     return max(-32768, min(32767, int(round(x))))
-
-
-def quaternion_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """(w, x, y, z) of the ZYX rotation body → NED, as ATTITUDE_QUATERNION carries it."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
 
 
 class LinkRates:
