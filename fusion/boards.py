@@ -15,7 +15,10 @@ log and ignores the residuals.
 
 from __future__ import annotations
 
+import copy
+import datetime
 import math
+import os
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -283,3 +286,62 @@ def write_board_data(path: str, data: dict) -> Board:
     except OSError as exc:
         raise BoardError(f"board file {path}: cannot write ({exc.strerror})") from None
     return board
+
+
+# What the gateway applies of an axis entry; every other key is a residual of the run that wrote it.
+CALIBRATION_KEYS = ("bias_v", "k_g_per_v", "k_dps_per_v")
+_LOG_NOTE = "updated by imu-gateway calibrate (see calibration_log)"
+
+
+class BoardEdit:
+    """A board file being updated by a calibration run: axes replaced, the run logged, the rest kept.
+
+    Starts from a shipped board or a file (``start``); ``write`` validates the
+    result as ``load_board`` would and writes it whole, so a calibration that
+    would leave an unloadable file is refused and the old file stays.
+    """
+
+    def __init__(self, start: str) -> None:
+        raw, self.start_path = read_board_data(start)
+        self.start: Board = board_from_dict(raw, self.start_path)
+        self.data: dict[str, Any] = copy.deepcopy(raw)
+
+    def set_axis(self, group: str, axis: str, values: dict[str, float], accel_range: str | None = None) -> None:
+        """Write one axis's entry: the given keys, and the bias or k this run did not fit.
+
+        Residuals from earlier runs are dropped, so an entry's residuals always
+        describe the run that last wrote it; the calibration log keeps them all.
+        """
+        table = self.data["gyro"] if group == "gyro" else self.data["accel"].setdefault(accel_range, {})
+        old = table.get(axis) if isinstance(table.get(axis), dict) else {}
+        entry = {key: old[key] for key in CALIBRATION_KEYS if key in old}
+        entry.update({key: float(f"{value:.6g}") for key, value in values.items()})
+        table[axis] = entry
+
+    def write(self, path: str, method: str, recordings: Sequence[str], results: dict[str, Any]) -> Board:
+        """Log the run (method, UTC date, recordings, results) in the file and write it to ``path``."""
+        entry = {
+            "method": method,
+            "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+            "recordings": [os.path.abspath(p) for p in recordings],
+            "started_from": self.start_path,
+            **yaml_plain(results),
+        }
+        log = self.data.get("calibration_log")
+        self.data["calibration_log"] = (log if isinstance(log, list) else []) + [entry]
+        if _LOG_NOTE not in str(self.data.get("source", "")):
+            self.data["source"] = f"{self.data.get('source', '')}; {_LOG_NOTE}".lstrip("; ")
+        return write_board_data(path, self.data)
+
+
+def yaml_plain(value: Any) -> Any:
+    """Results as YAML-safe builtins, numbers to six significant digits."""
+    if isinstance(value, dict):
+        return {str(k): yaml_plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [yaml_plain(v) for v in value]
+    if isinstance(value, (float, np.floating)):
+        return float(f"{value:.6g}")
+    if isinstance(value, np.integer):
+        return int(value)
+    return value

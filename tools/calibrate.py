@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import copy
-import datetime
 import functools
 import os
 from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
-from fusion.boards import ACCEL_RANGES, AXES, CHANNELS, Board, board_from_dict, read_board_data, write_board_data
+from fusion.boards import ACCEL_RANGES, AXES, CHANNELS, Board, BoardEdit
 from fusion.calibration import (
     ACCEL_SENSITIVITY_V_PER_G,
     REPORT_POTENTIOMETER,
@@ -36,8 +34,6 @@ SUMMARY = "calibrate a sensor board from bench recordings"
 # Where a new board file starts when neither --board nor an existing --board-out is given (the gateway's default).
 DEFAULT_START_BOARD = "ts2"
 _SURFACE_POINTS = 61
-# What the gateway applies; every other key of an axis entry is a residual of the last run.
-_CALIBRATION_KEYS = ("bias_v", "k_g_per_v", "k_dps_per_v")
 
 _EPILOG = """\
 examples:
@@ -147,10 +143,9 @@ class _Session:
         self.args = args
         self.paths = paths
         start = args.board or (args.board_out if os.path.isfile(args.board_out) else DEFAULT_START_BOARD)
-        raw, self.start_path = read_board_data(start)
-        self.start: Board = board_from_dict(raw, self.start_path)
-        self.data: dict[str, Any] = copy.deepcopy(raw)
-        print(f"starting from board {self.start.name} ({self.start_path})")
+        self.board = BoardEdit(start)
+        self.start = self.board.start
+        print(f"starting from board {self.start.name} ({self.board.start_path})")
         self.recordings = [self.read(p) for p in paths]
 
     def read(self, path: str) -> Recording:
@@ -167,48 +162,11 @@ class _Session:
         raise UserError("which g-select range were the recordings made at? pass --range "
                         f"({', '.join(ACCEL_RANGES)}); raw and text recordings do not say")
 
-    def set_axis(self, group: str, axis: str, values: dict[str, float], accel_range: str | None = None) -> None:
-        """Write one axis's entry: the given keys, and the bias or k this run did not fit.
-
-        Residuals from earlier runs are dropped, so an entry's residuals always
-        describe the run that last wrote it; the calibration log keeps them all.
-        """
-        table = self.data["gyro"] if group == "gyro" else self.data["accel"].setdefault(accel_range, {})
-        old = table.get(axis) if isinstance(table.get(axis), dict) else {}
-        entry = {key: old[key] for key in _CALIBRATION_KEYS if key in old}
-        entry.update({key: float(f"{value:.6g}") for key, value in values.items()})
-        table[axis] = entry
-
     def write(self, method: str, results: dict[str, Any]) -> Board:
-        """Log the run in the file and write it; a result that would not load is refused."""
-        entry = {
-            "method": method,
-            "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
-            "recordings": [os.path.abspath(p) for p in self.paths],
-            "started_from": self.start_path,
-            **_plain(results),
-        }
-        log = self.data.get("calibration_log")
-        self.data["calibration_log"] = (log if isinstance(log, list) else []) + [entry]
-        note = "updated by imu-gateway calibrate (see calibration_log)"
-        if note not in str(self.data.get("source", "")):
-            self.data["source"] = f"{self.data.get('source', '')}; {note}".lstrip("; ")
-        board = write_board_data(self.args.board_out, self.data)
+        """Log the run in the board file and write it; a result that would not load is refused."""
+        board = self.board.write(self.args.board_out, method, self.paths, results)
         print(f"wrote {self.args.board_out}: board {board.name}, accelerometer ranges {', '.join(board.accel)}")
         return board
-
-
-def _plain(value: Any) -> Any:
-    """Results as YAML-safe builtins, numbers to six significant digits."""
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple, np.ndarray)):
-        return [_plain(v) for v in value]
-    if isinstance(value, (float, np.floating)):
-        return float(f"{value:.6g}")
-    if isinstance(value, np.integer):
-        return int(value)
-    return value
 
 
 def _refusals_are_user_errors(command: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
@@ -282,8 +240,9 @@ def _rig_accelerometer(session: _Session, volts: np.ndarray, reference_deg: np.n
     accel_range = session.accel_range(args.range)
     problem = RigAccelProblem(volts, reference_deg, args.axis)
     fit = problem.fit()
-    session.set_axis("accel", args.axis[1], {"bias_v": fit.bias_v, "k_g_per_v": fit.k, "rms_error_g": fit.rms_error_g,
-                                             "rms_error_deg": fit.rms_error_deg}, accel_range)
+    session.board.set_axis("accel", args.axis[1], {"bias_v": fit.bias_v, "k_g_per_v": fit.k,
+                                                   "rms_error_g": fit.rms_error_g, "rms_error_deg": fit.rms_error_deg},
+                           accel_range)
     print(format_table(
         ("axis", "range", "bias (V)", "k (g/V)", "1/k (V/g)", "RMS error (g)", "RMS error (deg)"),
         [(args.axis, accel_range, f"{fit.bias_v:.4f}", f"{fit.k:.4f}", f"{1 / fit.k:.4f}",
@@ -298,8 +257,9 @@ def _rig_gyro(session: _Session, volts: np.ndarray, t_s: np.ndarray, reference_d
     args = session.args
     problem = RigGyroProblem(volts, t_s, reference_deg, args.axis, args.windows, args.window_s)
     fit = problem.fit()
-    session.set_axis("gyro", args.axis[1], {"bias_v": fit.bias_v, "k_dps_per_v": fit.k, "k_sd_dps_per_v": fit.k_sd,
-                                            "bias_sd_v": fit.bias_sd_v, "rms_error_deg": fit.rms_error_deg})
+    session.board.set_axis("gyro", args.axis[1], {"bias_v": fit.bias_v, "k_dps_per_v": fit.k,
+                                                  "k_sd_dps_per_v": fit.k_sd, "bias_sd_v": fit.bias_sd_v,
+                                                  "rms_error_deg": fit.rms_error_deg})
     print(format_table(
         ("axis", "k (deg/s/V)", "bias (V)", "sigma k (deg/s/V)", "sigma bias (V)", "windows", "RMS error (deg)"),
         [(args.axis, f"{fit.k:.2f}", f"{fit.bias_v:.4f}", f"{fit.k_sd:.2f}", f"{fit.bias_sd_v:.4f}",
@@ -354,7 +314,8 @@ def calibrate_sensitivity(args: argparse.Namespace) -> int:
                         for i, a in enumerate(AXES)]))
     for r in fit.ranges:
         for i, a in enumerate(AXES):
-            session.set_axis("accel", a, {"bias_v": fit.bias_v[i], "k_g_per_v": 1.0 / ACCEL_SENSITIVITY_V_PER_G[r]}, r)
+            k = 1.0 / ACCEL_SENSITIVITY_V_PER_G[r]
+            session.board.set_axis("accel", a, {"bias_v": fit.bias_v[i], "k_g_per_v": k}, r)
     ks = ", ".join(f"{r} {1 / ACCEL_SENSITIVITY_V_PER_G[r]:.4g} g/V" for r in fit.ranges)
     print(f"k of each range: the datasheet's ({ks})")
     session.write("sensitivity", {"ranges": list(fit.ranges), "bias_v": fit.bias_v, "gravity_g": fit.gravity_g,
@@ -378,9 +339,9 @@ def calibrate_static(args: argparse.Namespace) -> int:
                        [(f"w{a}", f"{fit.gyro_bias_v[i]:.4f}", f"{fit.gyro_bias_sd_v[i]:.4f}",
                          f"{session.start.gyro[i].k:.2f}") for i, a in enumerate(AXES)]))
     for i, a in enumerate(AXES):
-        session.set_axis("accel", a, {"bias_v": fit.bias_v[i], "k_g_per_v": fit.k[i],
+        session.board.set_axis("accel", a, {"bias_v": fit.bias_v[i], "k_g_per_v": fit.k[i],
                                       "rms_error_g": fit.rms_error_g[i]}, accel_range)
-        session.set_axis("gyro", a, {"bias_v": fit.gyro_bias_v[i], "bias_sd_v": fit.gyro_bias_sd_v[i]})
+        session.board.set_axis("gyro", a, {"bias_v": fit.gyro_bias_v[i], "bias_sd_v": fit.gyro_bias_sd_v[i]})
     results: dict[str, Any] = {"range": accel_range, "poses": [str(p) for p in fit.poses],
                                "bias_v": fit.bias_v, "k_g_per_v": fit.k, "rms_error_g": fit.rms_error_g,
                                "gyro_bias_v": fit.gyro_bias_v, "gyro_bias_sd_v": fit.gyro_bias_sd_v}
