@@ -42,6 +42,8 @@ message_rates_hz:
   RAW_IMU: 10
   SCALED_IMU: 10
   HIGHRES_IMU: 10
+  # Vibration per axis (m/s², QGroundControl's vibration widget) and accelerometer clipping counts.
+  VIBRATION: 2
 
 # Where PARAM_SET from a ground station persists (an overrides file, applied
 # at every start). Unset: next to --config FILE as FILE.params.yaml, or

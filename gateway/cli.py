@@ -213,6 +213,7 @@ def serve(cfg: GatewayConfig, calibration: Calibration, link: Link, loop: Loop,
         loop(link, pipeline, [service], stop_on_signals())
         log.info("%s", service.describe())
     finally:
+        service.close()      # pending parameter changes saved
         link.close()
         for endpoint in endpoints:
             endpoint.close()

@@ -30,12 +30,26 @@ class Pipeline:
         self.rails = RailDetector(calibration)
         self.estimator = estimator
         self.publisher = publisher
-        self.tap = tap
+        # what sees every sample besides the publisher (export, a gyro calibration, the web view):
+        # a tuple, so the per-frame loop reads one attribute and adding or removing never races it
+        self.taps: tuple[SampleTap, ...] = (tap,) if tap is not None else ()
+        if publisher is not None:
+            publisher.set_rails(self.rails)
+
+    def add_tap(self, tap: SampleTap) -> None:
+        """Call ``tap`` with every sample from the next frame on."""
+        self.taps = self.taps + (tap,)
+
+    def remove_tap(self, tap: SampleTap) -> None:
+        """Stop calling ``tap`` (a tap that was never added is ignored)."""
+        self.taps = tuple(t for t in self.taps if t is not tap)
 
     def set_calibration(self, calibration: Calibration) -> None:
         """Calibrate from the next frame on with ``calibration`` (a parameter change, a gyro calibration)."""
         self.calibration = calibration
         self.rails = RailDetector(calibration)
+        if self.publisher is not None:
+            self.publisher.set_rails(self.rails)
 
     def feed(self, data: bytes, arrival_s: float | None = None) -> int:
         """Bytes from the link (arrival time on the monotonic clock, live only) → samples out."""
@@ -45,7 +59,7 @@ class Pipeline:
         """Decoded frames → samples out: the byte path's tail, and the way in for recordings of samples."""
         stamp, estimate = self.clock.stamp, self.estimator.update
         publish = self.publisher.on_sample if self.publisher is not None else None
-        tap = self.tap
+        taps = self.taps
         for frame in frames:
             if type(frame) is RawFrame:
                 counts, counter = frame.counts, frame.counter
@@ -58,7 +72,7 @@ class Pipeline:
             attitude = estimate(sample, dt_s, railed)
             if publish is not None:
                 publish(t_s, counts, sample, attitude)
-            if tap is not None:
+            for tap in taps:
                 tap(t_s, counts, sample, attitude)
         return len(frames)
 

@@ -56,6 +56,16 @@ def all_params(conn: mavutil.mavfile) -> dict[str, mavlink2.MAVLink_param_value_
     return got
 
 
+def saved(path: Path, timeout_s: float = 3.0) -> dict:
+    """The overrides file once the gateway has written it (changes are saved after a short quiet time)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.exists():
+            return yaml.safe_load(path.read_text()) or {}
+        time.sleep(0.05)
+    raise AssertionError(f"{path} not written within {timeout_s} s")
+
+
 def command(conn: mavutil.mavfile, cmd: int, *params: float) -> mavlink2.MAVLink_command_ack_message:
     p = list(params) + [0.0] * (7 - len(params))
     conn.mav.command_long_send(1, 1, cmd, 0, *p)
@@ -96,8 +106,7 @@ def test_param_list_read_and_set_apply_persist_and_survive_a_restart(start, tmp_
 
     conn.mav.param_set_send(1, 1, b"CAL_AZ_BIAS", 1.9, mavlink2.MAV_PARAM_TYPE_REAL32)
     assert wait(conn, "PARAM_VALUE", where=lambda m: m.param_id == "CAL_AZ_BIAS").param_value == pytest.approx(1.9)
-    saved = yaml.safe_load((tmp_path / "params.yaml").read_text())
-    assert saved["calibration"]["config/ts2.yaml 4g"]["CAL_AZ_BIAS"] == pytest.approx(1.9)
+    assert saved(tmp_path / "params.yaml")["calibration"]["config/ts2.yaml 4g"]["CAL_AZ_BIAS"] == pytest.approx(1.9)
 
     # refused: out of range, read-only, wrong type; the unchanged value comes back with a reason
     for name, value, ptype in ((b"CAL_AX_BIAS", 7.5, 9), (b"CAL_ACC_RANGE_G", 2.0, 9), (b"MNT_AXES", 122, 6)):
@@ -210,8 +219,8 @@ def test_gyro_preflight_calibration_finds_the_true_bias(start, tmp_path):
         errors.append(k * (params[f"CAL_W{axis}_BIAS"].param_value - expected_v))
     print(f"\ngyro bias error after preflight calibration (deg/s): {', '.join(f'{e:+.3f}' for e in errors)}")
     assert max(abs(e) for e in errors) < 0.1
-    saved = yaml.safe_load((tmp_path / "params.yaml").read_text())["calibration"]["config/ts2.yaml"]
-    assert set(saved) == {"CAL_WX_BIAS", "CAL_WY_BIAS", "CAL_WZ_BIAS"}
+    assert set(saved(tmp_path / "params.yaml")["calibration"]["config/ts2.yaml"]) == {
+        "CAL_WX_BIAS", "CAL_WY_BIAS", "CAL_WZ_BIAS"}
 
 
 def test_gyro_calibration_is_refused_when_the_board_moves(start):

@@ -67,6 +67,7 @@ def test_only_what_was_set_persists_and_applies_on_the_next_start(tmp_path):
     _, store = table(tmp_path)
     store.set("CAL_WX_BIAS", 1.55)
     store.set("SR_ATTITUDE", 25.0)
+    store.flush()                    # saved soon after a change; at once when asked
     saved = yaml.safe_load((tmp_path / "params.yaml").read_text())
     assert saved == {"calibration": {"config/ts2.yaml": {"CAL_WX_BIAS": 1.55}, "config/ts2.yaml 4g": {}},
                      "settings": {"SR_ATTITUDE": 25.0}}
@@ -85,6 +86,7 @@ def test_a_malformed_overrides_file_is_a_clear_error(tmp_path):
 def test_overrides_of_the_shipped_board_do_not_shadow_a_board_made_from_it(tmp_path):
     _, store = table(tmp_path)
     store.set("CAL_AX_BIAS", 1.5)
+    store.flush()
     mine = tmp_path / "mine.yaml"
     mine.write_text((Path(__file__).parents[1] / "config" / "ts2.yaml").read_text())
     cfg = load_config(None, {"estimator": "angular-kalman"})
@@ -96,6 +98,7 @@ def test_overrides_of_the_shipped_board_do_not_shadow_a_board_made_from_it(tmp_p
 def test_a_gyro_override_holds_at_every_accelerometer_range(tmp_path):
     _, store = table(tmp_path)
     store.set("CAL_WY_BIAS", 1.55)
+    store.flush()
     cfg = load_config(None, {"estimator": "angular-kalman"})
     pipeline = build_pipeline(cfg, load_board("ts2").calibration("6g"), [])
     again = build_service(pipeline, [], str(tmp_path / "params.yaml")).params

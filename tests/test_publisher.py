@@ -26,6 +26,9 @@ class Collect:
     def send(self, packet: bytes, time_us: int) -> None:
         self.messages += self.parser.parse_buffer(packet) or []
 
+    def send_to(self, packet: bytes, time_us: int, client) -> None:
+        self.send(packet, time_us)
+
     def of(self, name: str) -> list:
         return [m for m in self.messages if m.get_type() == name]
 
@@ -76,9 +79,54 @@ def test_a_link_rate_changes_only_that_link():
     assert slow.of("RAW_IMU") == []      # protocol 2: no counts, no RAW_IMU
 
 
+IMU_BITS = mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+
+
 def test_idle_heartbeat_reports_the_sensors_unhealthy():
     pub, (end,), _ = run(1.0, {})
-    assert end.of("SYS_STATUS")[-1].onboard_control_sensors_health != 0
+    assert end.of("SYS_STATUS")[-1].onboard_control_sensors_health & IMU_BITS == IMU_BITS
     pub.on_idle(2.0)
-    assert end.of("SYS_STATUS")[-1].onboard_control_sensors_health == 0
+    assert end.of("SYS_STATUS")[-1].onboard_control_sensors_health & IMU_BITS == 0
     assert end.of("HEARTBEAT")[-1].system_status == mavlink2.MAV_STATE_CRITICAL
+
+
+def test_sys_status_has_no_fence_to_breach_and_no_battery():
+    """MAVProxy's fence module says "fence breach" when GEOFENCE's health bit is clear; the battery is unknown."""
+    _, (end,), _ = run(1.0, {})
+    status = end.of("SYS_STATUS")[-1]
+    fence = mavlink2.MAV_SYS_STATUS_GEOFENCE
+    assert status.onboard_control_sensors_present == IMU_BITS
+    assert status.onboard_control_sensors_health & fence == fence
+    assert status.onboard_control_sensors_health & mavlink2.MAV_SYS_STATUS_EXTENSION_USED == 0
+    assert (status.voltage_battery, status.current_battery, status.battery_remaining) == (65535, -1, -1)
+    heartbeat = end.of("HEARTBEAT")[-1]
+    assert heartbeat.base_mode == 0 and heartbeat.custom_mode == 0   # no modes to list, nothing to arm
+
+
+def test_every_link_counts_its_own_sequence_without_gaps():
+    """A link at 10 Hz beside one at 50 Hz still sees 0, 1, 2 …: ground stations read a gap as a lost packet."""
+    pub, (slow, fast), _ = run(0.0, {}, links=2)
+    pub.set_rate(slow, "ATTITUDE", 10.0)
+    for i in range(3 * 510):
+        pub.on_sample(i / 510, None, (0, 0, -1, 0, 0, 0), Attitude(0, 0, 0, 0, 0, 0))
+    pub.send_to(pub.mav.statustext_encode(6, b"a reply"), slow, None)
+    for end in (slow, fast):
+        seqs = [m.get_seq() for m in end.messages]
+        assert len(seqs) > 100
+        assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:], strict=False)), seqs[:20]
+
+
+def test_vibration_is_the_high_passed_accelerometer_rms_at_its_rate():
+    """A 40 Hz, 0.1 g shake on x gives 0.1 g / √2 in m/s² on x, nothing on y; flight-slow tilt on z is not vibration."""
+    ends = [Collect()]
+    pub = Publisher(Identity.for_component("vehicle", 1), ends, 510.0, DEFAULT_RATES_HZ, DecoderStats())
+    for i in range(5 * 510):
+        t = i / 510
+        pub.on_sample(t, None, (0.1 * math.sin(2 * math.pi * 40 * t), 0.0, -1 + 0.02 * math.sin(2 * math.pi * 0.5 * t),
+                                0, 0, 0), Attitude(0, 0, 0, 0, 0, 0))
+    vib = ends[0].of("VIBRATION")
+    assert len(vib) == 10                                   # 2 Hz by default
+    last = vib[-1]
+    assert last.vibration_x == pytest.approx(0.1 * 9.80665 / math.sqrt(2), rel=0.02)
+    assert last.vibration_y == 0 and last.vibration_z < 0.01
+    assert (last.clipping_0, last.clipping_1, last.clipping_2) == (0, 0, 0)

@@ -112,6 +112,9 @@ class RotatingTlogWriter:
         self._writer.send(packet, time_us)
         self._bytes += size
 
+    def send_to(self, packet: bytes, time_us: int, client: Hashable) -> None:
+        self.send(packet, time_us)    # a log has no clients: a reply is logged like the rest
+
     def _rotate(self) -> None:
         try:
             writer = TlogWriter(self.url, self._part_path(self.part + 1))

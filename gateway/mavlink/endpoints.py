@@ -5,6 +5,13 @@ the client it came from (``poll``), never blocking the per-frame path. A
 send that fails (no listener yet, a slow TCP client, network down) is
 counted, not raised: a ground station that comes and goes must not stop
 the gateway. Inbound sockets bind to 127.0.0.1 unless given an address.
+
+``send`` goes to every listener; ``send_to`` to one client only (a reply).
+udpin and tcpin keep at most :data:`MAX_CLIENTS` clients: a client silent
+for :data:`CLIENT_TIMEOUT_S` (udpin) or :data:`TCP_IDLE_TIMEOUT_S` (tcpin,
+connected but sending nothing, not even a HEARTBEAT) is dropped, and a
+newcomer to a full table takes the place of the longest-silent client, so
+idle connections or spoofed addresses cannot lock a real ground station out.
 """
 
 from __future__ import annotations
@@ -21,9 +28,11 @@ log = logging.getLogger("imu-gateway")
 
 _TLOG_STAMP = struct.Struct(">Q")
 CLIENT_TIMEOUT_S = 10.0
+TCP_IDLE_TIMEOUT_S = 30.0
+MAX_CLIENTS = 32
 _MAX_DATAGRAM = 65535
+_DATAGRAMS_PER_POLL = 64          # more waits in the socket's buffer for the next poll
 _TCP_BACKLOG_BYTES = 256 * 1024   # a client this far behind loses packets, whole ones
-_MAX_CLIENTS = 32
 
 
 class EndpointError(UserError):
@@ -37,6 +46,7 @@ class Endpoint(Protocol):
     signed_listeners_only: bool
 
     def send(self, packet: bytes, time_us: int) -> None: ...
+    def send_to(self, packet: bytes, time_us: int, client: Hashable) -> None: ...
     def poll(self) -> list[tuple[bytes, Hashable]]: ...
     def trust(self, client: Hashable) -> None: ...
     def close(self) -> None: ...
@@ -58,25 +68,36 @@ def _listen_address(text: str, url: str) -> tuple[str, int]:
 class _Clients:
     """Peers heard from lately; with ``signed_only``, only those that proved the key."""
 
-    def __init__(self, url: str) -> None:
+    def __init__(self, url: str, timeout_s: float) -> None:
         self.url = url
+        self.timeout_s = timeout_s
         self.seen: dict[Hashable, float] = {}
         self.trusted: set[Hashable] = set()
         self.signed_listeners_only = False
+        self.evicted = 0
 
-    def heard(self, client: Hashable, now: float) -> None:
+    def heard(self, client: Hashable, now: float) -> Hashable | None:
+        """Note ``client`` as heard now; returns the client it evicted from a full table, if any."""
+        evicted = None
         if client not in self.seen:
-            if len(self.seen) >= _MAX_CLIENTS:
-                return
+            if len(self.seen) >= MAX_CLIENTS:
+                evicted = min(self.seen, key=self.seen.__getitem__)
+                self.forget(evicted)
+                self.evicted += 1
+                log.info("%s: %d clients, the most silent (%s) makes room", self.url, MAX_CLIENTS, _show(evicted))
             log.info("%s: client %s connected", self.url, _show(client))
         self.seen[client] = now
+        return evicted
+
+    def forget(self, client: Hashable) -> None:
+        self.seen.pop(client, None)
+        self.trusted.discard(client)
 
     def expire(self, now: float) -> list[Hashable]:
-        gone = [c for c, t in self.seen.items() if now - t > CLIENT_TIMEOUT_S]
+        gone = [c for c, t in self.seen.items() if now - t > self.timeout_s]
         for client in gone:
-            log.info("%s: client %s silent for %.0f s, dropped", self.url, _show(client), CLIENT_TIMEOUT_S)
-            del self.seen[client]
-            self.trusted.discard(client)
+            log.info("%s: client %s silent for %.0f s, dropped", self.url, _show(client), self.timeout_s)
+            self.forget(client)
         return gone
 
     def listeners(self) -> list[Hashable]:
@@ -117,7 +138,7 @@ class _UdpEndpoint:
 
     def _recv_all(self) -> list[tuple[bytes, tuple[str, int]]]:
         got = []
-        while len(got) < 256:
+        while len(got) < _DATAGRAMS_PER_POLL:
             try:
                 got.append(self.sock.recvfrom(_MAX_DATAGRAM))
             except (BlockingIOError, InterruptedError):
@@ -157,6 +178,10 @@ class UdpOut(_UdpEndpoint):
     def send(self, packet: bytes, time_us: int) -> None:
         self._sendto(packet, self.target)
 
+    def send_to(self, packet: bytes, time_us: int, client: Hashable) -> None:
+        """A reply goes where the replies come from: a ground station may answer from another port."""
+        self._sendto(packet, client if isinstance(client, tuple) else self.target)
+
     def poll(self) -> list[tuple[bytes, Hashable]]:
         return self._recv_all()
 
@@ -175,11 +200,15 @@ class UdpIn(_Listening, _UdpEndpoint):
         except OSError as exc:
             self.close()
             raise EndpointError(f"{url}: cannot listen ({exc.strerror})") from None
-        self.clients = _Clients(url)
+        self.clients = _Clients(url, CLIENT_TIMEOUT_S)
 
     def send(self, packet: bytes, time_us: int) -> None:
         for addr in self.clients.listeners():
             self._sendto(packet, addr)
+
+    def send_to(self, packet: bytes, time_us: int, client: Hashable) -> None:
+        if client in self.clients.seen:
+            self._sendto(packet, client)
 
     def poll(self) -> list[tuple[bytes, Hashable]]:
         now = time.monotonic()
@@ -206,25 +235,31 @@ class TcpIn(_Listening):
             self.server.close()
             raise EndpointError(f"{url}: cannot listen ({exc.strerror})") from None
         self.server.setblocking(False)
-        self.clients = _Clients(url)
+        self.clients = _Clients(url, TCP_IDLE_TIMEOUT_S)
         self.sockets: dict[Hashable, socket.socket] = {}
         self.backlog: dict[Hashable, bytearray] = {}
 
     def _drop(self, client: Hashable, why: str) -> None:
         log.info("%s: client %s %s", self.url, _show(client), why)
-        self.sockets.pop(client).close()
+        sock = self.sockets.pop(client, None)
+        if sock is not None:
+            sock.close()
         self.backlog.pop(client, None)
-        self.clients.seen.pop(client, None)
-        self.clients.trusted.discard(client)
+        self.clients.forget(client)
 
     def send(self, packet: bytes, time_us: int) -> None:
         for client in self.clients.listeners():
-            pending = self.backlog[client]
-            if len(pending) > _TCP_BACKLOG_BYTES:
-                self.send_errors += 1
-                continue
-            pending += packet
-            self._flush(client)
+            self.send_to(packet, time_us, client)
+
+    def send_to(self, packet: bytes, time_us: int, client: Hashable) -> None:
+        pending = self.backlog.get(client)
+        if pending is None:
+            return
+        if len(pending) > _TCP_BACKLOG_BYTES:
+            self.send_errors += 1
+            return
+        pending += packet
+        self._flush(client)
 
     def _flush(self, client: Hashable) -> None:
         pending = self.backlog.get(client)
@@ -241,15 +276,19 @@ class TcpIn(_Listening):
 
     def poll(self) -> list[tuple[bytes, Hashable]]:
         now = time.monotonic()
-        while len(self.sockets) < _MAX_CLIENTS:
+        for _ in range(8):          # accepted a few per poll; a full table makes room (see the docstring)
             try:
                 sock, addr = self.server.accept()
             except (BlockingIOError, InterruptedError, OSError):
                 break
             sock.setblocking(False)
+            evicted = self.clients.heard(addr, now)
+            if evicted is not None:
+                self._drop(evicted, "dropped for a newcomer")
             self.sockets[addr] = sock
             self.backlog[addr] = bytearray()
-            self.clients.heard(addr, now)
+        for client in self.clients.expire(now):
+            self._drop(client, "sent nothing, dropped")
         got = []
         for client, sock in list(self.sockets.items()):
             try:
@@ -262,7 +301,6 @@ class TcpIn(_Listening):
             if not data:
                 self._drop(client, "disconnected")
                 continue
-            # a TCP client stays while connected, however quiet
             self.clients.seen[client] = now
             got.append((data, client))
             self._flush(client)
@@ -292,6 +330,9 @@ class TlogWriter:
             self.file.write(_TLOG_STAMP.pack(time_us) + packet)
         except (OSError, ValueError):
             self.send_errors += 1
+
+    def send_to(self, packet: bytes, time_us: int, client: Hashable) -> None:
+        self.send(packet, time_us)
 
     def poll(self) -> list[tuple[bytes, Hashable]]:
         try:
@@ -325,5 +366,6 @@ def open_endpoint(url: str) -> Endpoint:
             from gateway.files.tlog import open_tlog
             return open_tlog(url, rest)
     raise EndpointError(
-        f"output {url!r} not understood: use udpout:HOST:PORT, udpin:[HOST:]PORT, tcpin:[HOST:]PORT or tlog:PATH[?size=100M&time=1h]"
+        f"output {url!r} not understood: use udpout:HOST:PORT, udpin:[HOST:]PORT, tcpin:[HOST:]PORT "
+        "or tlog:PATH[?size=100M&time=1h]"
     )

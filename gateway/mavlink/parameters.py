@@ -3,7 +3,11 @@
 Each parameter reads and writes the live pipeline, so a PARAM_SET from a
 ground station changes the next frame. Changes persist to an overrides
 YAML file (write, fsync, rename: a crash never leaves half a file) that is
-applied again at the next start.
+applied again at the next start. Saving is off the live loop: changes are
+coalesced and written by a background thread once they have been quiet for
+:data:`SAVE_QUIET_S` (at most :data:`SAVE_LATEST_S` after the first of a
+burst), so a ground station that sets a thousand values a second costs one
+write, not a thousand fsyncs on the per-frame path.
 """
 
 from __future__ import annotations
@@ -11,6 +15,9 @@ from __future__ import annotations
 import dataclasses
 import logging
 import os
+import struct
+import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -33,11 +40,61 @@ MOUNT_PERMUTATIONS = (123, 132, 213, 231, 312, 321)
 
 RATE_PARAM_NAMES = {"HEARTBEAT": "SR_HEARTBEAT", "SYS_STATUS": "SR_SYS_STATUS", "SYSTEM_TIME": "SR_SYSTEM_TIME",
                     "ATTITUDE": "SR_ATTITUDE", "ATTITUDE_QUATERNION": "SR_ATT_QUAT", "RAW_IMU": "SR_RAW_IMU",
-                    "SCALED_IMU": "SR_SCALED_IMU", "HIGHRES_IMU": "SR_HIGHRES_IMU"}
+                    "SCALED_IMU": "SR_SCALED_IMU", "HIGHRES_IMU": "SR_HIGHRES_IMU", "VIBRATION": "SR_VIBRATION"}
+
+
+SAVE_QUIET_S = 0.3      # a change is saved once no other came for this long …
+SAVE_LATEST_S = 1.0     # … or this long after the first unsaved one, whichever is first
+_STALE_TMP_S = 10.0     # a temporary file this old is left by a killed gateway, not being written
 
 
 class ParamsFileError(UserError):
     """An overrides file that cannot be read or written."""
+
+
+class Refusal(str):
+    """Why a value was refused (the text a user reads) with the PARAM_ERROR code that says it on the wire."""
+
+    code: int
+
+    def __new__(cls, text: str, code: int = mavlink.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE) -> "Refusal":
+        refusal = super().__new__(cls, text)
+        refusal.code = code
+        return refusal
+
+
+def to_wire(param_kind: int, value: float) -> float:
+    """PARAM_VALUE's float field for ``value``: integers byte-wise (their int32 bits), as QGroundControl
+    and MAVSDK read a generic autopilot's parameters (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)."""
+    if param_kind == INT32:
+        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+    return float(value)
+
+
+_BYTEWISE = {mavlink.MAV_PARAM_TYPE_UINT8: "<Bxxx", mavlink.MAV_PARAM_TYPE_INT8: "<bxxx",
+             mavlink.MAV_PARAM_TYPE_UINT16: "<Hxx", mavlink.MAV_PARAM_TYPE_INT16: "<hxx",
+             mavlink.MAV_PARAM_TYPE_UINT32: "<I", mavlink.MAV_PARAM_TYPE_INT32: "<i"}
+
+
+def from_wire(param: Param, wire_type: int, wire_value: float) -> float | Refusal:
+    """The value a PARAM_SET means. An integer type on the wire is byte-wise; REAL32 (or 0) for an INT32
+    parameter is the number itself, as ArduPilot takes it, so MAVProxy's plain ``param set`` works.
+
+    A client that types the value INT32 but sends the number itself (C-cast, as pymavlink's plain
+    ``param_set_send`` does) is understood too when only that reading is a valid value: a byte-wise
+    integer of this table's size is a denormal float, never a whole number like 4.0.
+    """
+    if wire_type in _BYTEWISE:
+        if param.kind != INT32:
+            return Refusal("a REAL32 parameter takes REAL32")
+        value = float(struct.unpack(_BYTEWISE[wire_type], struct.pack("<f", wire_value))[0])
+        if not param.minimum <= value <= param.maximum and float(wire_value).is_integer() \
+                and param.minimum <= wire_value <= param.maximum:
+            return float(wire_value)
+        return value
+    if wire_type in (REAL32, 0):
+        return float(wire_value)
+    return Refusal(f"parameter type {wire_type} is not supported")
 
 
 @dataclass
@@ -75,6 +132,7 @@ class ParamStore:
         # only what a ground station set (or the file held) is written back, so a later edit of
         # the board file is not silently undone by a stale copy of every value
         self.overridden: set[str] = set()
+        self._saver = _Saver(self) if path else None
 
     def __len__(self) -> int:
         return len(self.params)
@@ -87,28 +145,39 @@ class ParamStore:
             return index, self.params[index]
         return None
 
-    def set(self, name: str, value: float, persist: bool = True) -> str | None:
-        """Apply ``value``; None when done, else why it was refused (the value stays)."""
+    def set(self, name: str, value: float, persist: bool = True) -> Refusal | None:
+        """Apply ``value``; None when done, else why it was refused (the value stays). A persisted change
+        is saved soon after, off the caller's thread (``flush`` saves at once)."""
         found = self.find(name)
         if found is None:
-            return f"no parameter {name}"
+            return Refusal(f"no parameter {name}", mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST)
         param = found[1]
         if param.apply is None:
-            return f"{name} is read-only"
+            return Refusal(f"{name} is read-only", mavlink.MAV_PARAM_ERROR_READ_ONLY)
         if value != value or not param.minimum <= value <= param.maximum:
-            return f"{name} {value:g} out of range [{param.minimum:g}, {param.maximum:g}] {param.unit}"
+            return Refusal(f"{name} {value:g} out of range [{param.minimum:g}, {param.maximum:g}] {param.unit}")
         if param.kind == INT32:
             if value != int(value):
-                return f"{name} takes a whole number"
+                return Refusal(f"{name} takes a whole number")
             value = int(value)
         try:
             param.apply(value)
         except ValueError as exc:
-            return f"{name}: {exc}"
+            return Refusal(f"{name}: {exc}")
         self.overridden.add(name)
-        if persist and self.path:
-            self.save()
+        if persist and self._saver is not None:
+            self._saver.changed()
         return None
+
+    def flush(self) -> None:
+        """Save what changed now and wait for it (at exit, in tests)."""
+        if self._saver is not None:
+            self._saver.flush()
+
+    def close(self) -> None:
+        """Save what is pending and stop the saving thread."""
+        if self._saver is not None:
+            self._saver.close()
 
     def overrides(self) -> dict[str, dict[str, Any]]:
         """The overridden values, by group; INT32 ones as whole numbers."""
@@ -118,8 +187,9 @@ class ParamStore:
         return {"calibration": {key: values(group) for group, key in self.calibration_keys.items()},
                 "settings": values("settings")}
 
-    def save(self) -> None:
-        """Atomically replace the overrides file, keeping other boards' calibrations in it."""
+    def save(self, mine: dict[str, dict[str, Any]] | None = None) -> None:
+        """Atomically replace the overrides file with ``mine`` (the overrides now when None), keeping
+        other boards' calibrations in it."""
         assert self.path
         path = Path(self.path)
         try:
@@ -128,7 +198,7 @@ class ParamStore:
             # someone broke the file while we ran: keep the value in memory, leave their file alone
             log.error("%s; the change applies until restart", exc)
             return
-        mine = self.overrides()
+        mine = self.overrides() if mine is None else mine
         data.setdefault("calibration", {}).update(mine["calibration"])
         data["settings"] = mine["settings"]
         text = "# imu-gateway parameter overrides: written by the gateway on PARAM_SET.\n" + \
@@ -139,8 +209,26 @@ class ParamStore:
             log.error("parameters file %s: cannot write (%s); the change applies until restart", path,
                       exc.strerror)
 
+    def remove_stale_temporaries(self) -> int:
+        """Delete ``.NAME.*.tmp`` files a killed gateway left beside the overrides file; returns how many."""
+        if not self.path:
+            return 0
+        path = Path(self.path)
+        removed = 0
+        for tmp in path.parent.glob(f".{path.name}.*.tmp"):
+            try:
+                if time.time() - tmp.stat().st_mtime > _STALE_TMP_S:
+                    tmp.unlink()
+                    removed += 1
+            except OSError:
+                continue
+        if removed:
+            log.info("parameters file %s: removed %d temporary files an earlier run left", path, removed)
+        return removed
+
     def load(self) -> int:
         """Apply the overrides file, if there is one; returns how many values applied."""
+        self.remove_stale_temporaries()
         if not self.path or not Path(self.path).exists():
             return 0
         data = _read_overrides(Path(self.path))
@@ -164,6 +252,79 @@ class ParamStore:
         if shadowed:
             log.warning("parameters file %s overrides the board file: %s", self.path, ", ".join(shadowed))
         return applied
+
+
+class _Saver:
+    """Writes the overrides file on a thread of its own, coalescing changes (see the module's docstring).
+
+    The loop thread only snapshots the overrides (a few dict operations) when a save is due; the thread
+    does the YAML, the write and the fsyncs.
+    """
+
+    def __init__(self, store: ParamStore) -> None:
+        self.store = store
+        self._lock = threading.Condition()
+        self._first_s: float | None = None    # monotonic time of the first unsaved change
+        self._last_s = 0.0
+        self._writing = False
+        self._closed = False
+        self._thread: threading.Thread | None = None
+
+    def changed(self) -> None:
+        with self._lock:
+            now = time.monotonic()
+            if self._first_s is None:
+                self._first_s = now
+            self._last_s = now
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="params-saver", daemon=True)
+                self._thread.start()
+            self._lock.notify()
+
+    def _due_in(self) -> float | None:
+        if self._first_s is None:
+            return None
+        now = time.monotonic()
+        return max(0.0, min(self._last_s + SAVE_QUIET_S, self._first_s + SAVE_LATEST_S) - now)
+
+    def _run(self) -> None:
+        while True:
+            with self._lock:
+                while not self._closed and (self._due_in() is None or self._due_in() > 0):
+                    self._lock.wait(self._due_in())
+                if self._first_s is None:
+                    return    # closed with nothing to save
+                self._first_s = None
+                self._writing = True
+                # a change made after this snapshot sets _first_s again and is saved next
+                mine = self.store.overrides()
+            try:
+                self.store.save(mine)
+            except Exception:  # the gateway must go on: the values stay in memory
+                log.exception("parameters file %s: saving failed", self.store.path)
+            with self._lock:
+                self._writing = False
+                self._lock.notify_all()
+                if self._closed and self._first_s is None:
+                    return
+
+    def flush(self) -> None:
+        with self._lock:
+            if self._thread is None:
+                return
+            if self._first_s is not None:
+                self._first_s = self._last_s = -1e9     # due now
+                self._lock.notify_all()
+            while self._first_s is not None or self._writing:
+                self._lock.wait(0.05)
+
+    def close(self) -> None:
+        self.flush()
+        with self._lock:
+            self._closed = True
+            self._lock.notify_all()
+        if self._thread is not None:
+            self._thread.join(5.0)
 
 
 def _read_overrides(path: Path) -> dict[str, Any]:
@@ -253,7 +414,7 @@ class CalibrationParams:
             raise ValueError(f"{int(value)} is not one of {', '.join(map(str, MOUNT_PERMUTATIONS))}")
         digits = [int(d) - 1 for d in str(int(value))]
         signs = [sign for _, sign in self.calibration.board.mounting]
-        self._rebuild(mounting=tuple(zip(digits, signs)))
+        self._rebuild(mounting=tuple(zip(digits, signs, strict=True)))
 
     def _set_signs(self, value: float) -> None:
         bits = int(value)
@@ -266,7 +427,8 @@ class CalibrationParams:
 _UNIT_TOKENS = {"hz", "s", "s2", "deg", "deg2", "dps", "dps2", "g", "per", "v", "rad"}
 _SHORT_WORDS = {"accel": "ACC", "lowpass": "LPF", "tolerance": "TOL", "vibration": "VIB", "window": "WIN",
                 "initial": "INIT", "average": "AVG", "startup": "START", "error": "ERR", "limit": "LIM",
-                "still": "STL", "angle": "ANG", "manoeuvre": "MAN", "constant": "CONST", "threshold": "THR", "magnitude": "MAG"}
+                "still": "STL", "angle": "ANG", "manoeuvre": "MAN", "constant": "CONST", "threshold": "THR",
+                "magnitude": "MAG"}
 
 
 def estimator_param_name(field_name: str) -> str:

@@ -2,30 +2,47 @@
 
 Messages go out on the sample clock (every N-th sample), and their time
 fields are the sample clock's, so a replay's output is the same every
-time. A message is encoded once per sample it is due on, whatever the
+time. A message is built once per sample it is due on, whatever the
 number of links due, and only when some link is due.
+
+Sequence numbers: each link has its own pymavlink packer, so each link's
+packets count 0, 1, 2 … with no gap, whatever the other links get (MAVLink
+2 only asks that a component's sequence grows per packet; one sequence
+shared by all links would show a link at 10 Hz a gap at every packet a
+50 Hz link got in between, and ground stations read gaps as radio loss).
+The price is one pack per due link instead of one per message.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Callable, Hashable, Sequence
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from fusion.boards import STANDARD_GRAVITY_MS2
 from fusion.estimators.base import Attitude
+from fusion.saturation import ACCEL_MASK, GYRO_MASK, RailDetector
 from gateway.framing import DecoderStats
 from gateway.mavlink.endpoints import Endpoint
+from gateway.mavlink.vibration import VibrationMeter
 
 DEFAULT_RATES_HZ = {"HEARTBEAT": 1.0, "SYS_STATUS": 1.0, "SYSTEM_TIME": 1.0, "ATTITUDE": 50.0,
-                    "ATTITUDE_QUATERNION": 0.0, "RAW_IMU": 10.0, "SCALED_IMU": 10.0, "HIGHRES_IMU": 10.0}
+                    "ATTITUDE_QUATERNION": 0.0, "RAW_IMU": 10.0, "SCALED_IMU": 10.0, "HIGHRES_IMU": 10.0,
+                    "VIBRATION": 2.0}
 PUBLISHED = tuple(DEFAULT_RATES_HZ)
 MESSAGE_IDS = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in PUBLISHED}
 
 _RAD = math.pi / 180.0
-_SENSORS = mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+_GYRO, _ACCEL = mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO, mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+_SENSORS = _GYRO | _ACCEL
+# health of what is not here reads "no error", as ArduPilot reports it: a ground station that watches a
+# subsystem's health bit (MAVProxy's fence module says "fence breach" when GEOFENCE's clears) must not
+# take an absent subsystem for a failing one. Bit 31 is not a sensor: it says the extended fields are used.
+_ALL_SUBSYSTEMS = sum(bit for bit in mavlink.enums["MAV_SYS_STATUS_SENSOR"]
+                      if bit < mavlink.MAV_SYS_STATUS_EXTENSION_USED)
+_UNKNOWN_VOLTAGE_MV = 65535   # UINT16_MAX: "voltage not sent" (common.xml); current and remaining take -1
 _HIGHRES_ACCEL_GYRO_FIELDS = 0b111111  # xacc..zgyro updated
 _NEVER = float("inf")
 
@@ -64,8 +81,10 @@ def quaternion_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float,
 class LinkRates:
     """One endpoint's message rates: defaults, then what its ground station asked for."""
 
-    def __init__(self, endpoint: Endpoint, defaults_hz: dict[str, float], sample_rate_hz: float) -> None:
+    def __init__(self, endpoint: Endpoint, defaults_hz: dict[str, float], sample_rate_hz: float,
+                 packer: mavlink.MAVLink) -> None:
         self.endpoint = endpoint
+        self.mav = packer        # this link's sequence (and signing stream)
         self.defaults_hz = defaults_hz
         self.sample_rate_hz = sample_rate_hz
         self.rates_hz = dict(defaults_hz)
@@ -97,8 +116,17 @@ class Publisher:
         self.epoch_us = epoch_us
         self.sample_rate_hz = sample_rate_hz
         self.defaults_hz = {**DEFAULT_RATES_HZ, **rates_hz}
-        self.mav = mavlink.MAVLink(None, srcSystem=identity.sysid, srcComponent=identity.compid)
-        self.links = [LinkRates(e, self.defaults_hz, sample_rate_hz) for e in endpoints]
+        # builds messages (its *_encode methods); packing is per link, in each LinkRates' packer
+        self.mav = self._packer()
+        self.links = [LinkRates(e, self.defaults_hz, sample_rate_hz, self._packer()) for e in endpoints]
+        self._link_of = {id(link.endpoint): link for link in self.links}
+        self.vibration = VibrationMeter(sample_rate_hz)
+        self.rails: RailDetector | None = None
+        self._rail_base = [0] * 6          # clip counts of the detectors a new calibration replaced
+        self._episodes_base = 0
+        self._status_clips = [0] * 6       # clip counts at the last SYS_STATUS
+        self._announced_episodes = 0
+        self._announced_t_s = -_NEVER
         self.packets_sent = 0
         self.healthy = False
         self._index = -1
@@ -113,7 +141,35 @@ class Publisher:
             "HEARTBEAT": self._heartbeat, "SYS_STATUS": self._sys_status, "SYSTEM_TIME": self._system_time,
             "ATTITUDE": self._attitude_msg, "ATTITUDE_QUATERNION": self._attitude_quaternion,
             "RAW_IMU": self._raw_imu, "SCALED_IMU": self._scaled_imu, "HIGHRES_IMU": self._highres_imu,
+            "VIBRATION": self._vibration,
         }
+
+    def _packer(self) -> mavlink.MAVLink:
+        return mavlink.MAVLink(None, srcSystem=self.identity.sysid, srcComponent=self.identity.compid)
+
+    def sign(self, key: bytes, timestamp: int) -> None:
+        """Sign every packet from now on; each link is its own signing stream (its link id)."""
+        for link_id, packer in enumerate([self.mav] + [link.mav for link in self.links]):
+            packer.signing.secret_key = key
+            packer.signing.sign_outgoing = True
+            packer.signing.link_id = link_id & 0xFF
+            packer.signing.timestamp = timestamp
+
+    def set_rails(self, rails: RailDetector) -> None:
+        """The railed-channel detector the pipeline feeds (a new one with each calibration): counters
+        go on from where the previous one stopped."""
+        if self.rails is not None and self.rails is not rails:
+            self._rail_base = self.clip_counts()
+            self._episodes_base = self.rail_episodes()
+        self.rails = rails
+
+    def clip_counts(self) -> list[int]:
+        """Railed samples per body channel since start (accel x, y, z, gyro x, y, z)."""
+        counts = self.rails.clip_counts if self.rails is not None else [0] * 6
+        return [base + c for base, c in zip(self._rail_base, counts, strict=True)]
+
+    def rail_episodes(self) -> int:
+        return self._episodes_base + (self.rails.episodes if self.rails is not None else 0)
 
     @property
     def time_us(self) -> int:
@@ -138,12 +194,23 @@ class Publisher:
             link.set(name, None, self._index + 1)
         self._next_due = min(self._next_due, self._index + 1)
 
+    def _pack(self, msg: mavlink.MAVLink_message, endpoint: Endpoint) -> bytes:
+        link = self._link_of.get(id(endpoint))
+        packer = link.mav if link is not None else self.mav
+        packet = msg.pack(packer)
+        packer.seq = (packer.seq + 1) & 0xFF     # MAVLink.send() would; pack() alone does not
+        return packet
+
     def send(self, msg: mavlink.MAVLink_message, endpoints: Sequence[Endpoint] | None = None) -> None:
-        """Encode once and send to ``endpoints`` (all when None)."""
-        packet = msg.pack(self.mav)
+        """Send to ``endpoints`` (all when None), packed with each link's sequence."""
         time_us = self.time_us
         for endpoint in endpoints if endpoints is not None else [link.endpoint for link in self.links]:
-            endpoint.send(packet, time_us)
+            endpoint.send(self._pack(msg, endpoint), time_us)
+        self.packets_sent += 1
+
+    def send_to(self, msg: mavlink.MAVLink_message, endpoint: Endpoint, client: Hashable) -> None:
+        """A reply for the one client of ``endpoint`` that asked (on udpin/tcpin; the target elsewhere)."""
+        endpoint.send_to(self._pack(msg, endpoint), self.time_us, client)
         self.packets_sent += 1
 
     def build(self, name: str) -> mavlink.MAVLink_message | None:
@@ -155,6 +222,7 @@ class Publisher:
         """One calibrated sample (body g, °/s) at IMU time ``t_s``; ``counts`` None for protocol 2."""
         self._index += 1
         self._t_s, self._counts, self._sample, self._attitude = t_s, counts, sample, attitude
+        self.vibration.add(sample)
         self.healthy = True
         if self._index < self._next_due:
             return
@@ -176,6 +244,21 @@ class Publisher:
                 if msg is not None:
                     self.send(msg, due)
         self._next_due = next_due
+        if self.rails is not None and self.rail_episodes() != self._announced_episodes:
+            self._announce_rails()
+
+    def _announce_rails(self) -> None:
+        """A STATUSTEXT when channels rail: once per episode, at most one a second (a rotor that rails the
+        accelerometer a hundred times a second gets one line a second, with the count)."""
+        if self._t_s - self._announced_t_s < 1.0:
+            return
+        episodes = self.rail_episodes()
+        new = episodes - self._announced_episodes
+        self._announced_episodes, self._announced_t_s = episodes, self._t_s
+        mask = self.rails.mask if self.rails is not None else 0
+        names = [f"{'accel' if axis < 3 else 'gyro'} {'xyz'[axis % 3]}" for axis in range(6) if mask >> axis & 1]
+        text = f"IMU railed{': ' + ', '.join(names) if names else ''} ({new} new, {episodes} episodes)"
+        self.send(self.mav.statustext_encode(mavlink.MAV_SEVERITY_WARNING, text.encode()[:50]))
 
     def on_idle(self, t_s: float) -> None:
         """No frames lately: heartbeat and status go on, reporting the sensors unhealthy."""
@@ -189,16 +272,29 @@ class Publisher:
     def _heartbeat(self) -> mavlink.MAVLink_message:
         ident = self.identity
         state = mavlink.MAV_STATE_ACTIVE if self.healthy else mavlink.MAV_STATE_CRITICAL
+        # base_mode 0: no custom mode, nothing armable; a ground station shows "Mode(0x00000000)"
         return self.mav.heartbeat_encode(ident.mav_type, ident.autopilot, 0, 0, state)
+
+    def railed_since_status(self) -> int:
+        """The SYS_STATUS sensor bits railed at some frame since the last SYS_STATUS."""
+        clips = self.clip_counts()
+        railed = 0
+        for axis, (now, before) in enumerate(zip(clips, self._status_clips, strict=True)):
+            if now != before or (self.rails is not None and self.rails.mask >> axis & 1):
+                railed |= _ACCEL if 1 << axis & ACCEL_MASK else _GYRO if 1 << axis & GYRO_MASK else 0
+        self._status_clips = clips
+        return railed
 
     def _sys_status(self) -> mavlink.MAVLink_message:
         s = self.stats
         frames, dropped = s.frames - self._last_frames, s.dropped - self._last_dropped
         self._last_frames, self._last_dropped = s.frames, s.dropped
         drop_rate_cpct = int(10000 * dropped / (frames + dropped)) if frames + dropped else 0
+        railed = self.railed_since_status()
+        failing = railed if self.healthy else _SENSORS
         return self.mav.sys_status_encode(
-            _SENSORS, _SENSORS, _SENSORS if self.healthy else 0,
-            0, 65535, -1, -1,                      # load, battery unknown
+            _SENSORS, _SENSORS, _ALL_SUBSYSTEMS & ~failing,
+            0, _UNKNOWN_VOLTAGE_MV, -1, -1,        # load, battery unknown
             drop_rate_cpct, min(s.errors, 65535),
             min(s.truncated, 65535), min(s.bad_escape, 65535),
             min(s.bad_length, 65535), min(s.variant_mismatch + s.bad_text, 65535))
@@ -234,3 +330,8 @@ class Publisher:
         return self.mav.highres_imu_encode(
             int(self._t_s * 1e6), ax * g, ay * g, az * g, wx * _RAD, wy * _RAD, wz * _RAD,
             0, 0, 0, 0, 0, 0, 0, _HIGHRES_ACCEL_GYRO_FIELDS)
+
+    def _vibration(self) -> mavlink.MAVLink_message:
+        x, y, z = self.vibration.levels_ms2()
+        clips = self.clip_counts()
+        return self.mav.vibration_encode(int(self._t_s * 1e6), x, y, z, *clips[:3])
