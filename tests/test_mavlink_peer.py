@@ -111,8 +111,10 @@ def test_param_list_read_and_set_apply_persist_and_survive_a_restart(start, tmp_
     # refused: out of range, read-only, wrong type; the unchanged value comes back with a reason
     for name, value, ptype in ((b"CAL_AX_BIAS", 7.5, 9), (b"CAL_ACC_RANGE_G", 2.0, 9), (b"MNT_AXES", 122, 6)):
         conn.mav.param_set_send(1, 1, name, value, ptype)
-        reply = wait(conn, "PARAM_VALUE", where=lambda m, n=name.decode(): m.param_id == n)
-        assert reply.param_value == params[name.decode()].param_value
+        error = wait(conn, "PARAM_ERROR")             # at once, for current clients …
+        assert error.param_id == name.decode() and error.error != mavlink2.MAV_PARAM_ERROR_NO_ERROR
+        reply = wait(conn, "PARAM_VALUE", where=lambda m, n=error.param_id: m.param_id == n)
+        assert reply.param_value == params[error.param_id].param_value     # … and the value, for older ones
         assert wait(conn, "STATUSTEXT").text
 
     assert gw.terminate() == 0
@@ -187,7 +189,8 @@ def test_set_message_interval_is_per_link(start):
     assert ack.result == mavlink2.MAV_RESULT_ACCEPTED
     time.sleep(0.3)
     slow_hz, fast_hz = _rate_hz(slow_conn, 2.0), _rate_hz(fast_conn, 2.0)
-    print(f"\nATTITUDE after SET_MESSAGE_INTERVAL 100 ms on one link: {slow_hz:.2f} Hz there, {fast_hz:.2f} Hz on the other")
+    print(f"\nATTITUDE after SET_MESSAGE_INTERVAL 100 ms on one link: {slow_hz:.2f} Hz there, "
+          f"{fast_hz:.2f} Hz on the other")
     assert slow_hz == pytest.approx(10, rel=0.05)
     assert fast_hz == pytest.approx(50, rel=0.05)
     assert command(slow_conn, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE,
@@ -257,7 +260,7 @@ def test_hostile_datagrams_are_survived(start):
     gateway_addr = next(iter(conn.clients))
     junk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rng = __import__("random").Random(1)
-    for n in range(300):
+    for _ in range(300):
         junk.sendto(bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300))), gateway_addr)
         junk.sendto(b"\xfd\xff" + bytes(20), gateway_addr)    # a MAVLink 2 header with a lying length
     junk.close()

@@ -1,0 +1,292 @@
+"""The gateway as ground stations the project did not write see it: MAVSDK (the C++ SDK behind many
+ground stations, through its Python binding) and MAVProxy, on 127.0.0.1 with free ports.
+
+Every subprocess gets HOME and XDG_CONFIG_HOME in tmp_path, and every wait is bounded.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import select
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from tests.support import Gateway, free_udp_port
+
+mavsdk = pytest.importorskip("mavsdk", reason="MAVSDK not installed (make test installs the test extra)")
+from mavsdk.plugins.param import Param, ParamError, ParamResult  # noqa: E402
+from mavsdk.plugins.telemetry import Telemetry  # noqa: E402
+
+MAVPROXY = shutil.which("mavproxy.py") or str(Path(sys.executable).with_name("mavproxy.py"))
+needs_mavproxy = pytest.mark.skipif(not os.path.exists(MAVPROXY), reason="MAVProxy not installed "
+                                    "(make test installs it: pip install --no-deps MAVProxy)")
+
+
+@pytest.fixture(autouse=True)
+def private_home(tmp_path, monkeypatch):
+    """No subprocess reads or writes the user's files."""
+    for name in ("HOME", "XDG_CONFIG_HOME"):
+        path = tmp_path / name.lower()
+        path.mkdir()
+        monkeypatch.setenv(name, str(path))
+
+
+@pytest.fixture
+def start(tmp_path):
+    started: list[Gateway] = []
+
+    def run(*args: str, params: str = "params.yaml") -> Gateway:
+        gw = Gateway([*args, "--params-file", str(tmp_path / params)], tmp_path, len(started))
+        started.append(gw)
+        return gw
+
+    yield run
+    for gw in started:
+        gw.kill()
+
+
+@pytest.fixture
+def ground_station():
+    """A MAVSDK ground station listening on a free port; destroyed at teardown."""
+    made = []
+
+    def make(port: int) -> mavsdk.Mavsdk:
+        sdk = mavsdk.Mavsdk(mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION))
+        made.append(sdk)
+        assert sdk.add_any_connection(f"udpin://127.0.0.1:{port}") == mavsdk.ConnectionResult.SUCCESS
+        return sdk
+
+    yield make
+    for sdk in made:
+        sdk.destroy()
+
+
+def until(predicate, timeout_s: float, what: str):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"{what} within {timeout_s} s")
+
+
+def test_mavsdk_finds_an_autopilot_with_the_attitude_imu_and_health_the_gateway_sent(start, ground_station):
+    sdk_port, check_port = free_udp_port(), free_udp_port()
+    start("run", "--source", "sim:still", "--out", f"udpout:127.0.0.1:{sdk_port}",
+          "--out", f"udpout:127.0.0.1:{check_port}")
+    system = ground_station(sdk_port).first_autopilot(10.0)
+    assert system is not None and system.has_autopilot() and system.get_system_id() == 1
+    telemetry = Telemetry(system)
+    seen: dict[int, tuple[float, float, float]] = {}
+    lock = threading.Lock()
+
+    def on_attitude(angle, _user_data=None):
+        with lock:
+            seen[angle.timestamp_us // 1000] = (angle.roll_deg, angle.pitch_deg, angle.yaw_deg)
+
+    handle = telemetry.subscribe_attitude_euler(on_attitude)
+    check = mavutil.mavlink_connection(f"udpin:127.0.0.1:{check_port}", dialect="common")
+    sent = {}
+    deadline = time.monotonic() + 2.0
+    while time.monotonic() < deadline:
+        msg = check.recv_match(type="ATTITUDE", blocking=True, timeout=0.2)
+        if msg is not None:
+            sent[msg.time_boot_ms] = msg
+    telemetry.unsubscribe_attitude_euler(handle)
+    with lock:
+        both = sorted(set(seen) & set(sent))
+    assert len(both) > 50, "MAVSDK and the check link saw too few of the same ATTITUDE messages"
+    import math
+    for t in both:
+        expected = tuple(math.degrees(getattr(sent[t], f)) for f in ("roll", "pitch", "yaw"))
+        assert seen[t] == pytest.approx(expected, abs=1e-3)
+    imu = until(lambda: (lambda m: m if m.timestamp_us else None)(telemetry.imu()), 3.0, "no IMU in MAVSDK")
+    assert imu.acceleration_frd.down_m_s2 == pytest.approx(-9.81, abs=0.7)     # level and still: -1 g down
+    health = until(lambda: (lambda h: h if h.is_gyrometer_calibration_ok else None)(telemetry.health()), 3.0,
+                   "MAVSDK's health never had the gyro OK")
+    assert health.is_accelerometer_calibration_ok
+    check.close()
+
+
+def test_mavsdk_reads_every_parameter_sets_float_and_integer_and_hears_a_refusal_at_once(start, ground_station,
+                                                                                         tmp_path):
+    port, check_port = free_udp_port(), free_udp_port()
+    gw = start("run", "--out", f"udpout:127.0.0.1:{port}", "--out", f"udpout:127.0.0.1:{check_port}")
+    system = ground_station(port).first_autopilot(10.0)
+    params = Param(system)
+    everything = params.get_all_params()
+    ints = {p.name: p.value for p in everything.int_params}
+    floats = {p.name: p.value for p in everything.float_params}
+    assert ints == {"MNT_AXES": 123, "MNT_SIGNS": 0}                # byte-wise integers read as integers
+    assert floats["CAL_AX_BIAS"] == pytest.approx(1.83) and len(floats) > 30
+
+    timings = {}
+    t0 = time.monotonic()
+    params.set_param_float("CAL_AZ_BIAS", 1.9)
+    timings["float"] = time.monotonic() - t0
+    t0 = time.monotonic()
+    params.set_param_int("MNT_AXES", 213)
+    timings["integer"] = time.monotonic() - t0
+    assert params.get_param_float("CAL_AZ_BIAS") == pytest.approx(1.9)
+    assert params.get_param_int("MNT_AXES") == 213
+    t0 = time.monotonic()
+    with pytest.raises(ParamError) as refused:
+        params.set_param_float("CAL_AX_BIAS", 7.5)
+    timings["refused"] = time.monotonic() - t0
+    assert refused.value.result == ParamResult.VALUE_OUT_OF_RANGE
+    print("\nMAVSDK parameter round trips: " + ", ".join(f"{k} {v * 1000:.0f} ms" for k, v in timings.items()))
+    assert timings["refused"] < 1.0                 # answered, not timed out (MAVSDK waits seconds for that)
+    assert params.get_param_float("CAL_AX_BIAS") == pytest.approx(1.83)
+
+    # a second client's view of the integer is the same number (pymavlink, decoding byte-wise)
+    check = mavutil.mavlink_connection(f"udpin:127.0.0.1:{check_port}", dialect="common", source_system=254)
+    check.wait_heartbeat(timeout=5)
+    check.mav.param_request_read_send(1, 1, b"MNT_AXES", -1)
+    reply = check.recv_match(type="PARAM_VALUE", blocking=True, timeout=3)
+    assert reply is not None
+    import struct
+    assert struct.unpack("<i", struct.pack("<f", reply.param_value))[0] == 213
+    # the same refusal retried: answered every time, logged once
+    for _ in range(5):
+        check.mav.param_set_send(1, 1, b"CAL_AX_BIAS", 9.0, 9)
+        assert check.recv_match(type="PARAM_ERROR", blocking=True, timeout=2) is not None
+    check.close()
+    gw.wait_for_log("CAL_AX_BIAS 9 out of range")
+    assert gw.stderr().count("CAL_AX_BIAS 9 out of range") == 1
+
+
+def test_mavsdk_changes_a_message_rate(start, ground_station):
+    port = free_udp_port()
+    start("run", "--out", f"udpout:127.0.0.1:{port}")
+    system = ground_station(port).first_autopilot(10.0)
+    telemetry = Telemetry(system)
+    telemetry.set_rate_attitude_euler(10.0)
+    stamps: list[int] = []
+    handle = telemetry.subscribe_attitude_euler(lambda angle, _u=None: stamps.append(angle.timestamp_us))
+    time.sleep(0.5)
+    stamps.clear()
+    time.sleep(3.0)
+    telemetry.unsubscribe_attitude_euler(handle)
+    rate_hz = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1e6)
+    print(f"\nATTITUDE after MAVSDK's set_rate_attitude_euler(10): {rate_hz:.2f} Hz")
+    assert rate_hz == pytest.approx(10.0, rel=0.1)
+
+
+# ---------------------------------------------------------------- MAVProxy
+
+class MavProxy:
+    """mavproxy.py with its console on pipes; lines read with a deadline, never a blocking read."""
+
+    def __init__(self, args: list[str], home: Path) -> None:
+        home.mkdir(exist_ok=True)
+        self.proc = subprocess.Popen([sys.executable, MAVPROXY, *args, "--nodtr", "--state-basedir", str(home)],
+                                     cwd=home, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=subprocess.STDOUT, text=True, bufsize=1)
+        self.lines: list[str] = []
+
+    def command(self, text: str) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(text + "\n")
+        self.proc.stdin.flush()
+
+    def wait_for(self, pattern: str, timeout_s: float) -> re.Match:
+        deadline = time.monotonic() + timeout_s
+        regex = re.compile(pattern)
+        checked = 0
+        while True:
+            for line in self.lines[checked:]:
+                found = regex.search(line)
+                if found:
+                    return found
+            checked = len(self.lines)
+            if time.monotonic() > deadline:
+                raise AssertionError(f"MAVProxy printed no {pattern!r} in {timeout_s} s:\n" + "\n".join(self.lines))
+            ready, _, _ = select.select([self.proc.stdout], [], [], 0.1)
+            if ready:
+                line = self.proc.stdout.readline()
+                if not line:
+                    raise AssertionError("MAVProxy exited:\n" + "\n".join(self.lines))
+                self.lines.append(line.rstrip())
+
+    def close(self) -> None:
+        if self.proc.stdin:
+            self.proc.stdin.close()
+        self.proc.kill()
+        self.proc.wait(5)
+
+
+@needs_mavproxy
+def test_mavproxy_counts_no_loss_sets_both_kinds_and_sees_no_fence(start, ground_station, tmp_path):
+    port, sdk_port = free_udp_port(), free_udp_port()
+    start("run", "--out", f"udpout:127.0.0.1:{port}", "--out", f"udpout:127.0.0.1:{sdk_port}")
+    proxy = MavProxy([f"--master=udpin:127.0.0.1:{port}"], tmp_path / "proxy")
+    try:
+        proxy.wait_for(r"Received \d+ parameters", 25)
+        time.sleep(5.0)
+        proxy.command("link")
+        loss = proxy.wait_for(r"link \S+ OK \((\d+) packets.*?(\d+) lost, ([\d.]+)% loss", 5)
+        print(f"\nMAVProxy link: {loss.group(0)}")
+        assert int(loss.group(1)) > 300 and int(loss.group(2)) == 0
+        proxy.command("param set MNT_AXES 213")
+        proxy.command("param set CAL_AZ_BIAS 1.9")
+        system = ground_station(sdk_port).first_autopilot(10.0)
+        params = Param(system)
+        until(lambda: params.get_param_int("MNT_AXES") == 213, 5, "MAVProxy's integer set not seen by MAVSDK")
+        assert params.get_param_float("CAL_AZ_BIAS") == pytest.approx(1.9)
+        proxy.command("param show CAL_AZ_BIAS")
+        assert float(proxy.wait_for(r"CAL_AZ_BIAS\s+([-\d.]+)", 5).group(1)) == pytest.approx(1.9)
+        # MAVProxy decodes byte-wise integers only for PX4: for a generic autopilot it shows the raw float
+        proxy.command("param show MNT_AXES")
+        print("MAVProxy shows " + proxy.wait_for(r"MNT_AXES\s+\S+", 5).group(0))
+        time.sleep(3.5)    # MAVProxy's set retries run out (3 tries, 1 s apart)
+        print("\n".join(line for line in proxy.lines if "MNT_AXES" in line))
+        assert not any("fence breach" in line for line in proxy.lines), "\n".join(proxy.lines)
+        assert not any("is INT32" in line for line in proxy.lines)
+    finally:
+        proxy.close()
+
+
+@needs_mavproxy
+def test_three_gateways_behind_mavproxy_are_three_vehicles_to_two_ground_stations(start, ground_station, tmp_path):
+    """MAVProxy routes three gateways (sysids 1, 2, 3, each with its own overrides file) to MAVSDK and to a
+    pymavlink ground station; both see three vehicles, and MAVSDK reads each one's own parameters."""
+    vehicles = {}
+    for sysid in (1, 2, 3):
+        port = free_udp_port()
+        (tmp_path / f"params{sysid}.yaml").write_text(f"settings: {{SR_RAW_IMU: {sysid}}}\n")
+        start("run", "--sysid", str(sysid), "--out", f"udpout:127.0.0.1:{port}", params=f"params{sysid}.yaml")
+        vehicles[sysid] = port
+    sdk_port, gcs_port = free_udp_port(), free_udp_port()
+    masters = [f"--master=udpin:127.0.0.1:{port}" for port in vehicles.values()]
+    proxy = MavProxy([*masters, f"--out=udpout:127.0.0.1:{sdk_port}", f"--out=udpout:127.0.0.1:{gcs_port}"],
+                     tmp_path / "proxy")
+    try:
+        for sysid in vehicles:
+            proxy.wait_for(rf"Detected vehicle {sysid}:1", 20)
+        sdk = ground_station(sdk_port)
+        until(lambda: sdk.system_count() == 3, 15, "MAVSDK did not see three systems")
+        systems = {s.get_system_id(): s for s in sdk.get_systems()}
+        assert set(systems) == {1, 2, 3}
+        for sysid, system in systems.items():
+            until(system.has_autopilot, 5, f"system {sysid} not an autopilot")
+            assert Param(system).get_param_float("SR_RAW_IMU") == sysid
+        gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", dialect="common", source_system=250)
+        heard = set()
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline and len(heard) < 3:
+            msg = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+            if msg is not None:
+                heard.add(msg.get_srcSystem())
+        assert heard >= {1, 2, 3}
+        gcs.close()
+    finally:
+        proxy.close()
