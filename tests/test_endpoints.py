@@ -103,3 +103,64 @@ def test_udpout_keeps_sending_until_the_ground_station_comes_up():
 def test_bad_urls_say_what_is_accepted(url):
     with pytest.raises(EndpointError, match="udpout:HOST:PORT|HOST:PORT"):
         open_endpoint(url)
+
+
+def test_a_reply_goes_to_the_udpin_client_that_asked_only():
+    port = free_udp_port()
+    ep = open_endpoint(f"udpin:{port}")
+    asker, bystander = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    try:
+        for s in (asker, bystander):
+            s.settimeout(0.3)
+            s.sendto(b"hello", ("127.0.0.1", port))
+        got = poll_until(ep, lambda g: len(g) == 2)
+        asker_addr = next(addr for _, addr in got if addr[1] == asker.getsockname()[1])
+        ep.send_to(b"for you", 0, asker_addr)
+        assert asker.recv(100) == b"for you"
+        with pytest.raises(socket.timeout):
+            bystander.recv(100)
+    finally:
+        asker.close(), bystander.close(), ep.close()
+
+
+def test_a_full_udpin_table_makes_room_by_dropping_the_longest_silent(monkeypatch):
+    monkeypatch.setattr(endpoints, "MAX_CLIENTS", 2)
+    port = free_udp_port()
+    ep = open_endpoint(f"udpin:{port}")
+    a, b, c = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(3))
+    try:
+        a.sendto(b"1", ("127.0.0.1", port))
+        poll_until(ep, lambda g: len(g) == 1)
+        b.sendto(b"2", ("127.0.0.1", port))
+        poll_until(ep, lambda g: len(g) == 1)
+        c.sendto(b"3", ("127.0.0.1", port))          # a newcomer: a, silent longest, makes room
+        poll_until(ep, lambda g: len(g) == 1)
+        assert {port for _, port in ep.clients.seen} == {b.getsockname()[1], c.getsockname()[1]}
+    finally:
+        a.close(), b.close(), c.close(), ep.close()
+
+
+def test_idle_tcpin_clients_are_dropped_and_a_full_table_admits_a_newcomer(monkeypatch):
+    monkeypatch.setattr(endpoints, "MAX_CLIENTS", 3)
+    monkeypatch.setattr(endpoints, "TCP_IDLE_TIMEOUT_S", 0.5)
+    port = free_udp_port()
+    ep = open_endpoint(f"tcpin:127.0.0.1:{port}")
+    idle = [socket.create_connection(("127.0.0.1", port), timeout=1) for _ in range(3)]
+    try:
+        poll_until(ep, lambda g: len(ep.sockets) == 3)
+        station = socket.create_connection(("127.0.0.1", port), timeout=1)   # a full table: still let in
+        poll_until(ep, lambda g: station.getsockname() in ep.sockets)
+        assert len(ep.sockets) == 3
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline and len(ep.sockets) > 1:
+            station.sendall(b"heartbeat")          # the real ground station talks; the idle ones do not
+            ep.poll()
+            time.sleep(0.05)
+        assert list(ep.sockets) == [station.getsockname()]
+        ep.send(b"telemetry", 0)
+        assert station.recv(100) == b"telemetry"
+        station.close()
+    finally:
+        for s in idle:
+            s.close()
+        ep.close()

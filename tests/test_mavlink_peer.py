@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import shutil
 import socket
 import subprocess
@@ -459,3 +460,100 @@ def test_replay_does_not_pick_up_the_live_gateways_overrides(tmp_path):
     while log.recv_match(type="ATTITUDE") is not None:
         count += 1
     assert count == 100     # 2 s at the configured 50 Hz, not the live override's 5 Hz
+
+
+# ---------------------------------------------------------------- sequence, routing and fairness
+
+def _gateway_packets_from(conn: mavutil.mavfile, sysid: int, seconds: float) -> list:
+    got = []
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        msg = conn.recv_match(blocking=True, timeout=0.2)
+        if msg is not None and msg.get_srcSystem() == sysid and msg.get_type() != "BAD_DATA":
+            got.append(msg)
+    return got
+
+
+def _gateway_packets(conn: mavutil.mavfile, seconds: float) -> list:
+    return _gateway_packets_from(conn, 1, seconds)
+
+
+def test_every_link_sees_its_own_sequence_without_a_gap(start):
+    """Packets counted 0, 1, 2 … per link, replies included, even when one link gets a fifth of the other's."""
+    slow, fast = free_udp_port(), free_udp_port()
+    start("run", "--out", f"udpout:127.0.0.1:{slow}", "--out", f"udpout:127.0.0.1:{fast}")
+    slow_conn, fast_conn = connect(slow), connect(fast)
+    command(slow_conn, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE, 100_000)
+    slow_conn.mav.param_request_list_send(1, 1)
+    for conn in (slow_conn, fast_conn):
+        packets = _gateway_packets(conn, 2.0)
+        seqs = [m.get_seq() for m in packets]
+        gaps = [(a, b) for a, b in zip(seqs, seqs[1:], strict=False) if (b - a) % 256 != 1]
+        assert len(seqs) > 50 and not gaps, gaps[:5]
+
+
+def test_a_reply_goes_only_to_the_udpin_client_that_asked(start):
+    port = free_udp_port()
+    start("run", "--out", f"udpin:127.0.0.1:{port}")
+    asker, bystander = (mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", dialect="common",
+                                                   source_system=sysid) for sysid in (250, 251))
+    for conn in (asker, bystander):
+        deadline = time.monotonic() + TIMEOUT_S      # the gateway may still be starting: say hello until heard
+        while conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5) is None:
+            assert time.monotonic() < deadline, "the udpin gateway never answered"
+            conn.mav.heartbeat_send(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    asker.mav.param_request_list_send(1, 1)
+    assert len(all_params_after_request(asker)) > 30
+    bystander_got = [m for m in _gateway_packets(bystander, 1.0) if m.get_type() == "PARAM_VALUE"]
+    assert bystander_got == []
+
+
+def all_params_after_request(conn: mavutil.mavfile) -> dict:
+    got = {}
+    first = wait(conn, "PARAM_VALUE")
+    got[first.param_id] = first
+    while len(got) < first.param_count:
+        msg = wait(conn, "PARAM_VALUE")
+        got[msg.param_id] = msg
+    return got
+
+
+def test_with_signing_nothing_unsigned_is_forwarded(start, tmp_path):
+    key = bytes(range(32))
+    a, b = free_udp_port(), free_udp_port()
+    start("run", "--out", f"udpout:127.0.0.1:{a}", "--out", f"udpout:127.0.0.1:{b}",
+          "--signing-key", _key_file(tmp_path, key))
+    gcs_a, gcs_b = connect(a), connect(b)
+    gcs_a.mav.manual_control_send(7, 100, 0, 500, 0, 0)
+    gcs_a.mav.statustext_send(mavlink2.MAV_SEVERITY_INFO, b"unsigned hello")
+    from_a = _gateway_packets_from(gcs_b, 255, 1.0)
+    assert [m for m in from_a if m.get_type() in ("MANUAL_CONTROL", "STATUSTEXT")] == []
+    _signed(gcs_a, key)
+    gcs_a.mav.statustext_send(mavlink2.MAV_SEVERITY_INFO, b"signed hello")
+    forwarded = wait(gcs_b, "STATUSTEXT", where=lambda m: m.text == "signed hello")
+    assert forwarded.get_header().incompat_flags & 1          # forwarded as it came: signed
+
+
+def test_undecodable_datagrams_are_counted_and_never_forwarded(start):
+    port, tcp_port = free_udp_port(), free_udp_port()
+    gw = start("run", "--out", f"udpout:127.0.0.1:{port}", "--out", f"tcpin:127.0.0.1:{tcp_port}")
+    conn = connect(port)
+    gateway_addr = next(iter(conn.clients))
+    tcp = mavutil.mavlink_connection(f"tcp:127.0.0.1:{tcp_port}", dialect="common", source_system=252)
+    tcp.mav.heartbeat_send(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    assert tcp.wait_heartbeat(timeout=TIMEOUT_S)
+    junk = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rng = __import__("random").Random(2)
+    for _ in range(200):
+        # a well-framed MAVLink 2 packet of an id no dialect knows (its checksum cannot be checked)
+        payload = bytes(rng.randrange(256) for _ in range(20))
+        junk.sendto(bytes([0xFD, len(payload), 0, 0, 0, 9, 9, 0x0F, 0x27, 0]) + payload + b"\0\0", gateway_addr)
+        junk.sendto(bytes(rng.randrange(256) for _ in range(100)), gateway_addr)
+    junk.close()
+    deadline = time.monotonic() + 1.5
+    while time.monotonic() < deadline:
+        msg = tcp.recv_match(blocking=True, timeout=0.2)
+        assert msg is None or msg.get_srcSystem() == 1 or msg.get_type() == "BAD_DATA", msg
+    tcp.close()
+    assert gw.terminate() == 0
+    assert re.search(r"MAVLink in: .* [1-9]\d* unknown", gw.stderr())
