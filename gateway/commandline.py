@@ -163,6 +163,7 @@ def serve(cfg: GatewayConfig, calibration: Calibration, link: S, loop: Loop[S],
         loop(link, pipeline, [service], stop_on_signals())
         log.info("%s", service.describe())
     finally:
+        service.close()      # pending parameter changes saved
         link.close()
         for endpoint in endpoints:
             endpoint.close()

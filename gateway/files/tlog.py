@@ -80,6 +80,9 @@ class TlogWriter:
         except (OSError, ValueError):
             self.send_errors += 1
 
+    def send_to(self, packet: bytes, time_us: int, client: Hashable) -> None:
+        self.send(packet, time_us)
+
     def poll(self) -> list[tuple[bytes, Hashable]]:
         try:
             self.file.flush()
@@ -150,6 +153,9 @@ class RotatingTlogWriter:
             self._first_us = time_us
         self._writer.send(packet, time_us)
         self._bytes += size
+
+    def send_to(self, packet: bytes, time_us: int, client: Hashable) -> None:
+        self.send(packet, time_us)    # a log has no clients: a reply is logged like the rest
 
     def _rotate(self) -> None:
         try:
