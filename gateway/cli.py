@@ -24,7 +24,7 @@ from gateway.mavlink.endpoints import Endpoint, EndpointError, open_endpoint
 from gateway.mavlink.parameters import default_params_path
 from gateway.mavlink.service import build_service, load_signing_key
 from gateway.pipeline import Pipeline, build_pipeline
-from gateway.runner import Service, run_live, summary
+from gateway.runner import NO_FRAMES_HINT, Service, run_live, summary
 
 log = logging.getLogger("imu-gateway")
 
@@ -130,6 +130,9 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
                          description="Run the gateway on a live source.", epilog=_EPILOG_RUN,
                          formatter_class=argparse.RawDescriptionHelpFormatter)
     run.add_argument("--source", metavar="SRC", help="byte source (default: sim, the simulated IMU)")
+    run.add_argument("--no-wait", action="store_true",
+                     help="exit (status 2) when the serial device or TCP bridge is not there at start, "
+                          "instead of waiting for it")
     run.add_argument("--record", metavar="PATH",
                      help="record the raw bytes with their arrival times to a capture file "
                           "(replay, inspect and export read it)")
@@ -163,12 +166,22 @@ def open_endpoints(urls: Sequence[str]) -> list[Endpoint]:
     return opened
 
 
+_stop_signal: list[int] = []   # the signal that set the last stop event, for the exit status
+
+
+def stopped_by_signal() -> int | None:
+    """The signal (SIGINT, SIGTERM) that stopped the last loop, or None if it ended by itself."""
+    return _stop_signal[-1] if _stop_signal else None
+
+
 def stop_on_signals() -> threading.Event:
     """SIGINT and SIGTERM set the event, so the loop ends between frames and files close whole."""
     stop = threading.Event()
+    _stop_signal.clear()
 
     def handler(signum: int, _frame: Any) -> None:
         log.info("%s: stopping", signal.Signals(signum).name)
+        _stop_signal.append(signum)
         stop.set()
 
     signal.signal(signal.SIGINT, handler)
@@ -229,12 +242,17 @@ def _run(args: argparse.Namespace) -> int:
     cfg, calibration = load_pipeline_config(args)
     if cfg.source is None:
         log.info("no source configured: running on the built-in simulated IMU (sim)")
-    link = open_link(cfg.source or "sim", calibration, cfg.rate_hz)
+    link = open_link(cfg.source or "sim", calibration, cfg.rate_hz, wait=not args.no_wait)
+    finite = not link.realtime   # a file: it ends, and must have held frames
     if args.record:
         link = record_link(link, args.record, cfg)
     pipeline = serve(cfg, calibration, link, run_live, track_arrivals=link.realtime, epoch_us=int(time.time() * 1e6),
                      config_path=args.config, overrides_by_default=True)
     log.info("stopped: %s", summary(pipeline.decoder.stats, pipeline.clock.t_s))
+    if finite and pipeline.decoder.stats.frames == 0 and stopped_by_signal() is None:
+        print(f"imu-gateway: error: {link.name}: {NO_FRAMES_HINT} "
+              f"({pipeline.decoder.stats.garbage_bytes} bytes of garbage)", file=sys.stderr)
+        return 1
     return 0
 
 

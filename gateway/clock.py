@@ -34,6 +34,11 @@ class SampleClock:
         self.t_s = 0.0
         self._last_counter: int | None = None
         self._first_arrival: float | None = None
+        self._skipped = 0
+
+    def skip(self) -> None:
+        """A frame without a counter was dropped as damaged: the next one is a period later still."""
+        self._skipped += 1
 
     @property
     def rate_hz(self) -> float:
@@ -45,6 +50,9 @@ class SampleClock:
         steps = 1
         if counter is not None and self._last_counter is not None:
             steps = (counter - self._last_counter) % 256 or 256
+        elif self._skipped:
+            steps += self._skipped
+            self._skipped = 0
         self._last_counter = counter
         if self.index < 0:
             self.index = 0

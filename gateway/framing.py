@@ -9,7 +9,9 @@ The decoders are incremental and never raise on the bytes they are fed: serial
 links drop and corrupt bytes, and there is no checksum, so every integrity
 signal the protocol offers (framing, escape validity, payload length, counter
 continuity) is counted in :class:`DecoderStats` and the decoder resynchronises
-on the next start byte. They work on whole chunks with ``bytes.split`` and
+on the next start byte. Whether a frame's values are ones the board can send
+needs the board's ranges, so that check is a later stage
+(:mod:`gateway.screen`), which counts its rejections here too. They work on whole chunks with ``bytes.split`` and
 ``bytes.find`` rather than byte by byte, because a replay holds millions of
 frames.
 """
@@ -117,6 +119,12 @@ class DecoderStats:
     bad_length: int = 0
     variant_mismatch: int = 0
     bad_text: int = 0
+    # a lone frame counter that disagrees with the frames on both sides of it
+    bad_counter: int = 0
+    # values the board cannot send (gateway.screen): out of its range, or a jump no sensor makes in 2 ms
+    out_of_range: int = 0
+    implausible_jump: int = 0
+    # frames missing from the sample stream by the counters: lost on the link or rejected as damaged
     dropped: int = 0
 
     @property
@@ -128,6 +136,9 @@ class DecoderStats:
             + self.bad_length
             + self.variant_mismatch
             + self.bad_text
+            + self.bad_counter
+            + self.out_of_range
+            + self.implausible_jump
         )
 
     def as_dict(self) -> dict[str, int]:
@@ -195,6 +206,10 @@ class _Deframer:
         stats.garbage_bytes += garbage
         return bodies
 
+    def flush(self) -> list:
+        """Frames held back for a look at the next one, at the end of the input (none by default)."""
+        return []
+
 
 class Protocol1Decoder(_Deframer):
     """Incremental protocol-1 decoder (raw ADC counts).
@@ -205,6 +220,16 @@ class Protocol1Decoder(_Deframer):
     detected variant that the next ``RELOCK_AFTER`` frames in a row all
     contradict was detected from a damaged frame: the decoder takes the
     other one (a forced variant is never changed).
+
+    Frame counters: a frame whose counter follows the last one goes out at
+    once. One that does not (frames lost, or its counter byte damaged) is held
+    until the next frame says which: if the next continues it, the frames
+    between were lost and the gap is kept (``dropped``); if the next comes
+    *before* it counting on from the last good counter, the held counter was
+    damaged, and the frame is dropped and counted as ``bad_counter`` (the byte
+    that broke its counter may have broken its values too, and one sample of
+    510 is not missed), so one bad byte costs one sample, not 255 frames of
+    time. Only frames after a discontinuity wait, by one frame (~2 ms).
     """
 
     RELOCK_AFTER = 8
@@ -220,6 +245,18 @@ class Protocol1Decoder(_Deframer):
         self._detect = variant is None
         self._contradicted = 0   # frames in a row of the other variant
         self._prev_counter: int | None = None
+        self._held: RawFrame | None = None   # a frame whose counter broke the sequence, awaiting the next
+
+    def flush(self) -> list[RawFrame]:
+        """The held frame at the end of the input: nothing after it disagrees, so its gap stands."""
+        held, self._held = self._held, None
+        if held is None:
+            return []
+        assert held.counter is not None and self._prev_counter is not None
+        self.stats.dropped += (held.counter - self._prev_counter - 1) & 0xFF
+        self._prev_counter = held.counter
+        self.stats.frames += 1
+        return [held]
 
     def feed(self, data: bytes) -> list[RawFrame]:
         """Decode what ``data`` completes; partial frames wait for the next call."""
@@ -227,7 +264,8 @@ class Protocol1Decoder(_Deframer):
         append = out.append
         variant = self.variant
         prev = self._prev_counter
-        bad_escape = bad_length = mismatch = dropped = 0
+        held = self._held
+        bad_escape = bad_length = mismatch = dropped = bad_counter = 0
         for body in self._bodies(data):
             if ESCAPE in body:
                 unescaped = _unescape(body)
@@ -249,25 +287,51 @@ class Protocol1Decoder(_Deframer):
             self._contradicted = 0
             if n == 10:
                 counter, x0, y0, m0, x1, y1, m1, x2, y2, m2 = body
-                if prev is not None:
-                    dropped += (counter - prev - 1) & 0xFF
-                prev = counter
             else:
                 counter = None
                 x0, y0, m0, x1, y1, m1, x2, y2, m2 = body
-            append(RawFrame((
+            frame = RawFrame((
                 x0 | ((m0 & 0xF0) << 4), y0 | ((m0 & 0x0F) << 8),
                 x1 | ((m1 & 0xF0) << 4), y1 | ((m1 & 0x0F) << 8),
                 x2 | ((m2 & 0xF0) << 4), y2 | ((m2 & 0x0F) << 8),
-            ), counter))
+            ), counter)
+            if counter is None or prev is None:
+                append(frame)
+                prev = counter
+                continue
+            ahead = (counter - prev) & 0xFF or 256     # frames on from the last good counter
+            if held is not None:
+                held_counter: int = held.counter   # type: ignore[assignment]   # only counted frames are held
+                held_ahead = (held_counter - prev) & 0xFF or 256
+                if ahead < held_ahead:                  # this one comes first: the held counter is damaged
+                    bad_counter += 1
+                    held = None
+                    if ahead <= 2:                      # the damaged frame took the slot between
+                        dropped += ahead - 1
+                        append(frame)
+                        prev = counter
+                    else:
+                        held = frame
+                    continue
+                dropped += held_ahead - 1               # frames lost before the held one: the gap stands
+                append(held)
+                prev, held = held_counter, None
+                ahead = (counter - prev) & 0xFF or 256
+            if ahead == 1:
+                append(frame)
+                prev = counter
+            else:
+                held = frame
         self.variant = variant
         self._prev_counter = prev
+        self._held = held
         stats = self.stats
         stats.frames += len(out)
         stats.bad_escape += bad_escape
         stats.bad_length += bad_length
         stats.variant_mismatch += mismatch
         stats.dropped += dropped
+        stats.bad_counter += bad_counter
         return out
 
 

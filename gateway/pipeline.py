@@ -13,6 +13,7 @@ from gateway.config import GatewayConfig
 from gateway.framing import Protocol1Decoder, Protocol2Decoder, RawFrame, ValueFrame, make_decoder
 from gateway.mavlink.endpoints import Endpoint
 from gateway.mavlink.publisher import Identity, Publisher
+from gateway.screen import FrameScreen
 
 # (t_s, counts or None, calibrated sample, attitude) for each sample, e.g. for export or scoring
 SampleTap = Callable[[float, "Sequence[int] | None", Sequence[float], Attitude], None]
@@ -28,6 +29,7 @@ class Pipeline:
         self.clock = clock
         self.calibration = calibration
         self.rails = RailDetector(calibration)
+        self.screen = FrameScreen(calibration, decoder.stats)
         self.estimator = estimator
         self.publisher = publisher
         self.tap = tap
@@ -36,6 +38,7 @@ class Pipeline:
         """Calibrate from the next frame on with ``calibration`` (a parameter change, a gyro calibration)."""
         self.calibration = calibration
         self.rails = RailDetector(calibration)
+        self.screen = FrameScreen(calibration, self.decoder.stats)
 
     def feed(self, data: bytes, arrival_s: float | None = None) -> int:
         """Bytes from the link (arrival time on the monotonic clock, live only) → samples out."""
@@ -43,12 +46,16 @@ class Pipeline:
 
     def feed_frames(self, frames: Sequence[RawFrame | ValueFrame], arrival_s: float | None = None) -> int:
         """Decoded frames → samples out: the byte path's tail, and the way in for recordings of samples."""
-        stamp, estimate = self.clock.stamp, self.estimator.update
+        stamp, estimate, plausible = self.clock.stamp, self.estimator.update, self.screen.accept
         publish = self.publisher.on_sample if self.publisher is not None else None
         tap = self.tap
         for frame in frames:
             if type(frame) is RawFrame:
                 counts, counter = frame.counts, frame.counter
+                if not plausible(counts):   # damaged on the link: dropped, its time step kept
+                    if counter is None:
+                        self.clock.skip()
+                    continue
                 sample = self.calibration.apply(counts)
                 railed = self.rails.check(counts)
             else:

@@ -1,22 +1,37 @@
-"""The live loop: bytes from a link through the pipeline, and what ground stations send, answered."""
+"""The live loop: bytes from a link through the pipeline, and what ground stations send, answered.
+
+One wait serves everything: the link's descriptor and the ground stations' sockets are waited on
+together (``selectors``), with a timeout to the next timer (idle heartbeat, status log, the
+outputs' housekeeping). A frame costs one wake, one read and the pipeline; timers are a compare.
+Sources without a descriptor (the simulator, a file) keep their own pacing, and the sockets are
+checked between their reads without waiting.
+"""
 
 from __future__ import annotations
 
 import logging
+import selectors
+import socket
 import threading
 import time
 from typing import Protocol, Sequence
 
 from gateway.framing import DecoderStats
 from gateway.links.base import Link
+from gateway.mavlink.endpoints import Endpoint
 from gateway.pipeline import Pipeline
 
 log = logging.getLogger("imu-gateway")
 
-_READ_TIMEOUT_S = 0.02
-_IDLE_AFTER_S = 1.0     # no frame for this long: the link is unhealthy
-_STATUS_EVERY_S = 5.0   # how often a live gateway logs its counters
-_POLL_EVERY_S = 0.01    # ground stations' messages are taken this often, not once per frame
+NO_FRAMES_HINT = "no IMU frames: wrong baud rate, protocol or device?"
+
+_MAX_WAIT_S = 0.05          # the loop wakes at least this often (a recording writes its chunk at a read)
+_PACED_READ_S = 0.02        # a source without a descriptor is read with this timeout
+_IDLE_AFTER_S = 1.0         # no frame for this long: the link is unhealthy
+_STATUS_EVERY_S = 5.0       # how often a live gateway logs its counters
+_HOUSEKEEPING_EVERY_S = 0.1  # outputs polled without a ready socket: tlog flush, TCP backlog, expiry
+_FIRST_FRAMES_S = 2.0       # live input that gives no frame this long after its first byte ...
+_FIRST_FRAMES_BYTES = 4096  # ... or in this many bytes is not this IMU's protocol
 
 
 class Pollable(Protocol):
@@ -26,7 +41,10 @@ class Pollable(Protocol):
 
 
 class Service(Pollable, Protocol):
-    """A pollable that also reports its counters (the MAVLink service)."""
+    """A pollable that also reports its counters and names its endpoints (the MAVLink service)."""
+
+    @property
+    def endpoints(self) -> Sequence[Endpoint]: ...
 
     def describe(self) -> str: ...
 
@@ -37,48 +55,168 @@ def poll_all(peers: Sequence[Pollable]) -> None:
         peer.poll()
 
 
+def _sockets(peers: Sequence[Service]) -> list[socket.socket]:
+    """The ground stations' sockets; an endpoint that names none is served by housekeeping alone."""
+    found = []
+    for peer in peers:
+        for endpoint in peer.endpoints:
+            selectables = getattr(endpoint, "selectables", None)
+            if selectables is not None:
+                found.extend(selectables())
+    return found
+
+
+class LiveLoop:
+    """Waits, reads, feeds the pipeline, serves the ground stations and keeps the timers."""
+
+    def __init__(self, link: Link, pipeline: Pipeline, peers: Sequence[Service], stop: threading.Event) -> None:
+        self.link, self.pipeline, self.peers, self.stop = link, pipeline, peers, stop
+        self.selector = selectors.DefaultSelector()
+        self._link_fd: int | None = None
+        self._peer_fds: dict[int, socket.socket] = {}
+        self.failures = 0
+        self.warned_quiet = False
+        self.first_frame_seen = False
+        self.bytes_before_frames = 0
+        self.first_byte_s: float | None = None
+        self.warned_no_frames = False
+        self.was_connected = link.connected
+
+    # -- registration ---------------------------------------------------------------------------
+
+    def _sync_peer_sockets(self) -> None:
+        """Register sockets opened since the last poll (TCP clients), forget closed ones."""
+        current = {sock.fileno(): sock for sock in _sockets(self.peers)}
+        current.pop(-1, None)
+        if current.keys() == self._peer_fds.keys():
+            return
+        for fd in self._peer_fds.keys() - current.keys():
+            self._unregister(fd)
+        for fd in current.keys() - self._peer_fds.keys():
+            self.selector.register(fd, selectors.EVENT_READ, "peer")
+        self._peer_fds = current
+
+    def _unregister(self, fd: int) -> None:
+        try:
+            self.selector.unregister(fd)
+        except (KeyError, ValueError, OSError):
+            pass
+
+    def _sync_link_fd(self, fd: int | None) -> None:
+        if fd == self._link_fd:
+            return
+        if self._link_fd is not None:
+            self._unregister(self._link_fd)
+        if fd is not None:
+            self.selector.register(fd, selectors.EVENT_READ, "link")
+        self._link_fd = fd
+
+    # -- the loop -------------------------------------------------------------------------------
+
+    def run(self) -> None:
+        """Until ``stop`` is set or a finite source ends: bytes in, MAVLink out."""
+        link, pipeline, stop = self.link, self.pipeline, self.stop
+        clock = pipeline.clock
+        self.start = start = time.monotonic()
+        self.last_frame = start
+        self.next_idle = start + _IDLE_AFTER_S
+        self.next_log = start + _STATUS_EVERY_S
+        self.next_housekeeping = start
+        next_timer = start
+        select, read, feed = self.selector.select, link.read, self._feed
+        self._sync_peer_sockets()
+        try:
+            while not stop.is_set():
+                fd = link.fileno()
+                if fd != self._link_fd:
+                    self._sync_link_fd(fd)
+                if fd is None and link.connected:
+                    data = read(_PACED_READ_S)                 # the simulator or a file: its own pace
+                    peers_ready = bool(self._peer_fds) and bool(select(0))
+                else:
+                    wait_s = next_timer - time.monotonic()
+                    events = select(_MAX_WAIT_S if wait_s > _MAX_WAIT_S else wait_s if wait_s > 0 else 0)
+                    peers_ready = any(key.data == "peer" for key, _ in events) if events else False
+                    data = read(0)
+                now = time.monotonic()
+                if data:
+                    feed(data, now)
+                elif self.was_connected != link.connected:
+                    self.was_connected = link.connected
+                    next_timer = self.next_idle = now      # an outage shows at once, not after 1 s
+                if peers_ready:
+                    poll_all(self.peers)
+                    self._sync_peer_sockets()
+                if not link.realtime:
+                    ahead_s = start + clock.t_s - time.monotonic()
+                    if ahead_s > 0:
+                        stop.wait(ahead_s)
+                if now >= next_timer:
+                    next_timer = self._timers(now)
+                if link.at_end:
+                    pipeline.feed_frames(pipeline.decoder.flush())
+                    log.info("%s: end of input", link.name)
+                    return
+        finally:
+            self.selector.close()
+
+    def _feed(self, data: bytes, now: float) -> None:
+        try:
+            fed = self.pipeline.feed(data, now - self.start)
+        except Exception:  # a bug in a stage costs this chunk's frames, not the flight's telemetry
+            fed = 0
+            self.failures += 1
+            if self.failures == 1 or self.failures % 100 == 0:
+                log.exception("a pipeline stage failed (%d times so far); its frames are lost, the gateway "
+                              "goes on", self.failures)
+        if fed:
+            self.last_frame = now
+            if self.warned_quiet:
+                log.info("frames from %s again", self.link.name)
+                self.warned_quiet = False
+            self.first_frame_seen = True
+        elif not self.first_frame_seen:
+            self._check_first_frames(len(data), now)
+
+    def _check_first_frames(self, nbytes: int, now: float) -> None:
+        """Bytes but no frame: say the likely cause once, while the gateway goes on listening."""
+        if self.first_byte_s is None:
+            self.first_byte_s = now
+        self.bytes_before_frames += nbytes
+        if not self.warned_no_frames and (self.bytes_before_frames >= _FIRST_FRAMES_BYTES
+                                          or now - self.first_byte_s >= _FIRST_FRAMES_S):
+            self.warned_no_frames = True
+            log.warning("%s from %s in %d bytes over %.1f s", NO_FRAMES_HINT, self.link.name,
+                        self.bytes_before_frames, now - self.first_byte_s)
+
+    def _timers(self, now: float) -> float:
+        """Run what is due; returns when the next one is."""
+        link, publisher, clock = self.link, self.pipeline.publisher, self.pipeline.clock
+        if now >= self.next_idle:
+            quiet_s = now - self.last_frame
+            if quiet_s > _IDLE_AFTER_S or not link.connected:
+                self.next_idle = now + 1.0
+                if not self.warned_quiet:
+                    log.warning("no frames from %s for %.1f s: sensors reported unhealthy", link.name, quiet_s)
+                    self.warned_quiet = True
+                if publisher is not None:
+                    publisher.on_idle(clock.t_s + quiet_s)
+            else:
+                self.next_idle = self.last_frame + _IDLE_AFTER_S + 1e-3
+        if now >= self.next_housekeeping:
+            self.next_housekeeping = now + _HOUSEKEEPING_EVERY_S
+            poll_all(self.peers)
+            self._sync_peer_sockets()
+        if now >= self.next_log:
+            self.next_log = now + _STATUS_EVERY_S
+            log.info("%s", "; ".join([summary(self.pipeline.decoder.stats, clock.t_s)]
+                                     + [peer.describe() for peer in self.peers]))
+        return min(self.next_idle, self.next_housekeeping, self.next_log)
+
+
 def run_live(link: Link, pipeline: Pipeline, peers: Sequence[Service], stop: threading.Event) -> None:
     """Until ``stop`` is set: bytes in, MAVLink out; heartbeats go on when the link goes quiet."""
-    publisher, clock, stats = pipeline.publisher, pipeline.clock, pipeline.decoder.stats
-    start = time.monotonic()
-    last_frame = last_idle = last_log = last_poll = start
-    warned_quiet = False
-    failures = 0
-    while not stop.is_set():
-        data = link.read(_READ_TIMEOUT_S)
-        now = time.monotonic()
-        try:
-            fed = pipeline.feed(data, now - start) if data else 0
-        except Exception:  # a bug in a stage costs this chunk's frames, not the flight's telemetry
-            fed, failures = 0, failures + 1
-            if failures == 1 or failures % 100 == 0:
-                log.exception("a pipeline stage failed (%d times so far); its frames are lost, the gateway "
-                              "goes on", failures)
-        if fed:
-            last_frame = now
-            if warned_quiet:
-                log.info("frames from %s again", link.name)
-                warned_quiet = False
-        elif now - last_frame > _IDLE_AFTER_S and now - last_idle >= 1.0:
-            last_idle = now
-            if not warned_quiet:
-                log.warning("no frames from %s for %.0f s: sensors reported unhealthy", link.name, _IDLE_AFTER_S)
-                warned_quiet = True
-            if publisher is not None:
-                publisher.on_idle(clock.t_s + (now - last_frame))
-        if now - last_poll >= _POLL_EVERY_S:
-            last_poll = now
-            poll_all(peers)
-        if not link.realtime:
-            ahead_s = start + clock.t_s - time.monotonic()
-            if ahead_s > 0:
-                stop.wait(ahead_s)
-        if now - last_log >= _STATUS_EVERY_S:
-            last_log = now
-            log.info("%s", "; ".join([summary(stats, clock.t_s)] + [peer.describe() for peer in peers]))
-        if link.at_end:
-            log.info("%s: end of input", link.name)
-            return
+    LiveLoop(link, pipeline, peers, stop).run()
 
 
 def summary(stats: DecoderStats, span_s: float) -> str:

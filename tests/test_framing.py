@@ -233,7 +233,8 @@ def test_variant_is_detected_from_first_well_formed_frame_not_from_errors():
 def test_counter_gaps_count_dropped_frames(counters, dropped):
     decoder = Protocol1Decoder()
     stream = b"".join(encode_protocol1(PLAIN, c) for c in counters)
-    assert [f.counter for f in decoder.feed(stream)] == counters
+    # the last frame after a gap waits for a neighbour; at the end of the input nothing contradicts it
+    assert [f.counter for f in decoder.feed(stream) + decoder.flush()] == counters
     assert decoder.stats.dropped == dropped
 
 
@@ -241,17 +242,51 @@ def test_corrupted_frame_between_good_ones_counts_as_one_dropped():
     decoder = Protocol1Decoder()
     bad = encode_protocol1(PLAIN, 1)[:-1]  # loses its end byte: truncated by the next start
     decoder.feed(encode_protocol1(PLAIN, 0) + bad)
-    decoder.feed(encode_protocol1(PLAIN, 2))
+    decoder.feed(encode_protocol1(PLAIN, 2) + encode_protocol1(PLAIN, 3))
     assert decoder.stats.truncated == 1
     assert decoder.stats.dropped == 1
-    assert decoder.stats.frames == 2
+    assert decoder.stats.frames == 3
 
 
 def test_counter_continuity_holds_across_feed_calls():
     decoder = Protocol1Decoder()
-    for c in (254, 255, 0, 2):
+    for c in (254, 255, 0, 2, 3):
         decoder.feed(encode_protocol1(PLAIN, c))
     assert decoder.stats.dropped == 1
+
+
+def _counters(decoder: Protocol1Decoder, counters: list[int]) -> list[int]:
+    stream = b"".join(encode_protocol1(PLAIN, c) for c in counters)
+    return [f.counter for f in decoder.feed(stream) + decoder.flush()]
+
+
+@pytest.mark.parametrize("bad", [0, 7, 9, 12, 200, 255])
+def test_a_lone_damaged_counter_is_one_bad_frame_not_a_gap(bad):
+    """Counter byte 10 damaged to ``bad``: that frame is dropped and counted, time goes on by one slot."""
+    decoder = Protocol1Decoder()
+    assert _counters(decoder, [7, 8, 9, bad, 11, 12]) == [7, 8, 9, 11, 12]
+    assert decoder.stats.bad_counter == 1
+    assert decoder.stats.dropped == 1          # the damaged frame's sample is missing, no more
+    assert decoder.stats.frames == 5
+
+
+def test_a_real_gap_keeps_its_length_and_no_frame_is_called_damaged():
+    decoder = Protocol1Decoder()
+    assert _counters(decoder, [7, 8, 60, 61, 62]) == [7, 8, 60, 61, 62]
+    assert decoder.stats.dropped == 51 and decoder.stats.bad_counter == 0
+
+
+def test_a_damaged_counter_right_after_a_gap_is_still_caught():
+    decoder = Protocol1Decoder()
+    assert _counters(decoder, [7, 8, 3, 31, 32]) == [7, 8, 31, 32]   # 9..30 lost, then 3 is damaged
+    assert decoder.stats.bad_counter == 1
+    assert decoder.stats.dropped == 22
+
+
+def test_a_repeated_counter_followed_by_the_next_is_damage():
+    decoder = Protocol1Decoder()
+    assert _counters(decoder, [7, 8, 8, 9, 10]) == [7, 8, 9, 10]
+    assert decoder.stats.bad_counter == 1 and decoder.stats.dropped == 0
 
 
 # --- encoder and factory validation ----------------------------------------------------
@@ -282,8 +317,9 @@ def test_make_decoder():
 
 
 def test_errors_sum_excludes_garbage_and_dropped():
-    stats = DecoderStats(1, 100, 2, 3, 4, 5, 6, 50)
-    assert stats.errors == 2 + 3 + 4 + 5 + 6
+    stats = DecoderStats(frames=1, garbage_bytes=100, truncated=2, bad_escape=3, bad_length=4, variant_mismatch=5,
+                         bad_text=6, bad_counter=7, out_of_range=8, implausible_jump=9, dropped=50)
+    assert stats.errors == 2 + 3 + 4 + 5 + 6 + 7 + 8 + 9
     assert stats.as_dict()["garbage_bytes"] == 100
 
 
@@ -368,13 +404,14 @@ def test_feed_never_raises_and_stats_add_up(stream, cuts, protocol, variant):
     if protocol == 2:
         variant = None
     whole, pieces = make_decoder(protocol, variant), make_decoder(protocol, variant)
-    got = whole.feed(stream) + whole.feed(b"\xff")  # the final start byte settles any open frame
+    # the final start byte settles any open frame; flush gives a frame held for its neighbour
+    got = whole.feed(stream) + whole.feed(b"\xff") + whole.flush()
     assert len(got) == whole.stats.frames
     # Every start byte but the last opened exactly one attempt: a frame or one error.
     assert whole.stats.frames + whole.stats.errors == (stream + b"\xff").count(START) - 1
     assert 0 <= whole.stats.garbage_bytes <= len(stream)
     # The outcome does not depend on how the serial reads cut the stream.
-    assert feed_all(pieces, split_at(stream, cuts) + [b"\xff"]) == got
+    assert feed_all(pieces, split_at(stream, cuts) + [b"\xff"]) + pieces.flush() == got
     assert pieces.stats == whole.stats
     if protocol == 1:
         assert pieces.variant == whole.variant

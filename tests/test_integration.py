@@ -512,7 +512,7 @@ def _config(tmp_path: Path, text: str) -> str:
 
 BAD_INPUTS = {
     # id: (arguments from tmp_path, text the error line must name)
-    "missing-serial-device": (lambda tmp: ["--source", "/dev/does-not-exist,115200"], "/dev/does-not-exist"),
+    "missing-serial-device": (lambda tmp: ["--no-wait", "--source", "/dev/does-not-exist,115200"], "/dev/does-not-exist"),
     "bad-baud-rate": (lambda tmp: ["--source", "/dev/ttyS0,abc"], "abc"),
     "unknown-board": (lambda tmp: ["--board", "ts9"], "ts9"),
     "range-not-in-board-file": (lambda tmp: ["--board", _board_with_only_4g(tmp), "--accel-range", "2g"], "2g"),

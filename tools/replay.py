@@ -6,6 +6,7 @@ import argparse
 import functools
 import math
 import os
+import signal
 import sys
 import threading
 from contextlib import contextmanager
@@ -13,11 +14,18 @@ from typing import Iterator
 
 from tqdm import tqdm
 
-from gateway.cli import add_pipeline_options, load_pipeline_config, open_endpoints, serve, stop_on_signals
+from gateway.cli import (
+    add_pipeline_options,
+    load_pipeline_config,
+    open_endpoints,
+    serve,
+    stop_on_signals,
+    stopped_by_signal,
+)
 from gateway.errors import UserError
 from gateway.files import RAW_CHUNK_BYTES, detect_format, read_capture_header
 from gateway.files.replay import PACED_RAW_CHUNK_BYTES, Progress, ReplaySource, Window, play_pipeline, play_tlog
-from gateway.runner import summary
+from gateway.runner import NO_FRAMES_HINT, summary
 
 _EPILOG = """\
 examples:
@@ -109,6 +117,24 @@ def replay(args: argparse.Namespace) -> int:
         pipeline = serve(cfg, calibration, source, loop, track_arrivals=fmt == "capture", epoch_us=epoch_us,
                          config_path=args.config)
     print(f"{args.path}: {summary(pipeline.decoder.stats, pipeline.clock.t_s)}")
+    return _replay_status(args.path, pipeline.decoder.stats.frames)
+
+
+def _interrupted(path: str) -> bool:
+    """Ctrl-C ended the replay: say so (the exit status is 130, as a shell gives)."""
+    if stopped_by_signal() != signal.SIGINT:
+        return False
+    print(f"{path}: interrupted (Ctrl-C) before the end", file=sys.stderr)
+    return True
+
+
+def _replay_status(path: str, frames: int) -> int:
+    """130 after Ctrl-C, 1 for a recording that decoded nothing (with the likely cause), else 0."""
+    if _interrupted(path):
+        return 130
+    if frames == 0:
+        print(f"imu-gateway: error: {path}: {NO_FRAMES_HINT}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -125,4 +151,4 @@ def _replay_tlog(args: argparse.Namespace, window: Window) -> int:
         for endpoint in endpoints:
             endpoint.close()
     print(f"{args.path}: {sent} MAVLink packets re-sent to {', '.join(cfg.outputs) or 'no outputs'}")
-    return 0
+    return 130 if _interrupted(args.path) else 0

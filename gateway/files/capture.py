@@ -175,6 +175,13 @@ class RecordingLink:
     def reconnects(self) -> int:
         return self.link.reconnects
 
+    @property
+    def connected(self) -> bool:
+        return self.link.connected
+
+    def fileno(self) -> int | None:
+        return self.link.fileno()
+
     def read(self, timeout_s: float) -> bytes:
         data = self.link.read(timeout_s)
         arrival_s = time.monotonic() - self._start

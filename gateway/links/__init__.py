@@ -9,8 +9,11 @@ from gateway.mavlink.endpoints import EndpointError, parse_host_port
 SOURCE_FORMS = "sim, DEVICE,BAUD (e.g. /dev/rfcomm0,115200), tcp:HOST:PORT, udpin:HOST:PORT or file:PATH"
 
 
-def open_link(source: str, calibration: Calibration, rate_hz: float) -> Link:
-    """A link from ``--source``; LinkError with what was wrong and the forms accepted."""
+def open_link(source: str, calibration: Calibration, rate_hz: float, wait: bool = True) -> Link:
+    """A link from ``--source``; LinkError with what was wrong and the forms accepted.
+
+    ``wait``: a serial device or TCP bridge missing at start is waited for (else LinkError).
+    """
     try:
         if source == "sim" or source.startswith("sim:"):
             from gateway.links.sim import SimLink
@@ -21,7 +24,7 @@ def open_link(source: str, calibration: Calibration, rate_hz: float) -> Link:
             return SimLink(calibration, rate_hz, scenario)
         if source.startswith("tcp:"):
             from gateway.links.tcp import TcpLink
-            return TcpLink(*parse_host_port(source[4:], f"source {source!r}"))
+            return TcpLink(*parse_host_port(source[4:], f"source {source!r}"), wait=wait)
         if source.startswith("udpin:"):
             from gateway.links.udp import UdpInLink
             return UdpInLink(*parse_host_port(source[6:], f"source {source!r}"))
@@ -33,7 +36,7 @@ def open_link(source: str, calibration: Calibration, rate_hz: float) -> Link:
             if not baud.isdigit() or int(baud) <= 0:
                 raise LinkError(f"source {source!r}: baud rate {baud!r} is not a positive whole number")
             from gateway.links.serial_port import SerialLink
-            return SerialLink(device, int(baud))
+            return SerialLink(device, int(baud), wait=wait)
     except EndpointError as exc:
         raise LinkError(str(exc)) from None
     raise LinkError(f"source {source!r} not understood: use {SOURCE_FORMS}")

@@ -17,17 +17,36 @@ class LinkError(UserError):
 
 
 class Link(Protocol):
+    """What the live loop reads from (read-only attributes, so wrappers such as the recorder fit)."""
+
     name: str
-    # True once a finite source (a file) has nothing more to give
-    at_end: bool
-    # bytes come at the IMU's own pace (a port, a socket, the simulator); a file's come at once,
-    # so the live loop paces it on the sample clock
-    realtime: bool
-    # times the link was lost and reopened
-    reconnects: int
+
+    @property
+    def at_end(self) -> bool:
+        """True once a finite source (a file) has nothing more to give."""
+
+    @property
+    def realtime(self) -> bool:
+        """Bytes come at the IMU's own pace (a port, a socket, the simulator); a file's come at once,
+        so the live loop paces it on the sample clock."""
+
+    @property
+    def reconnects(self) -> int:
+        """Times the link was (re)opened after a loss or a wait at start."""
+
+    @property
+    def connected(self) -> bool:
+        """False while a device or bridge is away (lost, or not there yet at start)."""
 
     def read(self, timeout_s: float) -> bytes:
-        """What arrived, or b"" after ``timeout_s`` with nothing; never raises on a lost link."""
+        """What arrived, or b"" after ``timeout_s`` with nothing; never raises on a lost link.
+
+        ``timeout_s`` 0 takes what is there without waiting (the live loop has waited on ``fileno``).
+        """
+
+    def fileno(self) -> int | None:
+        """The descriptor the live loop waits on; None for a source without one (the simulator, a
+        file) or while a device is away."""
 
     def close(self) -> None: ...
 
@@ -57,6 +76,21 @@ class Reconnecting(ABC):
     def _close_handle(self, handle: Any) -> None:
         handle.close()
 
+    @property
+    def connected(self) -> bool:
+        return self._handle is not None
+
+    def fileno(self) -> int | None:
+        return self._handle.fileno() if self._handle is not None else None
+
+    def _wait_from_start(self, reason: str) -> None:
+        """The device or bridge is not there at start: say so once, then retry quietly, as MAVProxy
+        waits for its master (a Bluetooth port not bound yet, a USB adapter plugged in late)."""
+        log.warning("%s not available (%s): waiting for it, retrying every %.0f s (--no-wait exits instead)",
+                    self.name, reason, self.RETRY_S)
+        self._handle = None
+        self._next_try = time.monotonic() + self.RETRY_S
+
     def _handle_or_wait(self, timeout_s: float) -> Any:
         """The open handle; after a loss, a reopen at most once a second, else a sleep and None."""
         if self._handle is not None:
@@ -70,9 +104,10 @@ class Reconnecting(ABC):
                 pass
             else:
                 self.reconnects += 1
-                log.info("%s back", self.name)
+                log.info("%s open", self.name)
                 return self._handle
-        time.sleep(timeout_s)
+        if timeout_s > 0:
+            time.sleep(timeout_s)
         return None
 
     def _lost(self, reason: str) -> None:

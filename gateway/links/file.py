@@ -11,6 +11,7 @@ class FileLink:
     """Read in small pieces, so that pacing on the sample clock (``run --source file:``) is smooth."""
 
     reconnects = 0
+    connected = True
     realtime = False
 
     def __init__(self, path: str, chunk_bytes: int = CHUNK_BYTES) -> None:
@@ -28,6 +29,10 @@ class FileLink:
         if not data:
             self.at_end = True
         return data
+
+    def fileno(self) -> None:
+        """No descriptor: the live loop paces this source on its own clock."""
+        return None
 
     def close(self) -> None:
         self._file.close()

@@ -14,6 +14,7 @@ class SimLink:
     at_end = False
     realtime = True
     reconnects = 0
+    connected = True
 
     def __init__(self, calibration: Calibration, rate_hz: float, scenario: str = "flight",
                  seed: int = 0) -> None:
@@ -37,6 +38,10 @@ class SimLink:
             return b""
         self._sent += due
         return encode_block(self.simulator.next_block(due))
+
+    def fileno(self) -> None:
+        """No descriptor: the live loop paces this source on its own clock."""
+        return None
 
     def close(self) -> None:
         pass

@@ -7,19 +7,23 @@ import socket
 
 from gateway.links.base import LinkError, Reconnecting
 
-_CONNECT_TIMEOUT_S = 3.0
+# short: a reconnect attempt blocks the live loop this long at most (heartbeats wait meanwhile)
+_CONNECT_TIMEOUT_S = 0.5
 
 
 class TcpLink(Reconnecting):
     """Reconnects once a second when the bridge closes the connection."""
 
-    def __init__(self, host: str, port: int) -> None:
+    def __init__(self, host: str, port: int, wait: bool = True) -> None:
+        """``wait``: a bridge not up at start is waited for; False raises LinkError as before."""
         super().__init__(f"tcp:{host}:{port}")
         self.address = (host, port)
         try:
             self._handle = self._open()
         except OSError as exc:
-            raise LinkError(f"{self.name}: cannot connect ({exc.strerror or exc})") from None
+            if not wait:
+                raise LinkError(f"{self.name}: cannot connect ({exc.strerror or exc})") from None
+            self._wait_from_start(f"cannot connect: {exc.strerror or exc}")
 
     def _open(self) -> socket.socket:
         sock = socket.create_connection(self.address, timeout=_CONNECT_TIMEOUT_S)
@@ -31,8 +35,7 @@ class TcpLink(Reconnecting):
         if sock is None:
             return b""
         try:
-            ready, _, _ = select.select([sock], [], [], timeout_s)
-            if not ready:
+            if timeout_s > 0 and not select.select([sock], [], [], timeout_s)[0]:
                 return b""
             data = sock.recv(65536)
         except (BlockingIOError, InterruptedError):

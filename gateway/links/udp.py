@@ -10,6 +10,7 @@ from gateway.links.base import LinkError
 
 class UdpInLink:
     at_end = False
+    connected = True
     realtime = True
     reconnects = 0
 
@@ -23,10 +24,14 @@ class UdpInLink:
             raise LinkError(f"{self.name}: cannot listen ({exc.strerror or exc})") from None
         self._sock.setblocking(False)
 
+    def fileno(self) -> int:
+        return self._sock.fileno()
+
     def read(self, timeout_s: float) -> bytes:
-        ready, _, _ = select.select([self._sock], [], [], timeout_s)
-        chunks = []
-        while ready:
+        if timeout_s > 0 and not select.select([self._sock], [], [], timeout_s)[0]:
+            return b""
+        chunks: list[bytes] = []
+        while len(chunks) < 256:
             try:
                 chunks.append(self._sock.recv(65536))
             except (BlockingIOError, InterruptedError):

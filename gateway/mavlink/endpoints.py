@@ -42,6 +42,7 @@ class Endpoint(Protocol):
     def close(self) -> None: ...
 
 
+
 def parse_host_port(text: str, what: str) -> tuple[str, int]:
     """``HOST:PORT`` → (host, port), with an error that shows the expected form."""
     host, sep, port = text.rpartition(":")
@@ -133,6 +134,10 @@ class _UdpEndpoint:
             self.sock.sendto(packet, addr)
         except OSError:
             self.send_errors += 1
+
+    def selectables(self) -> list[socket.socket]:
+        """The sockets whose readiness means ``poll`` has something to take: the live loop waits on them."""
+        return [self.sock]
 
     def close(self) -> None:
         self.sock.close()
@@ -268,6 +273,9 @@ class TcpIn(_Listening):
             self._flush(client)
         return got
 
+    def selectables(self) -> list[socket.socket]:
+        return [self.server, *self.sockets.values()]
+
     def close(self) -> None:
         for client in list(self.sockets):
             self.sockets.pop(client).close()
@@ -302,6 +310,9 @@ class TlogWriter:
 
     def trust(self, client: Hashable) -> None:
         pass
+
+    def selectables(self) -> list[socket.socket]:
+        return []
 
     def close(self) -> None:
         try:

@@ -1,0 +1,85 @@
+"""Damaged frames the framing cannot see: values the board cannot send.
+
+Protocol 1 has no checksum, so a byte changed on the link inside a frame's
+payload yields a well-formed frame with a wrong value. A changed high-nibble
+byte moves a 12-bit count by multiples of 256, a changed low byte by up to
+255. Two things a real board never does catch most of them, and both need the
+board's ranges (the decoder knows counts only, so this is a stage of its own):
+
+- **out of range**: a count whose calibrated value is beyond ``RANGE_MARGIN``
+  times the sensor's rated range (the accelerometer's g-select range, the
+  board's ``gyro_range_dps``); counts at the ADC's ends pass, as a railed
+  sensor gives them (:mod:`fusion.saturation` reports those);
+- **implausible jump**: a count that moved more than ``JUMP_SHARE`` of the
+  rated range in one sample (2 ms at 510 Hz) from both the last accepted
+  frame and the frame just before. Comparing with both costs a real step
+  (a knock) one sample, and a lone spike is rejected without waiting for the
+  next frame, so no frame is delayed.
+
+A rejected frame is dropped (one sample of 510) and counted by kind in the
+decoder's :class:`~gateway.framing.DecoderStats`; it moves from ``frames`` to
+its error kind there, so ``frames`` stays the samples that went on.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+from fusion.boards import Calibration
+from fusion.saturation import ADC_END_COUNTS, accel_range_g
+from gateway.framing import DecoderStats
+
+RANGE_MARGIN = 2.0
+JUMP_SHARE = 1.0
+# a board file without gyro_range_dps: the gyro's range is taken as this share of the ADC's span
+_UNRATED_SHARE = 0.5
+
+
+class FrameScreen:
+    """Counts (board order) → accepted or not; a dozen integer compares per frame."""
+
+    def __init__(self, calibration: Calibration, stats: DecoderStats) -> None:
+        board = calibration.board
+        full_scale = (1 << board.adc_bits) - 1
+        self.stats = stats
+        low, high, step = [], [], []
+        for ch in range(6):
+            k, bias = float(calibration.k[ch]), float(calibration.bias_v[ch])
+            if ch < 3:
+                rated_counts = accel_range_g(calibration.accel_range) / abs(k) / calibration.volts_per_count
+            elif board.gyro_range_dps:
+                rated_counts = board.gyro_range_dps / abs(k) / calibration.volts_per_count
+            else:
+                rated_counts = _UNRATED_SHARE * full_scale
+            centre = bias / calibration.volts_per_count
+            low.append(max(ADC_END_COUNTS, centre - RANGE_MARGIN * rated_counts))
+            high.append(min(full_scale - ADC_END_COUNTS, centre + RANGE_MARGIN * rated_counts))
+            step.append(JUMP_SHARE * rated_counts)
+        self._ends = (ADC_END_COUNTS, full_scale - ADC_END_COUNTS)
+        self._low, self._high, self._step = tuple(low), tuple(high), tuple(step)
+        self._accepted: Sequence[int] | None = None
+        self._previous: Sequence[int] | None = None
+
+    def accept(self, counts: Sequence[int]) -> bool:
+        """True for a frame the board can have sent; False (counted) for a damaged one."""
+        lo_end, hi_end = self._ends
+        low, high = self._low, self._high
+        for ch in range(6):
+            c = counts[ch]
+            if (c < low[ch] or c > high[ch]) and lo_end < c < hi_end:
+                self.stats.out_of_range += 1
+                self.stats.frames -= 1
+                self._previous = counts
+                return False
+        accepted, previous = self._accepted, self._previous
+        self._previous = counts
+        if accepted is not None:
+            step = self._step
+            for ch in range(6):
+                c, limit = counts[ch], step[ch]
+                if abs(c - accepted[ch]) > limit and abs(c - previous[ch]) > limit:  # type: ignore[index]
+                    self.stats.implausible_jump += 1
+                    self.stats.frames -= 1
+                    return False
+        self._accepted = counts
+        return True
