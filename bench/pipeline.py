@@ -1,4 +1,4 @@
-"""Per-frame cost of each pipeline stage: decode, clock, calibrate, fuse, publish (µs per frame).
+"""Per-frame cost of each pipeline stage: decode, clock, screen, calibrate, fuse, publish (µs per frame).
 
     .venv/bin/python bench/pipeline.py [--seconds 60] [--estimator NAME]
 
@@ -19,6 +19,7 @@ from gateway.clock import SampleClock
 from gateway.framing import Protocol1Decoder
 from gateway.mavlink.endpoints import open_endpoint
 from gateway.mavlink.publisher import DEFAULT_RATES_HZ, Identity, Publisher
+from gateway.screen import FrameScreen
 from gateway.simulator import SCENARIOS, FlightSimulator, encode_block
 
 RATE_HZ = 510.0
@@ -34,14 +35,10 @@ def per_frame_us(run, n: int, repeats: int = 3) -> float:
     return best / n * 1e6
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--seconds", type=float, default=60.0)
-    parser.add_argument("--estimator", default=DEFAULT_ESTIMATOR)
-    args = parser.parse_args()
-
+def stage_costs(seconds: float, estimator: str) -> tuple[int, dict[str, float]]:
+    """(frames, µs per frame of each stage) on ``seconds`` of simulated flight."""
     cal = load_board("ts2").calibration("4g")
-    block = FlightSimulator(SCENARIOS["flight"], cal, RATE_HZ, seed=1).next_block(int(args.seconds * RATE_HZ))
+    block = FlightSimulator(SCENARIOS["flight"], cal, RATE_HZ, seed=1).next_block(int(seconds * RATE_HZ))
     data = encode_block(block)
     n = len(block.t_s)
     chunks = [data[i:i + 4096] for i in range(0, len(data), 4096)]
@@ -63,6 +60,11 @@ def main() -> None:
         for counter in counters:
             stamp(counter)
 
+    def screen():
+        accept = FrameScreen(cal, Protocol1Decoder().stats).accept
+        for c in counts:
+            accept(c)
+
     def calibrate():
         apply = cal.apply
         for c in counts:
@@ -71,8 +73,8 @@ def main() -> None:
     attitudes = []
 
     def fuse():
-        estimator = make_estimator(args.estimator)
-        update = estimator.update
+        fusion = make_estimator(estimator)
+        update = fusion.update
         attitudes[:] = [update(s, dt) for s in samples]
 
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -95,9 +97,18 @@ def main() -> None:
             pass
 
     results = {"decode": per_frame_us(decode, n), "clock": per_frame_us(clock, n),
-               "calibrate": per_frame_us(calibrate, n)}
+               "screen": per_frame_us(screen, n), "calibrate": per_frame_us(calibrate, n)}
     results["fuse"] = per_frame_us(fuse, n)
     results["publish"] = per_frame_us(publish, n)
+    return n, results
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument("--estimator", default=DEFAULT_ESTIMATOR)
+    args = parser.parse_args()
+    n, results = stage_costs(args.seconds, args.estimator)
     total = sum(results.values())
     print(f"{n} frames ({args.seconds:g} s at {RATE_HZ:g} Hz), estimator {args.estimator}")
     for stage, us in results.items():

@@ -9,6 +9,7 @@ checked between their reads without waiting.
 
 from __future__ import annotations
 
+import gc
 import logging
 import selectors
 import socket
@@ -125,6 +126,9 @@ class LiveLoop:
         next_timer = start
         select, read, feed = self.selector.select, link.read, self._feed
         self._sync_peer_sockets()
+        # what start-up built lives as long as the gateway: out of the collector's way, so its passes
+        # stay short and do not stall frames
+        gc.freeze()
         try:
             while not stop.is_set():
                 fd = link.fileno()
