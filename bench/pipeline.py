@@ -61,7 +61,7 @@ def stage_costs(seconds: float, estimator: str) -> tuple[int, dict[str, float]]:
             stamp(counter)
 
     def screen():
-        accept = FrameScreen(cal, Protocol1Decoder().stats).accept
+        accept = FrameScreen(cal, Protocol1Decoder().stats, RATE_HZ).accept
         for c in counts:
             accept(c)
 

@@ -224,12 +224,16 @@ class Protocol1Decoder(_Deframer):
     Frame counters: a frame whose counter follows the last one goes out at
     once. One that does not (frames lost, or its counter byte damaged) is held
     until the next frame says which: if the next continues it, the frames
-    between were lost and the gap is kept (``dropped``); if the next comes
-    *before* it counting on from the last good counter, the held counter was
-    damaged, and the frame is dropped and counted as ``bad_counter`` (the byte
-    that broke its counter may have broken its values too, and one sample of
-    510 is not missed), so one bad byte costs one sample, not 255 frames of
-    time. Only frames after a discontinuity wait, by one frame (~2 ms).
+    between were lost and the gap is kept (``dropped``); if the next follows
+    the last good counter by one or two (a repeated counter, a counter that
+    jumped and came back), or continues neither, the held counter disagrees
+    with its neighbours and was damaged: the frame is
+    dropped and counted as ``bad_counter`` (the byte that broke its counter
+    may have broken its values too, and one sample of 510 is not missed), and
+    the next frame is judged against the last good counter. One bad byte
+    costs one sample, not 255 frames of time; two damaged counters in a row
+    cost two samples. Only frames after a discontinuity wait, by one frame
+    (~2 ms).
     """
 
     RELOCK_AFTER = 8
@@ -302,21 +306,18 @@ class Protocol1Decoder(_Deframer):
             ahead = (counter - prev) & 0xFF or 256     # frames on from the last good counter
             if held is not None:
                 held_counter: int = held.counter   # type: ignore[assignment]   # only counted frames are held
-                held_ahead = (held_counter - prev) & 0xFF or 256
-                if ahead < held_ahead:                  # this one comes first: the held counter is damaged
+                if ahead > 2 and (counter - held_counter) & 0xFF == 1:   # it continues the held one: a gap
+                    dropped += ((held_counter - prev) & 0xFF or 256) - 1
+                    append(held)
+                    prev, ahead = held_counter, 1
+                else:   # it follows the last good one, or disagrees with the held one: that one is damaged
                     bad_counter += 1
-                    held = None
-                    if ahead <= 2:                      # the damaged frame took the slot between
+                    if ahead <= 2:
                         dropped += ahead - 1
                         append(frame)
-                        prev = counter
-                    else:
-                        held = frame
-                    continue
-                dropped += held_ahead - 1               # frames lost before the held one: the gap stands
-                append(held)
-                prev, held = held_counter, None
-                ahead = (counter - prev) & 0xFF or 256
+                        prev, held = counter, None
+                        continue
+                held = None
             if ahead == 1:
                 append(frame)
                 prev = counter

@@ -29,7 +29,7 @@ class Pipeline:
         self.clock = clock
         self.calibration = calibration
         self.rails = RailDetector(calibration)
-        self.screen = FrameScreen(calibration, decoder.stats)
+        self.screen = FrameScreen(calibration, decoder.stats, clock.rate_hz)
         self.estimator = estimator
         self.publisher = publisher
         self.tap = tap
@@ -38,7 +38,7 @@ class Pipeline:
         """Calibrate from the next frame on with ``calibration`` (a parameter change, a gyro calibration)."""
         self.calibration = calibration
         self.rails = RailDetector(calibration)
-        self.screen = FrameScreen(calibration, self.decoder.stats)
+        self.screen = FrameScreen(calibration, self.decoder.stats, 1.0 / self.clock.nominal_period_s)
 
     def feed(self, data: bytes, arrival_s: float | None = None) -> int:
         """Bytes from the link (arrival time on the monotonic clock, live only) → samples out."""

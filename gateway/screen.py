@@ -10,9 +10,10 @@ board's ranges (the decoder knows counts only, so this is a stage of its own):
   times the sensor's rated range (the accelerometer's g-select range, the
   board's ``gyro_range_dps``); counts at the ADC's ends pass, as a railed
   sensor gives them (:mod:`fusion.saturation` reports those);
-- **implausible jump**: a count that moved more than ``JUMP_SHARE`` of the
-  rated range in one sample (2 ms at 510 Hz) from both the last accepted
-  frame and the frame just before. Comparing with both costs a real step
+- **implausible jump**: a count that moved further in one sample (2 ms at
+  510 Hz) than ``MAX_ANGULAR_ACCEL_DPS2`` (gyros) or ``MAX_JERK_G_PER_S``
+  (accelerometers, whose rotor and tail-rotor vibration moves them fast)
+  allow, from both the last accepted frame and the frame just before. Comparing with both costs a real step
   (a knock) one sample, and a lone spike is rejected without waiting for the
   next frame, so no frame is delayed.
 
@@ -30,7 +31,10 @@ from fusion.saturation import ADC_END_COUNTS, accel_range_g
 from gateway.framing import DecoderStats
 
 RANGE_MARGIN = 2.0
-JUMP_SHARE = 1.0
+# per-sample limits, with room for vibration: the simulator's hover and aggressive flights step the
+# accelerometer by up to 0.85 g a sample (tail-rotor vibration), the gyros by a few °/s
+MAX_ANGULAR_ACCEL_DPS2 = 30_000.0
+MAX_JERK_G_PER_S = 750.0
 # a board file without gyro_range_dps: the gyro's range is taken as this share of the ADC's span
 _UNRATED_SHARE = 0.5
 
@@ -38,23 +42,24 @@ _UNRATED_SHARE = 0.5
 class FrameScreen:
     """Counts (board order) → accepted or not; a dozen integer compares per frame."""
 
-    def __init__(self, calibration: Calibration, stats: DecoderStats) -> None:
+    def __init__(self, calibration: Calibration, stats: DecoderStats, rate_hz: float) -> None:
         board = calibration.board
         full_scale = (1 << board.adc_bits) - 1
         self.stats = stats
         low, high, step = [], [], []
         for ch in range(6):
             k, bias = float(calibration.k[ch]), float(calibration.bias_v[ch])
+            counts_per_unit = 1.0 / abs(k) / calibration.volts_per_count   # per g or per °/s
             if ch < 3:
-                rated_counts = accel_range_g(calibration.accel_range) / abs(k) / calibration.volts_per_count
-            elif board.gyro_range_dps:
-                rated_counts = board.gyro_range_dps / abs(k) / calibration.volts_per_count
+                rated_counts = accel_range_g(calibration.accel_range) * counts_per_unit
+                step.append(MAX_JERK_G_PER_S / rate_hz * counts_per_unit)
             else:
-                rated_counts = _UNRATED_SHARE * full_scale
+                rated_counts = (board.gyro_range_dps * counts_per_unit if board.gyro_range_dps
+                                else _UNRATED_SHARE * full_scale)
+                step.append(MAX_ANGULAR_ACCEL_DPS2 / rate_hz * counts_per_unit)
             centre = bias / calibration.volts_per_count
             low.append(max(ADC_END_COUNTS, centre - RANGE_MARGIN * rated_counts))
             high.append(min(full_scale - ADC_END_COUNTS, centre + RANGE_MARGIN * rated_counts))
-            step.append(JUMP_SHARE * rated_counts)
         self._ends = (ADC_END_COUNTS, full_scale - ADC_END_COUNTS)
         self._low, self._high, self._step = tuple(low), tuple(high), tuple(step)
         self._accepted: Sequence[int] | None = None

@@ -1,0 +1,386 @@
+"""The fault suite: a bad link, a vanishing device, a kill, hostile bytes, a long run.
+
+    .venv/bin/python -m bench.faults            # full sizes (several minutes)
+
+tests/test_faults.py runs the same scenarios in a bounded form (``make test``);
+``make bench`` runs them at full size and prints the figures:
+
+- ≥ 10⁶ random and mutated bytes through every decoder and the pipeline: no
+  exception, the decoder's buffer never past one capped frame;
+- the time shift one damaged counter byte causes in a raw replay, and in a
+  capture replayed with its arrival times (as live);
+- of a stream with 1 % of its bytes replaced at random, the share of damaged
+  frames that still pass as samples, and the rejections by kind; clean flights
+  of every simulator scenario, none rejected;
+- a pty serial device that vanishes and comes back (back within 2 s each time,
+  SYS_STATUS reporting the sensors unhealthy meanwhile);
+- the gateway started before its device exists (waits, heartbeats, then reads);
+- ``kill -9`` while recording: how much of what was written before is lost;
+- RSS over a soak at 510 Hz.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import random
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from bench.harness import RATE_HZ, SCENARIOS, Gateway, Listener, PtyDevice, flight_frames, workdir
+from fusion.boards import load_board
+from gateway.config import load_config
+from gateway.files import iter_capture_chunks
+from gateway.framing import END, ESCAPE, START, Protocol1Decoder, encode_protocol2, make_decoder
+from gateway.pipeline import build_pipeline
+
+SENSORS_HEALTHY = 0b11   # MAV_SYS_STATUS_SENSOR_3D_GYRO | _3D_ACCEL
+
+
+def _pipeline(track_arrivals: bool = False):
+    """The default pipeline with a publisher and no outputs (everything but the sockets)."""
+    return build_pipeline(load_config(None, {}), load_board("ts2").calibration("4g"), [],
+                          track_arrivals=track_arrivals)
+
+
+# ---------------------------------------------------------------- hostile bytes
+
+def hostile_stream(n_bytes: int, seed: int) -> bytes:
+    """Half random bytes (special bytes often), half valid frames mutated: flips, cuts, repeats, inserts."""
+    rng = random.Random(seed)
+    _, frames = flight_frames(max(1.0, n_bytes / 2 / 12 / RATE_HZ), seed=seed)
+    out = bytearray()
+    specials = bytes((START, END, ESCAPE))
+    k = 0
+    while len(out) < n_bytes:
+        if rng.random() < 0.5:
+            out += bytes(rng.choice(specials) if rng.random() < 0.2 else rng.randrange(256)
+                         for _ in range(rng.randrange(1, 40)))
+        else:
+            piece = bytearray(b"".join(frames[k % len(frames):k % len(frames) + 20]))
+            k += 20
+            for _ in range(rng.randrange(0, 4)):
+                at = rng.randrange(len(piece))
+                kind = rng.randrange(4)
+                if kind == 0:
+                    piece[at] ^= 1 << rng.randrange(8)
+                elif kind == 1:
+                    del piece[at:at + rng.randrange(1, 6)]
+                elif kind == 2:
+                    piece[at:at] = piece[at:at + rng.randrange(1, 13)]
+                else:
+                    piece[at:at] = bytes((rng.choice(specials),))
+            out += piece
+    return bytes(out[:n_bytes])
+
+
+@dataclass
+class FuzzResult:
+    bytes_fed: int
+    frames: int = 0
+    errors: int = 0
+    max_buffer_bytes: int = 0
+    exceptions: list[str] = field(default_factory=list)
+
+
+def fuzz(n_bytes: int, seed: int = 1) -> FuzzResult:
+    """``n_bytes`` of hostile bytes through the pipeline (protocol 1) and every decoder, in random cuts."""
+    stream = hostile_stream(n_bytes, seed)
+    text = b"".join(encode_protocol2([1.0, -2.5, 0.25, 100.0, -3.0, 7.5]) + bytes([random.Random(k).randrange(256)])
+                    for k in range(n_bytes // 400))
+    rng = random.Random(seed)
+    result = FuzzResult(len(stream) * 2 + len(text) * 2)
+    pipeline = _pipeline(track_arrivals=True)
+    targets = [(pipeline.feed, pipeline.decoder, stream), (make_decoder(1, 9).feed, None, stream),
+               (make_decoder(2).feed, None, text), (make_decoder(2).feed, None, stream[:len(text)])]
+    for feed, decoder, data in targets:
+        decoder = decoder or feed.__self__   # type: ignore[attr-defined]
+        pos, t = 0, 0.0
+        while pos < len(data):
+            cut = rng.randrange(1, 600)
+            t += cut / 12 / RATE_HZ
+            try:
+                out = feed(data[pos:pos + cut], t) if feed == pipeline.feed else feed(data[pos:pos + cut])
+                result.frames += out if isinstance(out, int) else len(out)
+            except Exception as exc:   # the finding the suite exists for
+                result.exceptions.append(f"{type(exc).__name__}: {exc}")
+            pos += cut
+            result.max_buffer_bytes = max(result.max_buffer_bytes, len(decoder._buf))
+        result.errors += decoder.stats.errors
+    return result
+
+
+# ---------------------------------------------------------------- counters and damaged values
+
+def damaged_counter_shift(seconds: float = 20.0, at_frame: int = 2000) -> dict:
+    """IMU time at the end of a raw replay and a capture replay, with one counter byte changed vs clean."""
+    _, frames = flight_frames(seconds, seed=4)
+    damaged = list(frames)
+    body = bytearray(damaged[at_frame])
+    counter, new = body[1], (body[1] + 100) & 0xFF     # it jumps, and the next frame comes straight back
+    assert counter < ESCAPE and new < ESCAPE, "pick a frame whose counter and its damage are plain bytes"
+    body[1] = new
+    damaged[at_frame] = bytes(body)
+    out = {}
+    for name, track in (("raw", False), ("capture", True)):
+        ends = []
+        for stream in (frames, damaged):
+            pipeline = _pipeline(track_arrivals=track)
+            for start in range(0, len(stream), 10):   # reads of ~10 frames, arriving on time
+                pipeline.feed(b"".join(stream[start:start + 10]), (start + 10) / RATE_HZ if track else None)
+            ends.append((pipeline.clock.t_s, pipeline.decoder.stats))
+        out[name] = {"shift_s": ends[1][0] - ends[0][0], "dropped": ends[1][1].dropped,
+                     "bad_counter": ends[1][1].bad_counter}
+    return out
+
+
+def corrupt(frames: list[bytes], share: float, seed: int) -> tuple[bytes, list[bool]]:
+    """Replace ``share`` of the bytes at random; which frames had a byte replaced."""
+    rng = random.Random(seed)
+    out, damaged = bytearray(), []
+    for frame in frames:
+        piece = bytearray(frame)
+        hit = False
+        for i in range(len(piece)):
+            if rng.random() < share:
+                new = rng.randrange(256)
+                hit = hit or new != piece[i]
+                piece[i] = new
+        out += piece
+        damaged.append(hit)
+    return bytes(out), damaged
+
+
+def corrupted_stream(seconds: float = 120.0, share: float = 0.01, seed: int = 7) -> dict:
+    """Of the frames with a byte replaced, how many come out as samples with wrong values or counter."""
+    block, frames = flight_frames(seconds, seed=seed)
+    stream, damaged = corrupt(frames, share, seed)
+    pipeline = _pipeline()
+    passed: list[tuple[tuple[int, ...], int | None]] = []
+    pipeline.tap = lambda t, counts, sample, attitude: passed.append(counts)
+    decoder = pipeline.decoder
+    original = [Protocol1Decoder().feed(f)[0] for f in frames]
+    for start in range(0, len(stream), 120):
+        pipeline.feed(stream[start:start + 120])
+    pipeline.feed_frames(decoder.flush())
+    end_error_s = pipeline.clock.t_s - (len(frames) - 1) / RATE_HZ
+    # walk the output against the input: a sample equal to an input frame near where it should be
+    # is that frame; anything else is a damaged frame that passed
+    wrong, j = 0, 0
+    for counts in passed:
+        for ahead in range(8):
+            if j + ahead < len(original) and original[j + ahead].counts == counts:
+                j += ahead + 1
+                break
+        else:
+            wrong += 1
+    stats = decoder.stats
+    n_damaged = sum(damaged)
+    return {"frames": len(frames), "damaged": n_damaged, "passed_damaged": wrong, "end_error_s": end_error_s,
+            "share_passed": wrong / n_damaged if n_damaged else 0.0,
+            "kinds": {k: v for k, v in stats.as_dict().items() if v and k not in ("frames", "garbage_bytes")}}
+
+
+def clean_rejections(seconds: float = 30.0) -> dict[str, int]:
+    """Frames of clean simulated flights the screen or the counter check rejected, per scenario."""
+    out = {}
+    for name in SCENARIOS:
+        _, frames = flight_frames(seconds, seed=9, scenario=name)
+        pipeline = _pipeline()
+        pipeline.feed(b"".join(frames))
+        out[name] = pipeline.decoder.stats.errors + pipeline.decoder.stats.dropped
+    return out
+
+
+# ---------------------------------------------------------------- the device, live
+
+class Feeder(threading.Thread):
+    """Frames at 510 Hz into the pty whenever the device is there (a real IMU does not wait)."""
+
+    def __init__(self, device: PtyDevice, frames: list[bytes]) -> None:
+        super().__init__(daemon=True)
+        self.device, self.frames = device, frames
+        self.lock = threading.Lock()
+        self.halt = threading.Event()
+        self.sent = 0
+        self.sent_at: list[float] = []   # monotonic time of each frame written
+
+    def run(self) -> None:
+        t0 = time.monotonic()
+        k = 0
+        while not self.halt.is_set() and k < len(self.frames):
+            due = t0 + (k + 1) / RATE_HZ
+            if (left := due - time.monotonic()) > 0:
+                self.halt.wait(left)
+            with self.lock:
+                master = self.device.master
+                if master is not None:
+                    try:
+                        os.write(master, self.frames[k])
+                        self.sent += 1
+                    except OSError:   # full (nobody reading) or going away: the frame is lost, as on air
+                        pass
+            self.sent_at.append(time.monotonic())
+            k += 1
+
+    def stop(self) -> None:
+        self.halt.set()
+        self.join(5)
+
+
+def vanish_and_return(cycles: int, up_s: float = 1.5, down_s: float = 1.0) -> dict:
+    """The device vanishes and comes back ``cycles`` times; seconds from its return to the next ATTITUDE."""
+    folder = workdir()
+    device, listener = PtyDevice(folder / "ttyIMU"), Listener()
+    _, frames = flight_frames(cycles * (up_s + down_s) + 10)
+    gateway = Gateway(["--source", device.source, "--out", listener.url], folder)
+    feeder = Feeder(device, frames)
+    try:
+        listener.wait_for("HEARTBEAT", 20.0)
+        feeder.start()
+        listener.wait_for("ATTITUDE", 5.0)
+        back_s, unhealthy_seen = [], []
+        for _ in range(cycles):
+            listener.collect(time.monotonic() + up_s)
+            with feeder.lock:
+                device.vanish()
+            listener.clear()
+            listener.collect(time.monotonic() + down_s)
+            unhealthy_seen.append(any(rx.msg.onboard_control_sensors_health & SENSORS_HEALTHY == 0
+                                      for rx in listener.of("SYS_STATUS")))
+            with feeder.lock:
+                device.appear()
+            t_back = time.monotonic()
+            listener.wait_for("ATTITUDE", 5.0)
+            back_s.append(time.monotonic() - t_back)
+        return {"back_s": back_s, "unhealthy_during_outage": unhealthy_seen, "log": gateway.log()}
+    finally:
+        feeder.stop()
+        gateway.stop()
+        device.close()
+        listener.close()
+
+
+def start_before_device(absent_s: float = 2.5) -> dict:
+    """The gateway starts with no device; seconds from the device appearing to the first ATTITUDE."""
+    folder = workdir()
+    device, listener = PtyDevice(folder / "ttyIMU", present=False), Listener()
+    _, frames = flight_frames(absent_s + 10)
+    gateway = Gateway(["--source", device.source, "--out", listener.url], folder)
+    feeder = Feeder(device, frames)
+    try:
+        gateway.wait_for_log("waiting for it")
+        listener.collect(time.monotonic() + absent_s)
+        waiting = [rx.msg for rx in listener.received]
+        with feeder.lock:
+            device.appear()
+        t_appear = time.monotonic()
+        feeder.start()
+        listener.wait_for("ATTITUDE", 5.0)
+        return {"wait_s": time.monotonic() - t_appear,
+                "heartbeats_while_absent": sum(m.get_type() == "HEARTBEAT" for m in waiting),
+                "unhealthy_while_absent": all(m.onboard_control_sensors_health & SENSORS_HEALTHY == 0
+                                              for m in waiting if m.get_type() == "SYS_STATUS"),
+                "log": gateway.log()}
+    finally:
+        feeder.stop()
+        gateway.stop()
+        device.close()
+        listener.close()
+
+
+def kill9_while_recording(seconds: float = 3.0) -> dict:
+    """SIGKILL a recording gateway; seconds of what was written before the kill missing from the capture."""
+    folder = workdir()
+    device, listener = PtyDevice(folder / "ttyIMU"), Listener()
+    capture = folder / "flight.imucap"
+    _, frames = flight_frames(seconds + 10)
+    gateway = Gateway(["--source", device.source, "--out", listener.url, "--record", str(capture)], folder)
+    feeder = Feeder(device, frames)
+    try:
+        listener.wait_for("HEARTBEAT", 20.0)
+        listener.collect(time.monotonic() + 0.2)   # the port is open: from here every byte is read
+        feeder.start()
+        listener.collect(time.monotonic() + seconds)
+        with feeder.lock:
+            sent = feeder.sent
+            gateway.kill9()
+    finally:
+        feeder.stop()
+        gateway.stop()
+        device.close()
+        listener.close()
+    decoder = Protocol1Decoder()
+    recorded = sum(len(decoder.feed(data)) for _, data in iter_capture_chunks(str(capture)))
+    return {"sent": sent, "recorded": recorded, "lost_s": (sent - recorded) / RATE_HZ}
+
+
+def rss_soak(seconds: float, warmup_s: float = 5.0) -> dict:
+    """RSS of a gateway at 510 Hz on the pty after ``warmup_s`` and after ``seconds`` more."""
+    folder = workdir()
+    device, listener = PtyDevice(folder / "ttyIMU"), Listener()
+    _, frames = flight_frames(warmup_s + seconds + 5)
+    gateway = Gateway(["--source", device.source, "--out", listener.url], folder)
+    feeder = Feeder(device, frames)
+    try:
+        listener.wait_for("HEARTBEAT", 20.0)
+        feeder.start()
+        listener.collect(time.monotonic() + warmup_s)
+        listener.clear()
+        first = gateway.rss_kb()
+        samples = [first]
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            listener.collect(min(end, time.monotonic() + 5.0))
+            listener.clear()
+            samples.append(gateway.rss_kb())
+        return {"first_kb": first, "last_kb": samples[-1], "max_kb": max(samples),
+                "growth_mb": (samples[-1] - first) / 1024}
+    finally:
+        feeder.stop()
+        gateway.stop()
+        device.close()
+        listener.close()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--bytes", type=int, default=1_000_000)
+    parser.add_argument("--cycles", type=int, default=10)
+    parser.add_argument("--soak-s", type=float, default=120.0)
+    args = parser.parse_args()
+
+    print(f"fault suite; load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    f = fuzz(args.bytes)
+    print(f"  hostile bytes     {f.bytes_fed:,} bytes: {f.frames:,} samples, {f.errors:,} rejected attempts, "
+          f"{len(f.exceptions)} exceptions, decoder buffer at most {f.max_buffer_bytes} bytes")
+    shift = damaged_counter_shift()
+    for name, s in shift.items():
+        print(f"  1 damaged counter ({name} replay): time shift {1000 * s['shift_s']:+.1f} ms, "
+              f"{s['dropped']} dropped, {s['bad_counter']} bad counter")
+    c = corrupted_stream()
+    print(f"  1 % of bytes replaced: {c['damaged']} of {c['frames']} frames damaged, {c['passed_damaged']} passed "
+          f"as samples = {100 * c['share_passed']:.2f} %; counted: "
+          + ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in c["kinds"].items())
+          + f"; IMU time at the end off by {1000 * c['end_error_s']:+.1f} ms")
+    clean = clean_rejections()
+    print("  clean flights, frames rejected: " + ", ".join(f"{k} {v}" for k, v in clean.items()))
+    v = vanish_and_return(args.cycles)
+    print(f"  device vanishes and returns ×{args.cycles}: back after "
+          + " ".join(f"{s:.2f}" for s in v["back_s"]) + f" s (max {max(v['back_s']):.2f} s); SYS_STATUS unhealthy "
+          f"during {sum(v['unhealthy_during_outage'])}/{args.cycles} outages")
+    w = start_before_device()
+    print(f"  started before its device: {w['heartbeats_while_absent']} HEARTBEAT while absent (sensors unhealthy: "
+          f"{w['unhealthy_while_absent']}); first ATTITUDE {w['wait_s']:.2f} s after the device appeared")
+    k = kill9_while_recording()
+    print(f"  kill -9 while recording: {k['sent']} frames written, {k['recorded']} in the capture: "
+          f"{1000 * k['lost_s']:.0f} ms lost")
+    r = rss_soak(args.soak_s)
+    print(f"  RSS over {args.soak_s:g} s at 510 Hz: {r['first_kb'] / 1024:.1f} → {r['last_kb'] / 1024:.1f} MB "
+          f"(max {r['max_kb'] / 1024:.1f}), growth {r['growth_mb']:+.2f} MB")
+
+
+if __name__ == "__main__":
+    main()
