@@ -34,6 +34,8 @@ bench: $(TEST_STAMP)
 	$(BIN)/python bench/pipeline.py
 	$(BIN)/python bench/replay.py
 	$(BIN)/python bench/estimators.py
+	$(BIN)/python -m bench.live
+	$(BIN)/python -m bench.faults
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis

@@ -27,7 +27,7 @@ import random
 import threading
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
+from typing import Any
 
 from bench.harness import RATE_HZ, SCENARIOS, Gateway, Listener, PtyDevice, flight_frames, workdir
 from fusion.boards import load_board
@@ -82,6 +82,8 @@ class FuzzResult:
     frames: int = 0
     errors: int = 0
     max_buffer_bytes: int = 0
+    # most bytes any decoder held past its cap (one capped frame and its start byte): 0 or less is bounded
+    max_over_cap_bytes: int = -(1 << 30)
     exceptions: list[str] = field(default_factory=list)
 
 
@@ -107,7 +109,9 @@ def fuzz(n_bytes: int, seed: int = 1) -> FuzzResult:
             except Exception as exc:   # the finding the suite exists for
                 result.exceptions.append(f"{type(exc).__name__}: {exc}")
             pos += cut
-            result.max_buffer_bytes = max(result.max_buffer_bytes, len(decoder._buf))
+            held = len(decoder._buf)
+            result.max_buffer_bytes = max(result.max_buffer_bytes, held)
+            result.max_over_cap_bytes = max(result.max_over_cap_bytes, held - decoder._max_body - 1)
         result.errors += decoder.stats.errors
     return result
 
@@ -273,7 +277,7 @@ def start_before_device(absent_s: float = 2.5) -> dict:
     try:
         gateway.wait_for_log("waiting for it")
         listener.collect(time.monotonic() + absent_s)
-        waiting = [rx.msg for rx in listener.received]
+        waiting: list[Any] = [rx.msg for rx in listener.received]
         with feeder.lock:
             device.appear()
         t_appear = time.monotonic()
@@ -355,7 +359,8 @@ def main() -> None:
     print(f"fault suite; load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     f = fuzz(args.bytes)
     print(f"  hostile bytes     {f.bytes_fed:,} bytes: {f.frames:,} samples, {f.errors:,} rejected attempts, "
-          f"{len(f.exceptions)} exceptions, decoder buffer at most {f.max_buffer_bytes} bytes")
+          f"{len(f.exceptions)} exceptions, decoder buffer at most {f.max_buffer_bytes} bytes "
+          f"({'within' if f.max_over_cap_bytes <= 0 else 'PAST'} its one-frame cap)")
     shift = damaged_counter_shift()
     for name, s in shift.items():
         print(f"  1 damaged counter ({name} replay): time shift {1000 * s['shift_s']:+.1f} ms, "

@@ -19,7 +19,7 @@ import tempfile
 import time
 import tty
 from pathlib import Path
-from typing import Callable, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -157,7 +157,7 @@ class Gateway:
 
 class Rx(NamedTuple):
     t_ns: int       # kernel receive time, CLOCK_REALTIME ns (SO_TIMESTAMPNS)
-    msg: object     # pymavlink message
+    msg: Any        # pymavlink message
 
 
 class Listener:
@@ -189,7 +189,7 @@ class Listener:
                 if stop is not None and stop(rx):
                     return
 
-    def wait_for(self, mtype: str, timeout_s: float, where: Callable[[object], bool] = lambda m: True) -> Rx:
+    def wait_for(self, mtype: str, timeout_s: float, where: Callable[[Any], bool] = lambda m: True) -> Rx:
         found: list[Rx] = []
 
         def hit(rx: Rx) -> bool:

@@ -44,7 +44,8 @@ _ATTITUDE_ID = 30
 
 def attitude_samples(count: int, rate_hz: float = RATE_HZ, attitude_hz: float = ATTITUDE_HZ) -> list[int]:
     """The sample indices ATTITUDE goes out on, as the publisher schedules it (from the schedule, not now)."""
-    every, at, out = max(1.0, rate_hz / attitude_hz), 0.0, []
+    every, at = max(1.0, rate_hz / attitude_hz), 0.0
+    out: list[int] = []
     while len(out) < count:
         index = math.ceil(at)
         out.append(index)
@@ -99,7 +100,7 @@ def live_run(frames: list[bytes], per_write: int, warmup_s: float = 2.0) -> dict
     attitude = listener.of("ATTITUDE")
     schedule = attitude_samples(len(attitude))
     latencies, mismatched = [], 0
-    for rx, k in zip(attitude, schedule):
+    for rx, k in zip(attitude, schedule, strict=True):
         if k >= len(frames) or abs(rx.msg.time_boot_ms - 1000.0 * k / RATE_HZ) > 40:
             mismatched += 1
             continue
@@ -206,7 +207,8 @@ def main() -> None:
     report_latency("pty, 10 frames/write", live_run(frames, 10))
     print(f"  sim (run's default)    CPU {sim_cpu(args.seconds):5.2f} % of a core")
     s = sustained(args.sustained_frames)
-    print(f"  sustained on the pty   {s['rate_fps']:,.0f} frames/s to the last ATTITUDE ({s['attitude']}/{s['expected']}"
+    print(f"  sustained on the pty   {s['rate_fps']:,.0f} frames/s to the last ATTITUDE "
+          f"({s['attitude']}/{s['expected']}"
           f" ATTITUDE; written at {s['write_fps']:,.0f} frames/s); gateway counted {s['gateway_frames']} of "
           f"{s['frames']} frames, {s['errors']} errors, {s['dropped']} dropped")
     print(f"  load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")

@@ -1,0 +1,195 @@
+"""The fault suite, bounded (a few seconds each): bench/faults.py runs the same at full size.
+
+A bad link, a vanishing device, a gateway started before its device, a kill
+while recording, hostile bytes, wrong input that must not look like success.
+Real pty, real sockets, the gateway as a subprocess; every wait has a deadline.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+from bench import faults
+from bench.harness import RATE_HZ, Gateway, Listener, PtyDevice, flight_frames
+from gateway.framing import encode_protocol1
+from gateway.runner import NO_FRAMES_HINT
+
+ROOT = Path(__file__).parents[1]
+
+
+def _env(tmp_path: Path) -> dict[str, str]:
+    return dict(os.environ, HOME=str(tmp_path), XDG_CONFIG_HOME=str(tmp_path / ".config"))
+
+
+def _cli(tmp_path: Path, *args: str, timeout_s: float = 30.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "gateway.cli", *args], cwd=ROOT, env=_env(tmp_path),
+                          stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=timeout_s)
+
+
+# ---------------------------------------------------------------- hostile bytes, damaged frames
+
+def test_hostile_bytes_never_raise_and_the_decoder_buffer_stays_one_frame():
+    result = faults.fuzz(200_000, seed=3)
+    assert result.exceptions == []
+    assert result.max_over_cap_bytes <= 0     # never more than one capped frame body and its start byte
+    assert result.frames > 1000 and result.errors > 1000
+
+
+def test_one_damaged_counter_byte_costs_one_sample_not_half_a_second():
+    shift = faults.damaged_counter_shift(seconds=6.0, at_frame=1000)
+    for name in ("raw", "capture"):
+        assert abs(shift[name]["shift_s"]) < 0.5 / RATE_HZ, (name, shift[name])
+        assert shift[name]["bad_counter"] == 1 and shift[name]["dropped"] == 1
+
+
+def test_clean_flights_of_every_scenario_lose_no_frame_to_the_checks():
+    assert set(faults.clean_rejections(seconds=8.0).values()) == {0}
+
+
+def test_a_corrupted_stream_keeps_its_time_and_most_damage_is_caught():
+    """1 % of bytes replaced at random: IMU time stays right, and most damaged frames are rejected."""
+    result = faults.corrupted_stream(seconds=20.0, seed=8)
+    print(f"\n1 % corrupted: {result['passed_damaged']} of {result['damaged']} damaged frames passed "
+          f"({100 * result['share_passed']:.1f} %), {result['kinds']}")
+    assert abs(result["end_error_s"]) < 0.1
+    assert result["share_passed"] < 0.5
+    for kind in ("bad_counter", "out_of_range", "implausible_jump"):
+        assert result["kinds"].get(kind, 0) > 0, kind
+
+
+def test_a_spike_in_one_sample_is_rejected_and_the_next_sample_accepted():
+    from fusion.boards import load_board
+    from gateway.config import load_config
+    from gateway.pipeline import build_pipeline
+    pipeline = build_pipeline(load_config(None, {}), load_board("ts2").calibration("4g"), None)
+    level = (2270, 2308, 1950, 1938, 1919, 1953)
+    spiked = (2270, 2308, 1950, 1938 + 300, 1919, 1953)    # gyro x moves 300 °/s in 2 ms, and back
+    stream = b"".join(encode_protocol1(c, k) for k, c in enumerate([level] * 5 + [spiked] + [level] * 5))
+    assert pipeline.feed(stream) == 11
+    assert pipeline.decoder.stats.implausible_jump == 1
+    assert pipeline.decoder.stats.frames == 10
+    assert pipeline.clock.index == 10        # the dropped sample keeps its slot in time
+
+
+# ---------------------------------------------------------------- the device comes and goes
+
+def test_a_serial_device_that_vanishes_comes_back_within_2_s_and_sys_status_shows_the_outage():
+    result = faults.vanish_and_return(cycles=2, up_s=1.0, down_s=1.0)
+    assert all(s <= 2.0 for s in result["back_s"]), result["back_s"]
+    assert all(result["unhealthy_during_outage"]), result["log"]
+    assert result["log"].count(" lost: ") == 2, result["log"]
+
+
+def test_the_gateway_started_before_its_device_waits_heartbeating_then_reads_it():
+    result = faults.start_before_device(absent_s=2.2)
+    assert result["wait_s"] <= 2.0, result
+    assert result["heartbeats_while_absent"] >= 1 and result["unhealthy_while_absent"], result
+    log = result["log"]
+    assert log.count("waiting for it") == 1, log            # said once, then retried quietly
+    assert "Traceback" not in log
+
+
+def test_no_wait_keeps_exit_2_for_a_missing_device(tmp_path):
+    done = _cli(tmp_path, "run", "--no-wait", "--source", f"{tmp_path / 'ttyNone'},115200", "--out",
+                "udpout:127.0.0.1:9", "--params-file", str(tmp_path / "p.yaml"), timeout_s=15)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.splitlines()[-1].startswith("imu-gateway: error: serial port ")
+
+
+def test_a_tcp_bridge_not_up_yet_is_waited_for(tmp_path):
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    port = server.getsockname()[1]          # reserved, not listening yet: connections are refused
+    listener = Listener()
+    gateway = Gateway(["--source", f"tcp:127.0.0.1:{port}", "--out", listener.url], tmp_path)
+    try:
+        gateway.wait_for_log("waiting for it")
+        listener.wait_for("HEARTBEAT", 5.0)
+        server.listen(1)
+        server.settimeout(5.0)
+        conn, _ = server.accept()
+        _, frames = flight_frames(3.0)
+        sender = threading.Thread(target=lambda: [conn.sendall(f) or time.sleep(1 / RATE_HZ) for f in frames],
+                                  daemon=True)
+        sender.start()
+        listener.wait_for("ATTITUDE", 5.0)
+        sender.join(10)
+    finally:
+        gateway.stop()
+        listener.close()
+        server.close()
+
+
+def test_kill_9_while_recording_loses_at_most_0_2_s(tmp_path):
+    result = faults.kill9_while_recording(seconds=2.0)
+    print(f"\nkill -9: {result}")
+    assert result["recorded"] > 0.5 * RATE_HZ
+    assert result["lost_s"] <= 0.2, result
+
+
+def test_rss_stays_flat_over_a_short_soak():
+    result = faults.rss_soak(seconds=6.0, warmup_s=3.0)
+    print(f"\nRSS: {result}")
+    assert result["growth_mb"] < 5.0, result
+
+
+# ---------------------------------------------------------------- wrong input says so
+
+def test_live_bytes_with_no_frames_warn_of_baud_rate_protocol_or_device(tmp_path):
+    device, listener = PtyDevice(tmp_path / "ttyIMU"), Listener()
+    gateway = Gateway(["--source", device.source, "--out", listener.url], tmp_path)
+    try:
+        listener.wait_for("HEARTBEAT", 20.0)
+        text = b"AT+BAUD=9600 OK\r\n" * 300          # what a wrong device, or a wrong baud rate, gives
+        device.write(text)
+        gateway.wait_for_log(NO_FRAMES_HINT, 5.0)
+        assert gateway.proc.poll() is None
+    finally:
+        gateway.stop()
+        device.close()
+        listener.close()
+
+
+def test_a_file_source_that_decodes_nothing_exits_non_zero_with_the_hint(tmp_path):
+    text = tmp_path / "notes.bin"
+    text.write_bytes(b"this is not an IMU recording\n" * 200)
+    done = _cli(tmp_path, "run", "--source", f"file:{text}", "--out", f"tlog:{tmp_path / 'x.tlog'}",
+                "--params-file", str(tmp_path / "p.yaml"))
+    assert done.returncode == 1, done.stderr
+    assert NO_FRAMES_HINT in done.stderr.splitlines()[-1]
+
+
+def test_a_replay_that_decodes_nothing_exits_non_zero_with_the_hint(tmp_path):
+    raw = tmp_path / "noise.bin"
+    raw.write_bytes(bytes(range(0, 0xF0)) * 50 + b"\xff\xfc")
+    done = _cli(tmp_path, "replay", str(raw), "--speed", "0", "--out", f"tlog:{tmp_path / 'x.tlog'}")
+    assert done.returncode == 1, done.stderr
+    assert NO_FRAMES_HINT in done.stderr
+
+
+def test_a_replay_interrupted_by_ctrl_c_says_so_and_exits_130(tmp_path):
+    raw = tmp_path / "flight.bin"
+    raw.write_bytes(b"".join(flight_frames(30.0)[1]))
+    proc = subprocess.Popen([sys.executable, "-m", "gateway.cli", "replay", str(raw), "--out",
+                             f"tlog:{tmp_path / 'x.tlog'}"], cwd=ROOT, env=_env(tmp_path),
+                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 20
+        while not (tmp_path / "x.tlog").exists() or (tmp_path / "x.tlog").stat().st_size == 0:
+            assert time.monotonic() < deadline and proc.poll() is None, proc.communicate()
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert "interrupted" in err
