@@ -117,20 +117,23 @@ def replay(args: argparse.Namespace) -> int:
         pipeline = serve(cfg, calibration, source, loop, track_arrivals=fmt == "capture", epoch_us=epoch_us,
                          config_path=args.config)
     print(f"{args.path}: {summary(pipeline.decoder.stats, pipeline.clock.t_s)}")
-    return _replay_status(args.path, pipeline.decoder.stats.frames)
+    return _replay_status(args.path, pipeline.decoder.stats.frames, args.loop)
 
 
-def _interrupted(path: str) -> bool:
-    """Ctrl-C ended the replay: say so (the exit status is 130, as a shell gives)."""
-    if stopped_by_signal() != signal.SIGINT:
+def _interrupted(path: str, looping: bool = False) -> bool:
+    """Ctrl-C ended the replay before its end: say so (the exit status is 130, as a shell gives).
+
+    A ``--loop`` plays until interrupted: Ctrl-C is how it ends, not an interruption.
+    """
+    if stopped_by_signal() != signal.SIGINT or looping:
         return False
     print(f"{path}: interrupted (Ctrl-C) before the end", file=sys.stderr)
     return True
 
 
-def _replay_status(path: str, frames: int) -> int:
+def _replay_status(path: str, frames: int, looping: bool) -> int:
     """130 after Ctrl-C, 1 for a recording that decoded nothing (with the likely cause), else 0."""
-    if _interrupted(path):
+    if _interrupted(path, looping):
         return 130
     if frames == 0:
         print(f"imu-gateway: error: {path}: {NO_FRAMES_HINT}", file=sys.stderr)
@@ -151,4 +154,4 @@ def _replay_tlog(args: argparse.Namespace, window: Window) -> int:
         for endpoint in endpoints:
             endpoint.close()
     print(f"{args.path}: {sent} MAVLink packets re-sent to {', '.join(cfg.outputs) or 'no outputs'}")
-    return 130 if _interrupted(args.path) else 0
+    return 130 if _interrupted(args.path, args.loop) else 0

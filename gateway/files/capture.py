@@ -15,8 +15,8 @@ A live recording gathers the link's reads for up to ``COALESCE_S`` (50 ms)
 into one chunk stamped with the arrival of its first read: one chunk per
 read would cost a 16-byte header per 12-byte frame and a ``write`` per
 frame. Each chunk goes to the operating system in one ``write`` at the
-first read 50 ms after its first, data or not (the live loop reads every
-20 ms), so a gateway killed with SIGKILL loses at most the chunk it was
+first read 50 ms after its first, data or not (the live loop reads at
+least every 50 ms), so a gateway killed with SIGKILL loses at most the chunk it was
 gathering: the bytes of the last 50 ms of reads. A chunk cut by a crash
 or power loss is incomplete, and readers stop there with a warning. The
 CRC tells a torn chunk from a complete one. A chunk whose arrival time no

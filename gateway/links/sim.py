@@ -23,13 +23,14 @@ class SimLink:
         self.simulator = FlightSimulator(SCENARIOS[scenario], calibration, rate_hz, seed)
         self._start = time.monotonic()
         self._sent = 0
-        self._batch = max(1, round(rate_hz / 50))
+        self._batch = max(1, round(rate_hz / 25))
 
     def read(self, timeout_s: float) -> bytes:
-        """The frames due by now, in batches of ~20 ms as a Bluetooth serial port delivers them.
+        """The frames due by now, in batches of ~40 ms, as a Bluetooth serial port delivers them
+        (its latency is tens of ms).
 
-        One simulator block per frame would cost ~400 µs of numpy set-up each (a quarter of a
-        core at 510 Hz); a batch costs the same once.
+        A simulator block costs ~200 µs of numpy set-up whatever its length (a block per frame
+        would take a fifth of a core at 510 Hz); 40 ms batches halve the 20 ms ones' 1 %.
         """
         elapsed_s = time.monotonic() - self._start
         due = int(elapsed_s * self.rate_hz) - self._sent
