@@ -21,11 +21,11 @@ from typing import Sequence
 
 from fusion.boards import BoardError
 from gateway import __version__
-from gateway.commandline import add_pipeline_options, load_pipeline_config, serve
+from gateway.commandline import add_pipeline_options, load_pipeline_config, serve, stopped_by_signal
 from gateway.errors import UserError
 from gateway.files.capture import record_link
 from gateway.links import SOURCE_FORMS, open_link
-from gateway.runner import run_live, summary
+from gateway.runner import NO_FRAMES_HINT, run_live, summary
 
 log = logging.getLogger("imu-gateway")
 
@@ -68,6 +68,9 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
                          description="Run the gateway on a live source.", epilog=_EPILOG_RUN,
                          formatter_class=argparse.RawDescriptionHelpFormatter)
     run.add_argument("--source", metavar="SRC", help="byte source (default: sim, the simulated IMU)")
+    run.add_argument("--no-wait", action="store_true",
+                     help="exit (status 2) when the serial device or TCP bridge is not there at start, "
+                          "instead of waiting for it")
     run.add_argument("--record", metavar="PATH",
                      help="record the raw bytes with their arrival times to a capture file "
                           "(replay, inspect and export read it)")
@@ -91,12 +94,17 @@ def _run(args: argparse.Namespace) -> int:
     cfg, calibration = load_pipeline_config(args)
     if cfg.source is None:
         log.info("no source configured: running on the built-in simulated IMU (sim)")
-    link = open_link(cfg.source or "sim", calibration, cfg.rate_hz)
+    link = open_link(cfg.source or "sim", calibration, cfg.rate_hz, wait=not args.no_wait)
+    finite = not link.realtime   # a file: it ends, and must have held frames
     if args.record:
         link = record_link(link, args.record, cfg)
     pipeline = serve(cfg, calibration, link, run_live, track_arrivals=link.realtime, epoch_us=int(time.time() * 1e6),
                      config_path=args.config, overrides_by_default=True)
     log.info("stopped: %s", summary(pipeline.decoder.stats, pipeline.clock.t_s))
+    if finite and pipeline.decoder.stats.frames == 0 and stopped_by_signal() is None:
+        print(f"imu-gateway: error: {link.name}: {NO_FRAMES_HINT} "
+              f"({pipeline.decoder.stats.garbage_bytes} bytes of garbage)", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -116,12 +116,22 @@ def open_endpoints(urls: Sequence[str]) -> list[Endpoint]:
     return opened
 
 
+_stop_signal: list[int] = []   # the signal that set the last stop event, for the exit status
+
+
+def stopped_by_signal() -> int | None:
+    """The signal (SIGINT, SIGTERM) that stopped the last loop, or None if it ended by itself."""
+    return _stop_signal[-1] if _stop_signal else None
+
+
 def stop_on_signals() -> threading.Event:
     """SIGINT and SIGTERM set the event, so the loop ends between frames and files close whole."""
     stop = threading.Event()
+    _stop_signal.clear()
 
     def handler(signum: int, _frame: Any) -> None:
         log.info("%s: stopping", signal.Signals(signum).name)
+        _stop_signal.append(signum)
         stop.set()
 
     signal.signal(signal.SIGINT, handler)

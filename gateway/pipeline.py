@@ -13,6 +13,7 @@ from gateway.config import GatewayConfig
 from gateway.framing import Protocol1Decoder, Protocol2Decoder, RawFrame, ValueFrame, make_decoder
 from gateway.mavlink.endpoints import Endpoint
 from gateway.mavlink.publisher import Identity, Publisher
+from gateway.screen import FrameScreen
 
 # (t_s, counts or None, calibrated sample, attitude) for each sample, e.g. for export or scoring
 SampleTap = Callable[[float, "Sequence[int] | None", Sequence[float], Attitude], None]
@@ -28,6 +29,7 @@ class Pipeline:
         self.clock = clock
         self.calibration = calibration
         self.rails = RailDetector(calibration)
+        self.screen = FrameScreen(calibration, decoder.stats, clock.rate_hz)
         self.estimator = estimator
         self.publisher = publisher
         # what sees every sample besides the publisher (export, a gyro calibration, the web view):
@@ -48,6 +50,7 @@ class Pipeline:
         """Calibrate from the next frame on with ``calibration`` (a parameter change, a gyro calibration)."""
         self.calibration = calibration
         self.rails = RailDetector(calibration)
+        self.screen = FrameScreen(calibration, self.decoder.stats, 1.0 / self.clock.nominal_period_s)
         if self.publisher is not None:
             self.publisher.set_rails(self.rails)
 
@@ -57,13 +60,17 @@ class Pipeline:
 
     def feed_frames(self, frames: Sequence[RawFrame | ValueFrame], arrival_s: float | None = None) -> int:
         """Decoded frames → samples out: the byte path's tail, and the way in for recordings of samples."""
-        stamp, estimate = self.clock.stamp, self.estimator.update
+        stamp, estimate, plausible = self.clock.stamp, self.estimator.update, self.screen.accept
         publish = self.publisher.on_sample if self.publisher is not None else None
         taps = self.taps
         sample: Sequence[float]
         for frame in frames:
             if isinstance(frame, RawFrame):
                 counts, counter = frame.counts, frame.counter
+                if not plausible(counts):   # damaged on the link: dropped, its time step kept
+                    if counter is None:
+                        self.clock.skip()
+                    continue
                 sample = self.calibration.apply(counts)
                 railed = self.rails.check(counts)
             else:

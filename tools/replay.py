@@ -6,6 +6,7 @@ import argparse
 import functools
 import math
 import os
+import signal
 import sys
 import threading
 from contextlib import contextmanager
@@ -14,11 +15,18 @@ from typing import Iterator
 from tqdm import tqdm
 from tqdm.contrib.logging import logging_redirect_tqdm
 
-from gateway.commandline import add_pipeline_options, load_pipeline_config, open_endpoints, serve, stop_on_signals
+from gateway.commandline import (
+    add_pipeline_options,
+    load_pipeline_config,
+    open_endpoints,
+    serve,
+    stop_on_signals,
+    stopped_by_signal,
+)
 from gateway.errors import UserError
 from gateway.files import RAW_CHUNK_BYTES, RecordingFile, open_recording
 from gateway.files.replay import PACED_RAW_CHUNK_BYTES, Progress, ReplaySource, Window, play_pipeline, play_tlog
-from gateway.runner import summary
+from gateway.runner import NO_FRAMES_HINT, summary
 
 SUMMARY = "replay a recording (capture, raw, txt, csv or tlog)"
 
@@ -121,6 +129,27 @@ def replay(args: argparse.Namespace) -> int:
         pipeline = serve(cfg, calibration, source, loop, track_arrivals=fmt == "capture", epoch_us=epoch_us,
                          config_path=args.config)
     print(f"{args.path}: {summary(pipeline.decoder.stats, pipeline.clock.t_s)}")
+    return _replay_status(args.path, pipeline.decoder.stats.frames, args.loop)
+
+
+def _interrupted(path: str, looping: bool = False) -> bool:
+    """Ctrl-C ended the replay before its end: say so (the exit status is 130, as a shell gives).
+
+    A ``--loop`` plays until interrupted: Ctrl-C is how it ends, not an interruption.
+    """
+    if stopped_by_signal() != signal.SIGINT or looping:
+        return False
+    print(f"{path}: interrupted (Ctrl-C) before the end", file=sys.stderr)
+    return True
+
+
+def _replay_status(path: str, frames: int, looping: bool) -> int:
+    """130 after Ctrl-C, 1 for a recording that decoded nothing (with the likely cause), else 0."""
+    if _interrupted(path, looping):
+        return 130
+    if frames == 0:
+        print(f"imu-gateway: error: {path}: {NO_FRAMES_HINT}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -137,4 +166,4 @@ def _replay_tlog(args: argparse.Namespace, recording: RecordingFile, window: Win
         for endpoint in endpoints:
             endpoint.close()
     print(f"{args.path}: {sent} MAVLink packets re-sent to {', '.join(cfg.outputs) or 'no outputs'}")
-    return 0
+    return 130 if _interrupted(args.path, args.loop) else 0

@@ -14,6 +14,7 @@ class SimLink:
     at_end = False
     realtime = True
     reconnects = 0
+    connected = True
 
     def __init__(self, calibration: Calibration, rate_hz: float, scenario: str = "flight",
                  seed: int = 0) -> None:
@@ -22,13 +23,14 @@ class SimLink:
         self.simulator = FlightSimulator(SCENARIOS[scenario], calibration, rate_hz, seed)
         self._start = time.monotonic()
         self._sent = 0
-        self._batch = max(1, round(rate_hz / 50))
+        self._batch = max(1, round(rate_hz / 25))
 
     def read(self, timeout_s: float) -> bytes:
-        """The frames due by now, in batches of ~20 ms as a Bluetooth serial port delivers them.
+        """The frames due by now, in batches of ~40 ms, as a Bluetooth serial port delivers them
+        (its latency is tens of ms).
 
-        One simulator block per frame would cost ~400 µs of numpy set-up each (a quarter of a
-        core at 510 Hz); a batch costs the same once.
+        A simulator block costs ~200 µs of numpy set-up whatever its length (a block per frame
+        would take a fifth of a core at 510 Hz); 40 ms batches halve the 20 ms ones' 1 %.
         """
         elapsed_s = time.monotonic() - self._start
         due = int(elapsed_s * self.rate_hz) - self._sent
@@ -37,6 +39,10 @@ class SimLink:
             return b""
         self._sent += due
         return encode_block(self.simulator.next_block(due))
+
+    def fileno(self) -> None:
+        """No descriptor: the live loop paces this source on its own clock."""
+        return None
 
     def close(self) -> None:
         pass

@@ -145,6 +145,10 @@ class _UdpEndpoint:
         except OSError:
             self.send_errors += 1
 
+    def selectables(self) -> list[socket.socket]:
+        """The sockets whose readiness means ``poll`` has something to take: the live loop waits on them."""
+        return [self.sock]
+
     def close(self) -> None:
         self.sock.close()
 
@@ -296,6 +300,9 @@ class TcpIn(_Listening):
             got.append((data, client))
             self._flush(client)
         return got
+
+    def selectables(self) -> list[socket.socket]:
+        return [self.server, *self.sockets.values()]
 
     def close(self) -> None:
         for client in list(self.sockets):

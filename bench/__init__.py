@@ -1,0 +1,1 @@
+"""Benchmarks: `make bench` runs them; each prints the figures an issue names."""
