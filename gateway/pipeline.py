@@ -31,6 +31,14 @@ class Pipeline:
         self.estimator = estimator
         self.publisher = publisher
         self.tap = tap
+        self.taps: list[SampleTap] = []     # more observers of every sample (the web view)
+
+    def add_tap(self, tap: SampleTap) -> None:
+        """Call ``tap`` with every sample from the next one on, after the publisher."""
+        self.taps = [*self.taps, tap]
+
+    def remove_tap(self, tap: SampleTap) -> None:
+        self.taps = [t for t in self.taps if t is not tap]
 
     def set_calibration(self, calibration: Calibration) -> None:
         """Calibrate from the next frame on with ``calibration`` (a parameter change, a gyro calibration)."""
@@ -45,7 +53,7 @@ class Pipeline:
         """Decoded frames → samples out: the byte path's tail, and the way in for recordings of samples."""
         stamp, estimate = self.clock.stamp, self.estimator.update
         publish = self.publisher.on_sample if self.publisher is not None else None
-        tap = self.tap
+        tap, taps = self.tap, self.taps
         for frame in frames:
             if type(frame) is RawFrame:
                 counts, counter = frame.counts, frame.counter
@@ -60,6 +68,8 @@ class Pipeline:
                 publish(t_s, counts, sample, attitude)
             if tap is not None:
                 tap(t_s, counts, sample, attitude)
+            for extra in taps:
+                extra(t_s, counts, sample, attitude)
         return len(frames)
 
 
