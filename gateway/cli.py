@@ -25,6 +25,7 @@ from gateway.mavlink.parameters import default_params_path
 from gateway.mavlink.service import build_service, load_signing_key
 from gateway.pipeline import Pipeline, build_pipeline
 from gateway.runner import Service, run_live, summary
+from gateway.web import add_web_option
 
 log = logging.getLogger("imu-gateway")
 
@@ -49,6 +50,7 @@ examples:
   imu-gateway run --out udpout:127.0.0.1:14550 --out tlog:flight.tlog
   imu-gateway run --component imu --sysid 1        beside a real autopilot (component 200)
   imu-gateway run --source /dev/rfcomm0,115200 --record flight.imucap
+  imu-gateway run --web 8080                        the web view at http://127.0.0.1:8080/
 
 sources: """ + SOURCE_FORMS + """
   sim:SCENARIO picks a simulated flight: flight (default), still, bench, hover, aggressive.
@@ -134,6 +136,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
                      help="record the raw bytes with their arrival times to a capture file "
                           "(replay, inspect and export read it)")
     add_pipeline_options(run)
+    add_web_option(run)
     run.set_defaults(func=_run)
 
     for name, (module, one_line) in TOOL_COMMANDS.items():
@@ -181,13 +184,14 @@ Loop = Callable[[Link, Pipeline, Sequence[Service], threading.Event], None]
 
 def serve(cfg: GatewayConfig, calibration: Calibration, link: Link, loop: Loop,
           track_arrivals: bool, epoch_us: int, config_path: str | None = None,
-          overrides_by_default: bool = False) -> Pipeline:
+          overrides_by_default: bool = False, web: tuple[str, int] | None = None) -> Pipeline:
     """Open the outputs, build the pipeline and its MAVLink service, run ``loop`` until it ends or a
     signal; close everything.
 
     Parameter overrides come from ``--params-file``; the live gateway also reads and writes the
     default overrides file (``overrides_by_default``), a replay does not, so that a replay gives
     the same output on every machine and a ground station watching it changes nothing for later.
+    ``web`` (host, port) serves the web view while the loop runs.
     """
     try:
         key = load_signing_key(cfg.signing_key) if cfg.signing_key else None
@@ -199,6 +203,9 @@ def serve(cfg: GatewayConfig, calibration: Calibration, link: Link, loop: Loop,
     try:
         params_path = cfg.params_file or (default_params_path(config_path) if overrides_by_default else None)
         service = build_service(pipeline, endpoints, params_path, key, cfg.signing_unsigned_listeners)
+        if web is not None:
+            from gateway.web.view import WebView  # imports scipy: only when asked for
+            view = WebView(web, pipeline, cfg, link)
     except UserError:
         link.close()
         for endpoint in endpoints:
@@ -213,6 +220,8 @@ def serve(cfg: GatewayConfig, calibration: Calibration, link: Link, loop: Loop,
         loop(link, pipeline, [service], stop_on_signals())
         log.info("%s", service.describe())
     finally:
+        if web is not None:
+            view.close()
         link.close()
         for endpoint in endpoints:
             endpoint.close()
@@ -233,7 +242,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.record:
         link = record_link(link, args.record, cfg)
     pipeline = serve(cfg, calibration, link, run_live, track_arrivals=link.realtime, epoch_us=int(time.time() * 1e6),
-                     config_path=args.config, overrides_by_default=True)
+                     config_path=args.config, overrides_by_default=True, web=args.web)
     log.info("stopped: %s", summary(pipeline.decoder.stats, pipeline.clock.t_s))
     return 0
 

@@ -18,6 +18,7 @@ from gateway.errors import UserError
 from gateway.files import RAW_CHUNK_BYTES, detect_format, read_capture_header
 from gateway.files.replay import PACED_RAW_CHUNK_BYTES, Progress, ReplaySource, Window, play_pipeline, play_tlog
 from gateway.runner import summary
+from gateway.web import add_web_option
 
 _EPILOG = """\
 examples:
@@ -25,6 +26,7 @@ examples:
   imu-gateway replay flight.imucap --speed 0 --out tlog:flight.tlog
   imu-gateway replay flight.bin --board ts1 --accel-range 2g --speed 4
   imu-gateway replay flight.imucap --start 60 --end 120 --loop
+  imu-gateway replay flight.imucap --speed 4 --web 8080   watch it at http://127.0.0.1:8080/
   imu-gateway replay flight.tlog                    re-send a MAVLink log with its own timing
 
 PATH is a capture (imu-gateway run --record), raw serial bytes (cat /dev/rfcomm0 > flight.bin,
@@ -53,6 +55,7 @@ def register(sub: argparse._SubParsersAction, summary: str) -> None:
                         help="seconds of flight to end at (default: the end)")
     parser.add_argument("--loop", action="store_true", help="start again at the end, until interrupted")
     add_pipeline_options(parser)
+    add_web_option(parser)
     parser.set_defaults(func=replay)
 
 
@@ -107,12 +110,15 @@ def replay(args: argparse.Namespace) -> int:
         loop = functools.partial(play_pipeline, window=window, loop=args.loop, progress=progress)
         # a capture's arrival times steer the clock as they did live (outages keep their length)
         pipeline = serve(cfg, calibration, source, loop, track_arrivals=fmt == "capture", epoch_us=epoch_us,
-                         config_path=args.config)
+                         config_path=args.config, web=args.web)
     print(f"{args.path}: {summary(pipeline.decoder.stats, pipeline.clock.t_s)}")
     return 0
 
 
 def _replay_tlog(args: argparse.Namespace, window: Window) -> int:
+    if args.web:
+        raise UserError("--web shows a recording of IMU samples; a tlog is re-sent as it is (watch it in the "
+                        "ground station)")
     cfg, _ = load_pipeline_config(args)
     source = ReplaySource(args.path, "tlog")
     endpoints = open_endpoints(cfg.outputs)
