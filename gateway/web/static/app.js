@@ -257,7 +257,7 @@ function showPoint(p) {
     $(`fused-${axis}`).textContent = fixed(p.fused[i]);
     $(`raw-${axis}`).textContent = right ? fixed(right[i]) : '–';
   });
-  $('sample-time').textContent = p.t.toFixed(2);
+  $('sample-time').textContent = p.t.toFixed(3);
   models.fused.set(...p.fused);
   if (right) models.right.set(...right);
   $('vibration').textContent = `x ${p.vib[0].toFixed(3)}, y ${p.vib[1].toFixed(3)}, z ${p.vib[2].toFixed(3)} g RMS`;
