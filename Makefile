@@ -29,11 +29,12 @@ $(TEST_STAMP): $(STAMP)
 test: $(TEST_STAMP)
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
-# The speed and accuracy figures the issues name (several minutes).
+# The speed and accuracy figures the issues name (several minutes; bench/web.py needs chromium).
 bench: $(TEST_STAMP)
 	$(BIN)/python bench/pipeline.py
 	$(BIN)/python bench/replay.py
 	$(BIN)/python bench/estimators.py
+	$(BIN)/python bench/web.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis

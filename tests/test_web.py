@@ -21,6 +21,7 @@ import time
 import urllib.error
 import urllib.request
 import zipfile
+from itertools import pairwise
 from pathlib import Path
 from statistics import mean
 
@@ -88,10 +89,10 @@ def test_readouts_agree_with_the_mavlink_attitude_sent_at_the_same_moment(browse
     for _ in range(12):
         state = read_page(browser)
         t_ms = float(state["sample-time"]) * 1000
-        sent = wait_for(lambda: mav.at(t_ms), 3, f"ATTITUDE around IMU time {t_ms:.0f} ms")
+        sent = wait_for(lambda t_ms=t_ms: mav.at(t_ms), 3, f"ATTITUDE around IMU time {t_ms:.0f} ms")
         shown = [float(state[f"fused-{axis}"]) for axis in ("roll", "pitch", "yaw")]
         # the page shows 0.1°; the messages around that instant are interpolated
-        assert max(angle_error_deg(a, b) for a, b in zip(shown, sent)) <= 1.0, (state, sent)
+        assert max(angle_error_deg(a, b) for a, b in zip(shown, sent, strict=True)) <= 1.0, (state, sent)
         time.sleep(0.25)
     # the page's own count of events over its last 5 s
     wait_for(lambda: 25 <= (number(read_page(browser)["update-rate"]) or 0) <= 50, 10,
@@ -107,9 +108,9 @@ def test_the_two_models_differ_under_rotor_vibration(browser, hover):
         fused.append(float(state["fused-roll"]))
         raw.append(float(state["raw-roll"]))
         drawn = [[float(v) for v in state[key].split()] for key in ("fusedModel", "rawModel")]
-        models_apart += max(angle_error_deg(a, b) for a, b in zip(drawn[0][:2], drawn[1][:2])) > 2.0
+        models_apart += max(angle_error_deg(a, b) for a, b in zip(drawn[0][:2], drawn[1][:2], strict=True)) > 2.0
         time.sleep(0.1)
-    jumps = [mean(abs(b - a) for a, b in zip(x, x[1:])) for x in (fused, raw)]
+    jumps = [mean(abs(b - a) for a, b in pairwise(x)) for x in (fused, raw)]
     # 0.5 g at 40 Hz and 0.3 g at 200 Hz throw the accelerometer's angles around; the filter holds
     assert jumps[1] > 5 * jumps[0], jumps
     assert models_apart >= 30
@@ -133,7 +134,7 @@ def test_the_right_hand_slot_runs_another_estimator_for_this_page_only(browser, 
         raw.append(float(state["raw-roll"]))
         time.sleep(0.1)
     # a filter, unlike the accelerometer alone, is smooth under the vibration
-    assert mean(abs(b - a) for a, b in zip(raw, raw[1:])) < 2.0, raw
+    assert mean(abs(b - a) for a, b in pairwise(raw)) < 2.0, raw
     # the gateway still publishes its configured estimator
     state = read_page(browser)
     t_ms = float(state["sample-time"]) * 1000

@@ -13,6 +13,7 @@ import tempfile
 import threading
 import time
 import urllib.request
+from itertools import pairwise
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -119,10 +120,11 @@ class AttitudeListener:
     def at(self, time_boot_ms: float) -> tuple[float, float, float] | None:
         """The attitude at IMU time ``time_boot_ms``, interpolated between the two messages around it."""
         messages = list(self.messages)
-        for before, after in zip(messages, messages[1:]):
+        for before, after in pairwise(messages):
             if before[1] <= time_boot_ms <= after[1] and after[1] - before[1] < 100:
                 share = (time_boot_ms - before[1]) / max(after[1] - before[1], 1)
-                return tuple(b + share * _wrapped(a - b) for a, b in zip(after[2:], before[2:]))  # type: ignore
+                roll, pitch, yaw = (b + share * _wrapped(a - b) for a, b in zip(after[2:], before[2:], strict=True))
+                return roll, pitch, yaw
         return None
 
     def close(self) -> None:
@@ -169,13 +171,16 @@ def open_browser() -> Any:
     profile = tempfile.mkdtemp(prefix="imu-gateway-chromium-")
     options.add_argument(f"--user-data-dir={profile}")
     driver = webdriver.Chrome(options=options, service=Service(CHROMEDRIVER))
-    driver.profile_dir = profile
+    _profiles[id(driver)] = profile
     return driver
+
+
+_profiles: dict[int, str] = {}
 
 
 def close_browser(driver: Any) -> None:
     driver.quit()
-    shutil.rmtree(driver.profile_dir, ignore_errors=True)
+    shutil.rmtree(_profiles.pop(id(driver)), ignore_errors=True)
 
 
 # the readouts and the IMU time they belong to, read in one go (the page sets them together)

@@ -122,7 +122,7 @@ class WebView:
         except OSError as exc:
             raise UserError(f"--web {address[0]}:{address[1]}: cannot listen ({exc.strerror or exc})") from None
         self.server.daemon_threads = True
-        host, port = self.server.server_address[:2]
+        host, port = str(self.server.server_address[0]), int(self.server.server_address[1])
         self.url = f"http://{host}:{port}/"
         pipeline.add_tap(self.tap.on_sample)
         self._pipeline = pipeline
@@ -218,10 +218,13 @@ class _Handler(BaseHTTPRequestHandler):
         view, tap = self.view, self.view.tap
         sent_seq, sent_health = 0, -1
         next_send = time.monotonic()
+
+        def news() -> bool:
+            return tap.seq != sent_seq or view.health_seq != sent_health or view.closing
+
         while not view.closing:
             with tap.changed:
-                tap.changed.wait_for(lambda: tap.seq != sent_seq or view.health_seq != sent_health
-                                     or view.closing, timeout=_HEALTH_EVERY_S * 2)
+                tap.changed.wait_for(news, timeout=_HEALTH_EVERY_S * 2)
                 points = tap.points_after(sent_seq)
                 sent_seq = tap.seq
             event: dict[str, Any] = {"points": points}
