@@ -309,3 +309,30 @@ def test_the_wheel_ships_the_page(tmp_path):
     for shipped in ("index.html", "app.js", "style.css", "vendor/three/three.module.js",
                     "vendor/three/three.core.js", "vendor/three/LICENSE"):
         assert f"gateway/web/static/{shipped}" in names
+
+
+def test_the_tap_keeps_30_s_at_30_points_a_second_with_the_vibration_the_simulator_put_in():
+    from fusion.boards import load_board
+    from gateway.config import load_config
+    from gateway.pipeline import build_pipeline
+    from gateway.web.tap import WebTap
+
+    cfg = load_config(None, {"board": "ts2", "accel_range": "4g"})
+    calibration = load_board("ts2").calibration("4g")
+    pipeline = build_pipeline(cfg, calibration, None)
+    tap = WebTap(pipeline, cfg.rate_hz, cfg.estimator)
+    pipeline.add_tap(tap.on_sample)
+    sim = FlightSimulator(SCENARIOS["hover"], calibration, cfg.rate_hz, 0)
+    tap.watch("complementary")
+    for _ in range(40):
+        pipeline.feed(encode_block(sim.next_block(int(cfg.rate_hz))))
+    points = [p for _, p in tap.points]
+    assert len(points) == 30 * 30
+    assert points[-1]["t"] - points[0]["t"] == pytest.approx(30 - 1 / 30, abs=0.05)
+    assert set(points[-1]["est"]) == {"accel-only", "complementary"}
+    # 0.5 g at 40 Hz and 0.3 g at 200 Hz on every axis: RMS sqrt((0.5² + 0.3²) / 2) g
+    assert points[-1]["vib"] == pytest.approx([0.412] * 3, abs=0.03)
+    tap.unwatch("complementary")
+    pipeline.feed(encode_block(sim.next_block(int(cfg.rate_hz))))
+    assert set(tap.points[-1][1]["est"]) == {"accel-only"}
+    assert tap.points_after(tap.seq - 3) == [p for _, p in list(tap.points)[-3:]]

@@ -11,6 +11,7 @@ that reads slowly just skips points.
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 from collections import deque
@@ -23,6 +24,8 @@ from fusion.estimators import ESTIMATORS, make_estimator
 from fusion.estimators.base import Attitude, Estimator
 from fusion.estimators.baselines import AccelOnly
 from gateway.pipeline import Pipeline
+
+log = logging.getLogger("imu-gateway")
 
 PUSH_HZ = 30.0          # points per second of flight; the page's update rate at real time
 HISTORY_S = 30.0        # the traces' length
@@ -115,7 +118,17 @@ class WebTap:
 
     def on_sample(self, t_s: float, counts: Sequence[int] | None, sample: Sequence[float],
                   attitude: Attitude) -> None:
-        """One sample from the pipeline (after the publisher)."""
+        """One sample from the pipeline (after the publisher); a failure here stops the view, not the loop.
+
+        An exception out of a tap would cost the rest of the chunk's frames their MAVLink messages.
+        """
+        try:
+            self._take(t_s, counts, sample, attitude)
+        except Exception:
+            log.exception("web view: the page's tap failed and is switched off; MAVLink goes on")
+            self.pipeline.remove_tap(self.on_sample)
+
+    def _take(self, t_s: float, counts: Sequence[int] | None, sample: Sequence[float], attitude: Attitude) -> None:
         # whole sample periods, as the pipeline's estimator integrates them (the clock's offset
         # corrections move the stamps, not the step)
         steps = 1 if self._prev_t_s is None else max(1, round((t_s - self._prev_t_s) / self._period_s))

@@ -185,7 +185,10 @@ class Trace {
     }
     g.textAlign = 'center';
     g.textBaseline = 'top';
-    for (let s = 0; s <= historyS; s += 5) g.fillText(s ? `−${s} s` : 'now', x(tEnd - s), 6 + plotH + 3);
+    for (let s = 0; s <= historyS; s += 5) {
+      g.textAlign = s === 0 ? 'right' : s >= historyS ? 'left' : 'center';
+      g.fillText(s ? `−${s} s` : 'now', x(tEnd - s), 6 + plotH + 3);
+    }
     // the last series first: the configured estimator's line stays on top of the noisier ones
     [...this.series.keys()].reverse().forEach((i) => {
       g.strokeStyle = this.series[i].color;
