@@ -34,6 +34,9 @@ _DEG = 180.0 / math.pi
 # ArduPilot's VIBRATION: the accelerometer above 5 Hz, squared, averaged by a 2 Hz low-pass, root
 _VIBRATION_HIGH_PASS_HZ = 5.0
 _VIBRATION_AVERAGE_HZ = 2.0
+# scipy's filters cost ~80 µs a call whatever the block: run them 5 times a second, not at every point
+# (at every point they were 11 µs per sample, most of the tap); points in between repeat the level
+_VIBRATION_EVERY_S = 0.2
 
 
 class VibrationMeter:
@@ -83,6 +86,8 @@ class WebTap:
         self._raw = AccelOnly()
         self._vibration = VibrationMeter(rate_hz)
         self._accel: list[Sequence[float]] = []
+        self._vibration_block = max(1, round(rate_hz * _VIBRATION_EVERY_S))
+        self._vibration_g = (0.0, 0.0, 0.0)
         self._count = 0
         self._prev_t_s: float | None = None
         # estimators pages compare: watchers per name (HTTP threads), and the running set (this thread)
@@ -147,8 +152,10 @@ class WebTap:
             self._emit(t_s, attitude, raw)
 
     def _emit(self, t_s: float, attitude: Attitude, raw: Attitude) -> None:
-        vibration = self._vibration.update(np.asarray(self._accel, dtype=float)[:, :3])
-        self._accel.clear()
+        if len(self._accel) >= self._vibration_block:
+            self._vibration_g = self._vibration.update(np.asarray(self._accel, dtype=float)[:, :3])
+            self._accel.clear()
+        vibration = self._vibration_g
         estimates = {AccelOnly.name: _degrees(raw)}
         for name, a in self._latest.items():
             estimates[name] = _degrees(a)
