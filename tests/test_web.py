@@ -336,3 +336,15 @@ def test_the_tap_keeps_30_s_at_30_points_a_second_with_the_vibration_the_simulat
     pipeline.feed(encode_block(sim.next_block(int(cfg.rate_hz))))
     assert set(tap.points[-1][1]["est"]) == {"accel-only"}
     assert tap.points_after(tap.seq - 3) == [p for _, p in list(tap.points)[-3:]]
+
+
+def test_link_health_says_where_the_flight_is_recorded(tmp_path):
+    capture = tmp_path / "flight.imucap"
+    web_port = free_port()
+    with Gateway(tmp_path, web_port, free_port(socket.SOCK_DGRAM), "flight", extra=["--record", str(capture)]):
+        events = _events(f"http://127.0.0.1:{web_port}/events", 2.5)
+    health = [data["health"] for name, data in events if "health" in data][-1]
+    assert health["recording"]["path"] == str(capture) and not health["recording"]["failed"]
+    assert 400 < health["frames_per_s"] < 620
+    assert health["dropped"] == 0 and health["error_total"] == 0
+    assert set(health["errors"]) == {"truncated", "bad_escape", "bad_length", "variant_mismatch", "bad_text"}
