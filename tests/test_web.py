@@ -114,6 +114,10 @@ def test_the_two_models_differ_under_rotor_vibration(browser, hover):
     # 0.5 g at 40 Hz and 0.3 g at 200 Hz throw the accelerometer's angles around; the filter holds
     assert jumps[1] > 5 * jumps[0], jumps
     assert models_apart >= 30
+    # drawn by three.js in WebGL, not the page's fallback note
+    assert browser.execute_script("return document.querySelectorAll('.scene .note').length") == 0
+    drawn_bytes = browser.execute_script("return document.getElementById('model-raw').toDataURL().length")
+    assert drawn_bytes > 10_000, "the right-hand model's canvas is blank"
     ARTIFACTS.mkdir(exist_ok=True)
     browser.save_screenshot(str(ARTIFACTS / "web-view-hover.png"))
 
