@@ -26,6 +26,7 @@ from gateway.errors import UserError
 from gateway.files.capture import record_link
 from gateway.links import SOURCE_FORMS, open_link
 from gateway.runner import NO_FRAMES_HINT, run_live, summary
+from gateway.web import add_web_option
 
 log = logging.getLogger("imu-gateway")
 
@@ -39,6 +40,7 @@ examples:
   imu-gateway run --out udpout:127.0.0.1:14550 --out tlog:flight.tlog
   imu-gateway run --component imu --sysid 1        beside a real autopilot (component 200)
   imu-gateway run --source /dev/rfcomm0,115200 --record flight.imucap
+  imu-gateway run --web 8080                        the web view at http://127.0.0.1:8080/
 
 sources: """ + SOURCE_FORMS + """
   sim:SCENARIO picks a simulated flight: flight (default), still, bench, hover, aggressive.
@@ -75,6 +77,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
                      help="record the raw bytes with their arrival times to a capture file "
                           "(replay, inspect and export read it)")
     add_pipeline_options(run)
+    add_web_option(run)
     run.set_defaults(func=_run)
 
     for name, entry_point in tool_commands().items():
@@ -99,7 +102,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.record:
         link = record_link(link, args.record, cfg)
     pipeline = serve(cfg, calibration, link, run_live, track_arrivals=link.realtime, epoch_us=int(time.time() * 1e6),
-                     config_path=args.config, overrides_by_default=True)
+                     config_path=args.config, overrides_by_default=True, web=args.web)
     log.info("stopped: %s", summary(pipeline.decoder.stats, pipeline.clock.t_s))
     if finite and pipeline.decoder.stats.frames == 0 and stopped_by_signal() is None:
         print(f"imu-gateway: error: {link.name}: {NO_FRAMES_HINT} "

@@ -141,13 +141,14 @@ def stop_on_signals() -> threading.Event:
 
 def serve(cfg: GatewayConfig, calibration: Calibration, link: S, loop: Loop[S],
           track_arrivals: bool, epoch_us: int, config_path: str | None = None,
-          overrides_by_default: bool = False) -> Pipeline:
+          overrides_by_default: bool = False, web: tuple[str, int] | None = None) -> Pipeline:
     """Open the outputs, build the pipeline and its MAVLink service, run ``loop`` until it ends or a
     signal; close everything.
 
     Parameter overrides come from ``--params-file``; the live gateway also reads and writes the
     default overrides file (``overrides_by_default``), a replay does not, so that a replay gives
     the same output on every machine and a ground station watching it changes nothing for later.
+    ``web`` (host, port) serves the web view while the loop runs.
     """
     try:
         key = load_signing_key(cfg.signing_key) if cfg.signing_key else None
@@ -159,6 +160,9 @@ def serve(cfg: GatewayConfig, calibration: Calibration, link: S, loop: Loop[S],
     try:
         params_path = cfg.params_file or (default_params_path(config_path) if overrides_by_default else None)
         service = build_service(pipeline, endpoints, params_path, key, cfg.signing_unsigned_listeners)
+        if web is not None:
+            from gateway.web.view import WebView  # imports scipy: only when asked for
+            view = WebView(web, pipeline, cfg, link)
     except UserError:
         link.close()
         for endpoint in endpoints:
@@ -173,6 +177,8 @@ def serve(cfg: GatewayConfig, calibration: Calibration, link: S, loop: Loop[S],
         loop(link, pipeline, [service], stop_on_signals())
         log.info("%s", service.describe())
     finally:
+        if web is not None:
+            view.close()
         service.close()      # pending parameter changes saved
         link.close()
         for endpoint in endpoints:
