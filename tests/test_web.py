@@ -28,6 +28,7 @@ from statistics import mean
 import pytest
 
 from gateway import cli
+from gateway.framing import DecoderStats
 from gateway.simulator import SCENARIOS, FlightSimulator, encode_block
 from gateway.web import web_address
 from tests.webtools import (
@@ -351,4 +352,6 @@ def test_link_health_says_where_the_flight_is_recorded(tmp_path):
     assert health["recording"]["path"] == str(capture) and not health["recording"]["failed"]
     assert 400 < health["frames_per_s"] < 620
     assert health["dropped"] == 0 and health["error_total"] == 0
-    assert set(health["errors"]) == {"truncated", "bad_escape", "bad_length", "variant_mismatch", "bad_text"}
+    every_kind = set(DecoderStats().as_dict()) - {"frames", "dropped", "garbage_bytes"}
+    assert {"truncated", "bad_escape", "bad_length", "variant_mismatch", "bad_text"} <= every_kind
+    assert set(health["errors"]) == every_kind
