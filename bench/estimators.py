@@ -1,166 +1,303 @@
-"""The fusion benchmark of issue 3: the default estimator against the open AHRS libraries.
+"""The estimator benchmark: every estimator and the open AHRS libraries on data no estimator's model made.
 
-Three simulated scenarios (bench, hover, aggressive) of ``--seconds`` at
-510 Hz through board TS2 at 4 g, ``--seeds`` flights each, every estimator
-and library peer on the same samples. Prints the tables (RMS error per axis,
-cost per sample) and checks what the issue asks: the default's roll and
-pitch RMS ≤ 0.8 × the best peer's on every scenario, and the report's
-ordering on the bench (gyro-only ≫ accel-only > angular Kalman). Exit
-status 1 when a check fails.
+Trials (each through board TS2 at 4 g into 12-bit counts, protocol-1 bytes and
+the gateway's decoder, calibration and rail detector, as ``imu-gateway
+evaluate`` does):
 
-``--tune-peers`` instead sweeps each library's gain on seeds the benchmark
-never scores and prints the set with the lowest mean roll/pitch RMS over the
-three scenarios: how ``fusion.peers.TUNED`` was chosen.
+- the 14 BROAD recordings in ``../shared/datasets/broad`` (real IMU, optical
+  truth; D. Laidig, M. Caruso, A. Cereatti, T. Seel, "BROAD — A Benchmark for
+  Robust Inertial Orientation Estimation", Data 6 (7), 2021,
+  doi:10.3390/data6070072, CC BY 4.0), scored by inclination RMS over their
+  movement phase; skipped, with the reason printed, where the folder is absent;
+- simulated flights (``fusion.sim``): the simulator's aggressive flight moving
+  from the first sample (gyro bias up to ±3 °/s) and the same kind of flight
+  joined mid-way; broadband hand-held and helicopter motion (random tones
+  over 0.05–5 Hz, rotor vibration) at 510 and 286 Hz; a flip that rails the
+  gyro; accelerometer clipping under vibration bursts. Scored by roll and
+  pitch RMS.
 
-    .venv/bin/python bench/estimators.py                 # needs: pip install -e '.[evaluate]'
+Peers get one tuning each for the whole benchmark (``fusion.peers.TUNED``,
+chosen by ``--tune-peers``, a grid on the benchmark's own trials) and the
+gyro bias from the still start where there is one.
+
+Checks (exit status 1 when one fails): on every BROAD trial the default is no
+worse than the best peer and the geometric mean of default ÷ best peer is ≤
+0.8; on every simulated scenario the default's roll and pitch RMS are ≤ 0.8 ×
+the best peer's; the default's median update() cost is ≤ 25 µs.
+
+The table goes to ``bench/results/estimators.md`` and into README.md between
+its ``bench:estimators`` markers.
+
+    .venv/bin/python bench/estimators.py            # ~10-15 min on one core with --jobs 1
+    .venv/bin/python bench/estimators.py --quick    # a few trials, short flights: for iterating
     .venv/bin/python bench/estimators.py --tune-peers
 """
 
 from __future__ import annotations
 
 import argparse
-import itertools
+import dataclasses
+import math
+import re
 import sys
-import time
 from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 from fusion.boards import load_board
-from fusion.estimators import DEFAULT_ESTIMATOR, ESTIMATORS, make_estimator
-from fusion.evaluation import Run, Score, Trial, format_table, run, score, simulated_trial
-from fusion.peers import PEERS, PeerSettings, make_peer, still_start
-from gateway.clock import SampleClock
-from gateway.framing import make_decoder
-from gateway.links.file import CHUNK_BYTES
-from gateway.pipeline import Pipeline
-from gateway.simulator import SCENARIOS as SIM_SCENARIOS, FlightSimulator, encode_block
+from fusion.estimators import DEFAULT_ESTIMATOR, ESTIMATORS
+from fusion.evaluation import Run, Score, errors, peer_start, run, score
+from fusion.peers import PEERS, TUNED, PeerSettings, make_peer
+from fusion.recordings import BROAD_CITATION, ReferenceTrial, read_broad
+from fusion.sim import SCENARIOS, broadband_trial, clipped_vibration_trial, railed_flip_trial, scenario_trial
+from tools.evaluate import replay_through_gateway
 
-SCENARIOS = ("bench", "hover", "aggressive")
-RATE_HZ = 510.0
+ROOT = Path(__file__).resolve().parent.parent
+BROAD_DIR = ROOT.parent / "shared" / "datasets" / "broad"
+RESULTS = ROOT / "bench" / "results" / "estimators.md"
+README = ROOT / "README.md"
+MARKERS = ("<!-- bench:estimators -->", "<!-- /bench:estimators -->")
 MARGIN = 0.8
 MAX_COST_US = 25.0
-# seeds for tuning the peers: never the benchmark's (0, 1, 2, ...)
-TUNING_SEEDS = (1000, 1001)
-PEER_GRIDS: dict[str, list[PeerSettings]] = {
-    "fusion-ahrs": [PeerSettings(gain=g) for g in (0.0003, 0.001, 0.003, 0.01, 0.03, 0.1, 0.5)],
-    "madgwick": [PeerSettings(gain=g) for g in (0.0003, 0.001, 0.003, 0.01, 0.033, 0.1)],
-    # the library refuses k_I = 0: 1e-6 is its integral term off
-    "mahony": [PeerSettings(gain=kp, integral_gain=ki) for kp, ki in
-               itertools.product((0.001, 0.003, 0.01, 0.03, 0.1, 0.3), (1e-6, 0.001))],
-    "ekf": [PeerSettings(gain=v) for v in (10.0, 100.0, 1e3, 1e4, 1e5, 1e6)],
-}
+QUICK_BROAD = ("01", "06", "15", "18", "29")
 
 
-def _trial(scenario: str, seconds: float, seed: int) -> Trial:
-    return simulated_trial(scenario, seconds, seed, load_board("ts2").calibration("4g"), RATE_HZ)
+class TrialSpec(NamedTuple):
+    """How to make one trial (picklable, for the worker processes)."""
+
+    scenario: str        # the row it is scored in
+    kind: str            # broad | flight | broadband | flip | clip
+    arg: str             # file, scenario or style name
+    seconds: float
+    rate_hz: float
+    seed: int
+    start_s: float = 0.0
 
 
-def _run_task(task: tuple[str, float, int, str]) -> tuple[str, int, str, Run]:
-    scenario, seconds, seed, name = task
-    return scenario, seed, name, run(name, _trial(scenario, seconds, seed))
+def make_trial(spec: TrialSpec) -> ReferenceTrial:
+    if spec.kind == "broad":
+        return read_broad(spec.arg)
+    if spec.kind == "flight":
+        scenario = SCENARIOS[spec.arg]
+        if spec.start_s == 0.0:
+            # moving from the first sample: no still start, no fade-in
+            scenario = dataclasses.replace(scenario, still_start_s=0.0, motion_ramp_s=0.0)
+        return scenario_trial(scenario, spec.seconds, spec.rate_hz, spec.seed, spec.start_s)
+    if spec.kind == "broadband":
+        return broadband_trial(spec.arg, spec.seconds, spec.rate_hz, spec.seed, spec.start_s)
+    if spec.kind == "flip":
+        return railed_flip_trial(spec.rate_hz, spec.seed)
+    return clipped_vibration_trial(spec.rate_hz, spec.seed)
 
 
-def benchmark(seconds: float, seeds: int, jobs: int) -> int:
+def trial_specs(quick: bool) -> tuple[list[TrialSpec], str | None]:
+    """The benchmark's trials, and why BROAD is missing if it is."""
+    specs = []
+    skipped = None
+    if BROAD_DIR.is_dir():
+        for path in sorted(BROAD_DIR.glob("*.mat")):
+            if not quick or path.name[:2] in QUICK_BROAD:
+                specs.append(TrialSpec(path.stem, "broad", str(path), 0.0, 0.0, 0))
+    else:
+        skipped = f"BROAD trials skipped: {BROAD_DIR} not found"
+    seconds, seeds = (15.0, (0,)) if quick else (30.0, (0, 1))
+    for seed in seeds:
+        specs += [
+            TrialSpec("flight, moving start", "flight", "aggressive", seconds, 510.0, seed),
+            TrialSpec("flight, joined mid-way", "flight", "aggressive", seconds, 510.0, seed, 30.0),
+            TrialSpec("hand-held broadband 510 Hz", "broadband", "handheld", seconds, 510.0, seed),
+            TrialSpec("hand-held broadband 286 Hz", "broadband", "handheld", seconds, 286.0, seed),
+            TrialSpec("helicopter broadband 510 Hz, moving start", "broadband", "helicopter", seconds, 510.0, seed),
+            TrialSpec("helicopter broadband 286 Hz, joined mid-way", "broadband", "helicopter", seconds, 286.0,
+                      seed, 20.0),
+        ]
+    specs += [TrialSpec("railed gyro flip", "flip", "", 30.0, 510.0, 0),
+              TrialSpec("accelerometer clipping under vibration", "clip", "", 40.0, 510.0, 0)]
+    return specs, skipped
+
+
+def _task(task: tuple[TrialSpec, tuple[str, ...]]) -> tuple[TrialSpec, list[Score], float]:
+    spec, names = task
+    trial = make_trial(spec)
+    calibration = load_board("ts2").calibration("4g")
+    replay = replay_through_gateway(trial, calibration)
+    results = [score(run(name, trial, replay.fed), trial) for name in names]
+    return spec, results, trial.still_s
+
+
+def _rows(results: list[tuple[TrialSpec, list[Score], float]], names: list[str]) -> dict[str, dict[str, Score]]:
+    """Per scenario row: each estimator's score, RMS pooled over the seeds (root mean square of per-seed RMS)."""
+    rows: dict[str, dict[str, list[Score]]] = {}
+    for spec, scores, _ in results:
+        for s in scores:
+            rows.setdefault(spec.scenario, {}).setdefault(s.estimator, []).append(s)
+    pooled = {}
+    for scenario, by_name in rows.items():
+        pooled[scenario] = {}
+        for name in names:
+            runs = by_name[name]
+            pooled[scenario][name] = Score(name, _pooled(runs, "inclination_rms_deg"), _pooled(runs, "roll_rms_deg"),
+                                           _pooled(runs, "pitch_rms_deg"), float(np.median([r.cost_us for r in runs])))
+    return pooled
+
+
+def _pooled(runs: list[Score], attr: str) -> float:
+    return math.sqrt(float(np.mean([getattr(r, attr) ** 2 for r in runs])))
+
+
+def _best_peer(scores: dict[str, Score], attr: str) -> tuple[str, float]:
+    name = min((n for n in scores if n in PEERS), key=lambda n: getattr(scores[n], attr))
+    return name, getattr(scores[name], attr)
+
+
+def report(results: list[tuple[TrialSpec, list[Score], float]], names: list[str], skipped: str | None
+           ) -> tuple[str, list[str]]:
+    """The markdown table and the failed checks."""
+    rows = _rows(results, names)
+    kinds = {spec.scenario: spec.kind for spec, _, _ in results}
+    failures: list[str] = []
+    short = {n: n.replace("angular-kalman", "ang.-kalman").replace("complementary", "compl.") for n in names}
+    out = []
+    broad = [sc for sc in rows if kinds[sc] == "broad"]
+    if broad:
+        out += [f"**BROAD recordings** — inclination RMS (°) over the movement phase, through TS2 at 4 g. "
+                f"Data: {BROAD_CITATION}.", "",
+                "| trial | " + " | ".join(short[n] for n in names) + " | best peer | default ÷ best |",
+                "|---|" + "---:|" * (len(names) + 2)]
+        ratios = []
+        for sc in broad:
+            s = rows[sc]
+            peer, best = _best_peer(s, "inclination_rms_deg")
+            ratio = s[DEFAULT_ESTIMATOR].inclination_rms_deg / best
+            ratios.append(ratio)
+            out.append(f"| {sc} | " + " | ".join(f"{s[n].inclination_rms_deg:.2f}" for n in names)
+                       + f" | {peer} | {ratio:.2f} |")
+            if ratio > 1.0:
+                failures.append(f"BROAD {sc}: {DEFAULT_ESTIMATOR} {s[DEFAULT_ESTIMATOR].inclination_rms_deg:.2f}° "
+                                f"worse than {peer} {best:.2f}°")
+        gm = math.exp(float(np.mean(np.log(ratios))))
+        gms = [math.exp(float(np.mean([math.log(rows[sc][n].inclination_rms_deg) for sc in broad]))) for n in names]
+        out.append("| *geometric mean* | " + " | ".join(f"*{v:.2f}*" for v in gms) + f" | | *{gm:.2f}* |")
+        out.append("")
+        if gm > MARGIN:
+            failures.append(f"BROAD geometric mean of {DEFAULT_ESTIMATOR} ÷ best peer {gm:.2f} > {MARGIN}")
+    elif skipped:
+        out += [f"*{skipped}*", ""]
+    sims = [sc for sc in rows if kinds[sc] != "broad"]
+    out += ["**Simulated flights** (`fusion.sim`, not any estimator's model) — roll / pitch RMS (°).", "",
+            "| scenario | " + " | ".join(short[n] for n in names) + " | best peer roll / pitch | ratio roll / pitch |",
+            "|---|" + "---:|" * (len(names) + 2)]
+    for sc in sims:
+        s = rows[sc]
+        cells = [f"{s[n].roll_rms_deg:.2f} / {s[n].pitch_rms_deg:.2f}" for n in names]
+        (proll, broll), (ppitch, bpitch) = _best_peer(s, "roll_rms_deg"), _best_peer(s, "pitch_rms_deg")
+        rr, rp = s[DEFAULT_ESTIMATOR].roll_rms_deg / broll, s[DEFAULT_ESTIMATOR].pitch_rms_deg / bpitch
+        out.append(f"| {sc} | " + " | ".join(cells) + f" | {broll:.2f} ({proll}) / {bpitch:.2f} ({ppitch}) "
+                   f"| {rr:.2f} / {rp:.2f} |")
+        for axis, ratio in (("roll", rr), ("pitch", rp)):
+            if ratio > MARGIN:
+                failures.append(f"{sc}: {DEFAULT_ESTIMATOR} {axis} {ratio:.2f} × the best peer (> {MARGIN})")
+    costs = {n: float(np.median([r.cost_us for scores in rows.values() for r in [scores[n]]])) for n in names}
+    out += ["", "Median cost of one `update()` (µs, this machine, Python): "
+            + ", ".join(f"{n} {costs[n]:.1f}" for n in names) + "."]
+    if costs[DEFAULT_ESTIMATOR] > MAX_COST_US:
+        failures.append(f"{DEFAULT_ESTIMATOR} costs {costs[DEFAULT_ESTIMATOR]:.1f} µs per sample (> {MAX_COST_US})")
+    return "\n".join(out) + "\n", failures
+
+
+def write_results(table: str, failures: list[str], quick: bool) -> None:
+    verdict = ("All checks pass." if not failures else
+               "Checks that fail:\n\n" + "\n".join(f"- {f}" for f in failures))
+    text = (f"<!-- written by bench/estimators.py{' --quick' if quick else ''}; do not edit -->\n"
+            f"{table}\n{verdict}\n")
+    if quick:
+        print("--quick: not written to", RESULTS)
+        return
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(text, encoding="utf-8")
+    readme = README.read_text(encoding="utf-8")
+    start, end = MARKERS
+    if start in readme and end in readme:
+        pattern = re.compile(re.escape(start) + ".*?" + re.escape(end), re.S)
+        README.write_text(pattern.sub(lambda _: f"{start}\n{text}{end}", readme), encoding="utf-8")
+        print(f"wrote {RESULTS} and its copy in {README.name}")
+    else:
+        print(f"wrote {RESULTS} ({README.name} has no {start} markers)")
+
+
+def benchmark(quick: bool, jobs: int) -> int:
     names = [*ESTIMATORS, *PEERS]
-    tasks = [(sc, seconds, seed, name) for sc in SCENARIOS for seed in range(seeds) for name in names]
+    specs, skipped = trial_specs(quick)
+    if skipped:
+        print(skipped)
+    tasks = [(spec, tuple(names)) for spec in specs]
+    # the longest (BROAD) first, so the pool ends together
     with ProcessPoolExecutor(jobs) as pool:
-        results = list(pool.map(_run_task, tasks))
-    failures = []
-    for sc in SCENARIOS:
-        trials = [_trial(sc, seconds, seed) for seed in range(seeds)]
-        scores = {name: score([r for s, _, n, r in results if s == sc and n == name], trials) for name in names}
-        print(format_table(f"\n{sc}: {seeds} × {seconds:g} s at {RATE_HZ:g} Hz, TS2 4 g (RMS after 1 s)",
-                           list(scores.values())))
-        failures += _check(sc, scores)
-    update_us = float(np.median([r.cost_us for _, _, n, r in results if n == DEFAULT_ESTIMATOR]))
-    verdict = "ok  " if update_us <= MAX_COST_US else "FAIL"
-    print(f"{verdict} {DEFAULT_ESTIMATOR} update(): median {update_us:.1f} µs per sample (≤ {MAX_COST_US:g})")
-    if verdict == "FAIL":
-        failures.append(f"FAIL: {DEFAULT_ESTIMATOR} costs {update_us:.1f} µs per sample")
-    default_us, reference_us = pipeline_cost_us(DEFAULT_ESTIMATOR), pipeline_cost_us("gyro-only")
-    print(f"per-frame path (decode, clock, calibrate, estimate; median of 5 × 20 s of hover bytes): "
-          f"{DEFAULT_ESTIMATOR} {default_us:.1f} µs/frame, gyro-only {reference_us:.1f} µs/frame")
-    print()
+        results = list(pool.map(_task, tasks))
+    table, failures = report(results, names, skipped)
+    print(table)
     for line in failures or ["all checks pass"]:
-        print(line)
+        print(("FAIL: " if failures else "") + line)
+    write_results(table, failures, quick)
     return 1 if failures else 0
 
 
-def pipeline_cost_us(estimator: str, seconds: float = 20.0, repeats: int = 5) -> float:
-    """Median µs per frame of the gateway's whole per-frame path (decode, clock, calibrate, estimate)."""
-    calibration = load_board("ts2").calibration("4g")
-    sim = FlightSimulator(SIM_SCENARIOS["hover"], calibration, RATE_HZ, seed=0)
-    data = encode_block(sim.next_block(int(seconds * RATE_HZ)))
-    chunks = [data[i:i + CHUNK_BYTES] for i in range(0, len(data), CHUNK_BYTES)]
-    per_frame = []
-    for _ in range(repeats):
-        pipeline = Pipeline(make_decoder(1), SampleClock(RATE_HZ), calibration, make_estimator(estimator), None)
-        start = time.perf_counter()
-        frames = sum(pipeline.feed(chunk) for chunk in chunks)
-        per_frame.append((time.perf_counter() - start) / frames * 1e6)
-    return float(np.median(per_frame))
+# ---------------------------------------------------------------------------------------------
+# --tune-peers: one gain per library for the whole benchmark, the lowest geometric mean of the
+# error (BROAD inclination and simulated roll/pitch together) over the --quick trials
+
+PEER_GRIDS: dict[str, list[PeerSettings]] = {
+    "fusion-ahrs": [PeerSettings(gain=g) for g in (0.03, 0.1, 0.2, 0.3, 0.5, 1.0)],
+    "madgwick": [PeerSettings(gain=g) for g in (0.003, 0.01, 0.03, 0.1)],
+    # the library refuses k_I = 0: 1e-6 is its integral term off
+    "mahony": [PeerSettings(gain=kp, integral_gain=ki) for kp in (0.1, 0.3, 1.0) for ki in (1e-6, 0.01)],
+    "ekf": [PeerSettings(gain=v) for v in (0.1, 1.0, 10.0, 100.0)],
+}
 
 
-def _check(scenario: str, scores: dict[str, Score]) -> list[str]:
-    out = []
-    default = scores[DEFAULT_ESTIMATOR].angle_rms_deg
-    for axis, axis_name in enumerate(("roll", "pitch")):
-        best_name = min(PEERS, key=lambda n: scores[n].angle_rms_deg[axis])
-        best = scores[best_name].angle_rms_deg[axis]
-        verdict = "ok  " if default[axis] <= MARGIN * best else "FAIL"
-        print(f"{verdict} {scenario} {axis_name}: {DEFAULT_ESTIMATOR} {default[axis]:.3f}° vs best peer "
-              f"{best_name} {best:.3f}° (ratio {default[axis] / best:.2f}, must be ≤ {MARGIN})")
-        if verdict == "FAIL":
-            out.append(f"FAIL: {scenario} {axis_name}")
-    if scenario == "bench":
-        gyro, accel, kalman = (scores[n].angle_rms_deg[0] for n in ("gyro-only", "accel-only", "angular-kalman"))
-        ordered = gyro > 5 * accel and accel > kalman
-        print(f"{'ok  ' if ordered else 'FAIL'} bench roll ordering: gyro-only {gyro:.2f}° ≫ accel-only "
-              f"{accel:.2f}° > angular-kalman {kalman:.2f}°")
-        if not ordered:
-            out.append("FAIL: bench ordering")
-    return out
+def _tune_task(task: tuple[TrialSpec, str, int]) -> tuple[str, int, float]:
+    spec, name, index = task
+    trial = make_trial(spec)
+    replay = replay_through_gateway(trial, load_board("ts2").calibration("4g"))
+    peer = make_peer(name, peer_start(trial, replay.fed), trial.rate_hz, PEER_GRIDS[name][index])
+    out = np.degrees(np.array([peer.update(tuple(s), dt)[:6] for s, dt in
+                               zip(replay.fed.samples.tolist(), replay.fed.dt_s.tolist(), strict=True)]))
+    err = errors(Run(name, out, 0.0), trial)[trial.scored]
+    rms = np.sqrt(np.mean(err ** 2, axis=0))
+    value = rms[0] if spec.kind == "broad" else 0.5 * (rms[1] + rms[2])
+    return name, index, float(value)
 
 
-def _tune_task(task: tuple[str, int, float]) -> tuple[str, int, float]:
-    name, index, seconds = task
-    settings = PEER_GRIDS[name][index]
-    rms = []
-    for sc in SCENARIOS:
-        for seed in TUNING_SEEDS:
-            trial = _trial(sc, seconds, seed)
-            peer = make_peer(name, still_start(trial.samples, trial.t_s, trial.still_s), RATE_HZ, settings)
-            out = np.degrees([peer.update(tuple(s), dt)[:2] for s, dt in
-                              zip(trial.samples.tolist(), trial.dt_s.tolist())])
-            err = (out - trial.reference_deg[:, :2] + 180.0) % 360.0 - 180.0
-            rms.append(np.sqrt((err[trial.t_s >= 1.0] ** 2).mean(axis=0)).mean())
-    return name, index, float(np.mean(rms))
-
-
-def tune_peers(seconds: float, jobs: int) -> int:
-    tasks = [(name, i, seconds) for name, grid in PEER_GRIDS.items() for i in range(len(grid))]
+def tune_peers(jobs: int) -> int:
+    specs, skipped = trial_specs(quick=True)
+    if skipped:
+        print(skipped)
+    tasks = [(spec, name, i) for name, grid in PEER_GRIDS.items() for i in range(len(grid)) for spec in specs]
     with ProcessPoolExecutor(jobs) as pool:
         results = list(pool.map(_tune_task, tasks))
-    for name in PEER_GRIDS:
-        rows = [(rms, i) for n, i, rms in results if n == name]
-        for rms, i in rows:
-            print(f"{name:12} {PEER_GRIDS[name][i]}  mean roll/pitch RMS {rms:.3f}°")
-        best_rms, best = min(rows)
-        print(f"best {name}: {PEER_GRIDS[name][best]} ({best_rms:.3f}°)\n")
+    for name, grid in PEER_GRIDS.items():
+        rows = []
+        for i, settings in enumerate(grid):
+            values = [v for n, j, v in results if n == name and j == i]
+            gm = math.exp(float(np.mean(np.log(values))))
+            rows.append((gm, i))
+            print(f"{name:12} {settings}  geometric mean error {gm:.3f}°")
+        best_gm, best = min(rows)
+        print(f"best {name}: {grid[best]} ({best_gm:.3f}°; now {TUNED[name]})\n")
     return 0
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--seconds", type=float, default=60.0, help="length of each flight (default 60)")
-    parser.add_argument("--seeds", type=int, default=3, help="flights per scenario (default 3)")
+    parser.add_argument("--quick", action="store_true", help="five BROAD trials, one seed of 15 s: for iterating")
     parser.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
-    parser.add_argument("--tune-peers", action="store_true", help="sweep the peers' gains instead")
+    parser.add_argument("--tune-peers", action="store_true", help="grid the peers' gains instead")
     args = parser.parse_args()
     if args.tune_peers:
-        return tune_peers(args.seconds, args.jobs)
-    return benchmark(args.seconds, args.seeds, args.jobs)
+        return tune_peers(args.jobs)
+    return benchmark(args.quick, args.jobs)
 
 
 if __name__ == "__main__":

@@ -15,11 +15,12 @@ import time
 
 from fusion.boards import load_board
 from fusion.estimators import DEFAULT_ESTIMATOR, make_estimator
+from fusion.sim import SCENARIOS, FlightSimulator
 from gateway.clock import SampleClock
 from gateway.framing import Protocol1Decoder
+from gateway.links.sim import encode_block
 from gateway.mavlink.endpoints import open_endpoint
 from gateway.mavlink.publisher import DEFAULT_RATES_HZ, Identity, Publisher
-from gateway.simulator import SCENARIOS, FlightSimulator, encode_block
 
 RATE_HZ = 510.0
 

@@ -27,8 +27,9 @@ import time
 
 from fusion.boards import load_board
 from fusion.estimators import DEFAULT_ESTIMATOR
+from fusion.sim import SCENARIOS, FlightSimulator, SimBlock
 from gateway.files.capture import CaptureHeader, CaptureWriter
-from gateway.simulator import SCENARIOS, FlightSimulator, SimBlock, encode_block
+from gateway.links.sim import encode_block
 
 RATE_HZ = 510.0
 CHUNK_S = 0.02            # a live read every 20 ms

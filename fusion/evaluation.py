@@ -1,9 +1,13 @@
-"""Scoring estimators side by side against a reference: the simulator's truth or a rig's potentiometer.
+"""Scoring estimators side by side against a reference orientation.
 
-The report's Tables 6.9–6.10 give RMS angle and rate errors of each
-estimator against the potentiometer of its 1-DOF rig; this does the same for
-any set of estimators, on simulated flights (truth known on all three axes)
-or on recordings where one ADC channel carries the potentiometer.
+A trial (:class:`fusion.recordings.ReferenceTrial`: a BROAD recording, a
+reference CSV, a simulated flight, a rig recording) is fed to every estimator
+as the gateway feeds it: calibrated samples, the step since the previous
+sample, and the railed mask (:class:`Fed`, made by ``tools/evaluate.py``
+through the gateway's decoder, calibration and rail detector). Scores are
+the ones BROAD defines — the inclination error, the angle between true and
+estimated gravity direction, RMS over the scored samples (BROAD: the
+movement phase) — plus roll and pitch RMS, as the report's Tables 6.9–6.10.
 """
 
 from __future__ import annotations
@@ -17,10 +21,10 @@ import numpy as np
 
 from fusion.boards import CHANNELS, Calibration
 from fusion.estimators import ESTIMATORS, Attitude, make_estimator
-from fusion.peers import PEERS, make_peer, still_start
+from fusion.peers import PEERS, StillStart, make_peer, still_start
+from fusion.recordings import ReferenceTrial, down_from_tilt, inclination_error_deg
 
 AXES = ("roll", "pitch", "yaw")
-RATE_AXES = ("p", "q", "r")
 # the report's potentiometer (§6.2.3): angle = 69.5 V − 54.3, smoothed over 21 samples
 POT_DEG_PER_V = 69.5
 POT_OFFSET_DEG = -54.3
@@ -34,21 +38,12 @@ class Updates(Protocol):
 
 
 @dataclass
-class Trial:
-    """Calibrated samples and what they are scored against (NaN where there is no reference)."""
+class Fed:
+    """What the gateway's per-frame path hands the estimator for each sample of a trial."""
 
-    name: str
-    t_s: np.ndarray              # N
-    samples: np.ndarray          # N×6 body FRD: g and °/s
-    reference_deg: np.ndarray    # N×3 roll, pitch, yaw
-    reference_dps: np.ndarray    # N×3 body rates p, q, r
-    still_s: float               # the still start, where the peers' gyro bias is taken
-    rate_hz: float
-
-    @property
-    def dt_s(self) -> np.ndarray:
-        """Time since the previous sample; the first sample gets one nominal period."""
-        return np.diff(self.t_s, prepend=self.t_s[0] - 1.0 / self.rate_hz)
+    samples: np.ndarray          # N×6 calibrated, body FRD: g and °/s
+    dt_s: np.ndarray             # N
+    railed: np.ndarray           # N railed masks (fusion.saturation bit order)
 
 
 @dataclass
@@ -63,20 +58,68 @@ class Run:
 @dataclass
 class Score:
     estimator: str
-    angle_rms_deg: np.ndarray    # 3, NaN without reference
-    rate_rms_dps: np.ndarray     # 3
+    inclination_rms_deg: float
+    roll_rms_deg: float
+    pitch_rms_deg: float
     cost_us: float
 
 
-def simulated_trial(scenario: str, seconds: float, seed: int, calibration: Calibration,
-                    rate_hz: float = 510.0) -> Trial:
-    """A flight from the simulator, through the board's ADC counts and back through its calibration."""
-    from gateway.simulator import SCENARIOS, FlightSimulator
-    sim = FlightSimulator(SCENARIOS[scenario], calibration, rate_hz, seed)
-    block = sim.next_block(int(round(seconds * rate_hz)))
-    samples = calibration.apply_reference(block.counts)
-    return Trial(f"{scenario} seed {seed}", block.t_s, samples, np.degrees(block.euler_rad),
-                 np.degrees(block.body_rate_rads), SCENARIOS[scenario].still_start_s, rate_hz)
+def fed_from_calibration(trial: ReferenceTrial, calibration: Calibration) -> Fed:
+    """The trial's counts calibrated in matrix form, nothing railed: for tests of the scoring alone."""
+    samples = calibration.apply_reference(trial.counts(calibration))
+    dt = np.full(len(trial.t_s), 1.0 / trial.rate_hz)
+    return Fed(samples, dt, np.zeros(len(trial.t_s), dtype=np.int64))
+
+
+def peer_start(trial: ReferenceTrial, fed: Fed) -> StillStart:
+    """What a library user would start a peer from: the means of the still start, if the trial has one."""
+    if trial.still_s > 0:
+        return still_start(fed.samples, trial.t_s, trial.still_s)
+    # no still start: the first sample's tilt and no bias
+    return StillStart(tuple(fed.samples[0, :3].tolist()), (0.0, 0.0, 0.0))
+
+
+def estimator_factory(name: str, trial: ReferenceTrial, fed: Fed) -> Callable[[], Updates]:
+    """A fresh gateway estimator or library peer (tuned as ``fusion.peers.TUNED``)."""
+    if name in ESTIMATORS:
+        return lambda: make_estimator(name)
+    if name in PEERS:
+        still = peer_start(trial, fed)
+        return lambda: make_peer(name, still, trial.rate_hz)
+    raise ValueError(f"unknown estimator {name!r}: choose from {', '.join([*ESTIMATORS, *PEERS])}")
+
+
+def run(name: str, trial: ReferenceTrial, fed: Fed) -> Run:
+    """The estimator over every sample, as the gateway's per-frame path calls it, each call timed."""
+    estimator = estimator_factory(name, trial, fed)()
+    update, clock = estimator.update, time.perf_counter_ns
+    out = []
+    costs_ns = []
+    for sample, dt_s, railed in zip(fed.samples.tolist(), fed.dt_s.tolist(), fed.railed.tolist(), strict=True):
+        start = clock()
+        attitude = update(tuple(sample), dt_s, railed)
+        costs_ns.append(clock() - start)
+        out.append(attitude)
+    return Run(name, np.degrees(np.array(out, dtype=float)), float(np.median(costs_ns)) / 1000.0)
+
+
+def wrap_deg(angle_deg: np.ndarray) -> np.ndarray:
+    return (angle_deg + 180.0) % 360.0 - 180.0
+
+
+def errors(result: Run, trial: ReferenceTrial) -> np.ndarray:
+    """N×3 errors (°): inclination, roll and pitch (wrapped) against the reference; NaN where it has none."""
+    est = np.radians(result.attitude[:, :2])
+    inclination = inclination_error_deg(trial.down_body, down_from_tilt(est[:, 0], est[:, 1]))
+    tilt = wrap_deg(result.attitude[:, :2] - trial.reference_tilt_deg)
+    return np.column_stack([inclination, tilt])
+
+
+def score(result: Run, trial: ReferenceTrial) -> Score:
+    """RMS of the errors over the trial's scored samples."""
+    err = errors(result, trial)[trial.scored]
+    rms = np.sqrt(np.mean(err ** 2, axis=0)) if len(err) else np.full(3, math.nan)
+    return Score(result.estimator, float(rms[0]), float(rms[1]), float(rms[2]), result.cost_us)
 
 
 def moving_average(values: np.ndarray, samples: int) -> np.ndarray:
@@ -87,89 +130,35 @@ def moving_average(values: np.ndarray, samples: int) -> np.ndarray:
 
 def potentiometer_trial(name: str, t_s: np.ndarray, counts: np.ndarray, calibration: Calibration,
                         reference_channel: str, reference_axis: str, still_s: float,
-                        rate_hz: float = 510.0) -> Trial:
-    """A rig recording: one channel carries the potentiometer, its axis the rig's one degree of freedom.
+                        rate_hz: float = 510.0) -> ReferenceTrial:
+    """A 1-DOF rig recording: one channel carries the potentiometer, its axis the rig's degree of freedom.
 
     The potentiometer's channel no longer measures its sensor axis; on a
-    1-DOF rig that axis stays level (or still), so it is fed as zero.
+    1-DOF rig that axis stays level (or still), so it is fed as zero, and the
+    other tilt axis is taken as level.
     """
     ch = CHANNELS.index(reference_channel)
-    axis = AXES.index(reference_axis)
     volts = counts[:, ch] * calibration.volts_per_count
-    angle_deg = moving_average(POT_DEG_PER_V * volts + POT_OFFSET_DEG, POT_SMOOTHING_SAMPLES)
+    angle_rad = np.radians(moving_average(POT_DEG_PER_V * volts + POT_OFFSET_DEG, POT_SMOOTHING_SAMPLES))
     sensor_counts = counts.copy()
     # the count that calibrates to zero on the potentiometer's channel
-    sensor_counts[:, ch] = calibration.bias_v[ch] / calibration.volts_per_count
+    sensor_counts[:, ch] = np.rint(calibration.bias_v[ch] / calibration.volts_per_count)
     samples = calibration.apply_reference(sensor_counts)
-    reference_deg = np.full((len(t_s), 3), np.nan)
-    reference_dps = np.full((len(t_s), 3), np.nan)
-    reference_deg[:, axis] = angle_deg
-    reference_dps[:, axis] = np.gradient(angle_deg, t_s)
-    return Trial(name, t_s, samples, reference_deg, reference_dps, still_s, rate_hz)
-
-
-def estimator_factory(name: str, trial: Trial) -> Callable[[], Updates]:
-    """A fresh gateway estimator or library peer; peers get the means of the trial's still start."""
-    if name in ESTIMATORS:
-        return lambda: make_estimator(name)
-    if name in PEERS:
-        still = still_start(trial.samples, trial.t_s, trial.still_s)
-        return lambda: make_peer(name, still, trial.rate_hz)
-    raise ValueError(f"unknown estimator {name!r}: choose from {', '.join([*ESTIMATORS, *PEERS])}")
-
-
-def run(name: str, trial: Trial) -> Run:
-    """The estimator over every sample, as the gateway's per-frame path calls it, each call timed."""
-    estimator = estimator_factory(name, trial)()
-    update, clock = estimator.update, time.perf_counter_ns
-    out = []
-    costs_ns = []
-    for sample, dt_s in zip(trial.samples.tolist(), trial.dt_s.tolist()):
-        start = clock()
-        attitude = update(tuple(sample), dt_s)
-        costs_ns.append(clock() - start)
-        out.append(attitude)
-    return Run(name, np.degrees(np.array(out, dtype=float)), float(np.median(costs_ns)) / 1000.0)
-
-
-def wrap_deg(angle_deg: np.ndarray) -> np.ndarray:
-    return (angle_deg + 180.0) % 360.0 - 180.0
-
-
-def errors(result: Run, trial: Trial) -> tuple[np.ndarray, np.ndarray]:
-    """Angle (°, wrapped) and rate (°/s) errors against the reference, N×3 each."""
-    return wrap_deg(result.attitude[:, :3] - trial.reference_deg), result.attitude[:, 3:] - trial.reference_dps
-
-
-def score(results: Sequence[Run], trials: Sequence[Trial], skip_s: float = 1.0) -> Score:
-    """RMS over all trials of one estimator (pooled: the root of the mean square over every sample)."""
-    angle_sq, rate_sq = [], []
-    for result, trial in zip(results, trials):
-        keep = trial.t_s - trial.t_s[0] >= skip_s
-        angle_err, rate_err = errors(result, trial)
-        angle_sq.append(angle_err[keep] ** 2)
-        rate_sq.append(rate_err[keep] ** 2)
-    angle = np.sqrt(np.concatenate(angle_sq).mean(axis=0))
-    rate = np.sqrt(np.concatenate(rate_sq).mean(axis=0))
-    return Score(results[0].estimator, angle, rate, float(np.median([r.cost_us for r in results])))
-
-
-def evaluate(names: Sequence[str], trials: Sequence[Trial], skip_s: float = 1.0
-             ) -> tuple[list[Score], dict[str, list[Run]]]:
-    """Every estimator over every trial: their scores and the runs (for plots)."""
-    runs = {name: [run(name, trial) for trial in trials] for name in names}
-    return [score(runs[name], trials, skip_s) for name in names], runs
+    zero = np.zeros(len(t_s))
+    down = down_from_tilt(angle_rad, zero) if reference_axis == "roll" else down_from_tilt(zero, angle_rad)
+    t = np.asarray(t_s, dtype=float) - t_s[0]
+    return ReferenceTrial(name, rate_hz, t, samples[:, :3], samples[:, 3:], down, np.full(len(t), np.nan),
+                          t >= still_s, still_s)
 
 
 def format_table(title: str, scores: Sequence[Score]) -> str:
-    """Tables 6.9–6.10 side by side: RMS angle (°) and rate (°/s) error per axis, and cost per sample."""
+    """RMS inclination, roll and pitch error (°) and median cost per update (µs), one row per estimator."""
     def cell(value: float) -> str:
-        return f"{value:8.3f}" if math.isfinite(value) else f"{'-':>8}"
+        return f"{value:10.3f}" if math.isfinite(value) else f"{'-':>10}"
 
-    head = (f"{'estimator':<16}" + "".join(f"{a + ' °':>8}" for a in AXES)
-            + "".join(f"{a + ' °/s':>8}" for a in RATE_AXES) + f"{'µs/sample':>11}")
+    head = f"{'estimator':<16}{'incl °':>10}{'roll °':>10}{'pitch °':>10}{'µs/sample':>11}"
     lines = [title, head, "-" * len(head)]
     for s in scores:
-        lines.append(f"{s.estimator:<16}" + "".join(cell(v) for v in s.angle_rms_deg)
-                     + "".join(cell(v) for v in s.rate_rms_dps) + f"{s.cost_us:11.1f}")
+        lines.append(f"{s.estimator:<16}{cell(s.inclination_rms_deg)}{cell(s.roll_rms_deg)}"
+                     f"{cell(s.pitch_rms_deg)}{s.cost_us:11.1f}")
     return "\n".join(lines)

@@ -62,6 +62,7 @@ class _Peer(ABC):
         self._q = np.array(tilt_quaternion(*still.accel_g))
         self._setup()
 
+    @abstractmethod
     def _setup(self) -> None:
         """Build the library object for the current settings."""
 
@@ -86,7 +87,7 @@ class FusionAhrs(_Peer):
         import imufusion
         self._ahrs = imufusion.Ahrs()
         self._ahrs.set_settings(imufusion.AhrsSettings(sample_rate=self.rate_hz, convention=imufusion.CONVENTION_NED,
-                                                       gain=self.settings.gain, gyroscope_range=500.0))
+                                                       gain=self.settings.gain, gyroscope_range=2000.0))
         self._ahrs.set_sample_period(1.0 / self.rate_hz)
         # its start-up ramp would re-level from vibrating samples at gain 10: start levelled instead
         self._ahrs.set_quaternion(self._q)

@@ -10,8 +10,9 @@ import time
 from pathlib import Path
 
 from fusion.boards import load_board
+from fusion.sim import SCENARIOS, FlightSimulator, SimBlock
 from gateway.files.capture import CaptureHeader, CaptureWriter
-from gateway.simulator import SCENARIOS, FlightSimulator, SimBlock, encode_block
+from gateway.links.sim import encode_block
 
 ROOT = Path(__file__).parents[1]
 START_TIMEOUT_S = 10.0   # interpreter + numpy + pymavlink import on a loaded 2-core machine

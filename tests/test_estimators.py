@@ -1,4 +1,4 @@
-"""The report's estimator against filterpy, on a still board, and the report's ordering on a 1-DOF rig."""
+"""Filter cores against their library references: the report's Kalman against filterpy, the low-pass against scipy."""
 
 from __future__ import annotations
 
@@ -7,11 +7,12 @@ import math
 import numpy as np
 import pytest
 from filterpy.kalman import KalmanFilter
+from scipy import signal
 
 from fusion.boards import load_board
 from fusion.estimators import make_estimator
 from fusion.estimators.angular_kalman import AngleRateKalman, AngularKalmanSettings
-from gateway.simulator import SCENARIOS, FlightSimulator
+from fusion.estimators.helicopter import butterworth_lowpass
 
 RATE_HZ = 510.0
 DT = 1.0 / RATE_HZ
@@ -73,20 +74,6 @@ def test_covariance_is_propagated_with_the_transpose_not_the_inverse():
     assert f.p01 == pytest.approx(0.5)
 
 
-def _simulate(scenario: str, seconds: float, seed: int):
-    cal = load_board("ts2").calibration("4g")
-    block = FlightSimulator(SCENARIOS[scenario], cal, RATE_HZ, seed).next_block(int(seconds * RATE_HZ))
-    return block, [cal.apply(c) for c in block.counts.tolist()]
-
-
-def _tilt_rms_deg(name: str, block, samples, skip_s: float = 1.0) -> np.ndarray:
-    est = make_estimator(name)
-    out = np.array([est.update(s, DT)[:2] for s in samples])
-    err = np.degrees(out - block.euler_rad[:, :2])
-    err = (err + 180.0) % 360.0 - 180.0
-    return np.sqrt((err[int(skip_s * RATE_HZ):] ** 2).mean(axis=0))
-
-
 @pytest.mark.parametrize("tilt", [(10.0, -5.0), (-40.0, 25.0)])
 def test_still_board_converges_to_true_tilt(tilt):
     cal = load_board("ts2").calibration("4g")
@@ -100,17 +87,6 @@ def test_still_board_converges_to_true_tilt(tilt):
         att = est.update(cal.apply(c), DT)
     assert math.degrees(att.roll_rad) == pytest.approx(tilt[0], abs=0.5)
     assert math.degrees(att.pitch_rad) == pytest.approx(tilt[1], abs=0.5)
-
-
-def test_report_ordering_on_a_1dof_rig():
-    """Tables 6.9-6.10: gyro-only ≫ accelerometer-only > Kalman, on motion without manoeuvres."""
-    block, samples = _simulate("bench", 20.0, seed=4)
-    gyro = _tilt_rms_deg("gyro-only", block, samples)[0]
-    accel = _tilt_rms_deg("accel-only", block, samples)[0]
-    kalman = _tilt_rms_deg("angular-kalman", block, samples)[0]
-    assert gyro > 5 * accel
-    assert accel > kalman
-    assert kalman < 1.0
 
 
 def test_lost_frames_advance_the_filter_by_the_real_time_step():
@@ -128,3 +104,11 @@ def test_lost_frames_advance_the_filter_by_the_real_time_step():
 def test_unknown_estimator_names_the_choices():
     with pytest.raises(ValueError, match="angular-kalman"):
         make_estimator("madgwick-ish")
+
+
+@pytest.mark.parametrize("corner_hz, rate_hz", [(0.5, 510.0), (1.0, 285.714), (5.0, 100.0), (20.0, 1000.0)])
+def test_lowpass_coefficients_are_scipys_butterworth(corner_hz, rate_hz):
+    b0, a1, a2 = butterworth_lowpass(corner_hz, 1.0 / rate_hz)
+    b, a = signal.butter(2, corner_hz, fs=rate_hz)
+    assert np.allclose([b0, 2 * b0, b0], b, rtol=1e-9, atol=1e-15)
+    assert np.allclose([1.0, a1, a2], a, rtol=1e-9, atol=1e-12)

@@ -1,15 +1,18 @@
-"""``imu-gateway evaluate``: the table users read, on simulated truth and on a rig recording."""
+"""``imu-gateway evaluate``: the table users read, on simulated truth, BROAD recordings, reference CSVs and a rig."""
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from fusion.boards import load_board
 from fusion.evaluation import POT_DEG_PER_V, POT_OFFSET_DEG, moving_average
-from gateway.simulator import SCENARIOS, FlightSimulator, encode_block
+from fusion.recordings import read_broad
+from fusion.sim import SCENARIOS, FlightSimulator
+from gateway.links.sim import encode_block
 from tools import evaluate as evaluate_tool
 
 RATE_HZ = 510.0
@@ -33,7 +36,7 @@ def test_simulated_scenario_prints_rms_per_axis_and_cost(capsys):
     rows = table_rows(capsys.readouterr().out)
     assert set(rows) == {"helicopter", "angular-kalman", "gyro-only"}
     for values in rows.values():
-        assert len(values) == 7          # roll pitch yaw °, p q r °/s, µs per sample
+        assert len(values) == 4          # inclination, roll, pitch °, µs per sample
         assert all(float(v) >= 0 for v in values)
     assert float(rows["gyro-only"][0]) > float(rows["helicopter"][0])
 
@@ -61,10 +64,9 @@ def test_recording_is_scored_against_its_potentiometer(tmp_path, capsys):
     assert run_evaluate(str(recording), "--reference-channel", "ax", "--reference-axis", "roll",
                         "--estimators", "angular-kalman,gyro-only") == 0
     rows = table_rows(capsys.readouterr().out)
-    # roll is scored against the potentiometer; pitch and yaw have no reference
-    assert float(rows["angular-kalman"][0]) < 1.0
-    assert rows["angular-kalman"][1:3] == ["-", "-"]
-    assert float(rows["gyro-only"][0]) > 5 * float(rows["angular-kalman"][0])
+    # roll is scored against the potentiometer, the rig's other axis as level
+    assert float(rows["angular-kalman"][1]) < 1.0
+    assert float(rows["gyro-only"][1]) > 5 * float(rows["angular-kalman"][1])
 
 
 def test_recording_needs_a_reference_channel(tmp_path):
@@ -90,7 +92,7 @@ def test_peers_run_with_the_conventions_right(capsys):
     out = capsys.readouterr().out
     for name in ("fusion-ahrs", "madgwick", "mahony", "ekf"):
         line = next(line for line in out.splitlines() if line.startswith(name))
-        roll, pitch = map(float, line.split()[1:3])
+        roll, pitch = map(float, line.split()[2:4])
         assert roll < 2.0 and pitch < 2.0, line
 
 
@@ -99,5 +101,61 @@ def test_plot_writes_figures(tmp_path, capsys):
     assert run_evaluate("--scenario", "bench", "--seconds", "4", "--estimators", "helicopter",
                         "--plot", str(tmp_path)) == 0
     written = sorted(p.name for p in tmp_path.iterdir())
-    assert written == ["bench-seed-0-pitch.png", "bench-seed-0-roll.png", "bench-seed-0-yaw.png"]
-    assert all((tmp_path / name).stat().st_size > 10_000 for name in written)
+    assert written == ["bench-510-hz-seed-0.png"]
+
+
+EXCERPT = Path(__file__).parent / "data" / "broad_06_excerpt.mat"
+
+
+def test_broad_recording_is_read_in_body_frd_and_cited(capsys):
+    """The excerpt's still second: accelerometer and optical tilt agree, so the axis conversion is right."""
+    trial = read_broad(EXCERPT)
+    from fusion.recordings import still_tilt_check_deg
+    assert still_tilt_check_deg(trial) < 2.0
+    assert trial.accel_g[:100, 2].mean() == pytest.approx(-1.0, abs=0.05)   # level at rest: az = −1 g
+    assert 1.0 < trial.still_s < 2.0 and trial.scored.sum() > 500
+    assert run_evaluate(str(EXCERPT), "--estimators", "helicopter,accel-only") == 0
+    out = capsys.readouterr().out
+    assert "doi:10.3390/data6070072" in out
+    rows = table_rows(out)
+    assert float(rows["helicopter"][0]) < float(rows["accel-only"][0])
+
+
+def test_ts1_gyro_rails_on_fast_rotation(capsys):
+    assert run_evaluate(str(EXCERPT), "--board", "ts1", "--estimators", "helicopter") == 0
+    out = capsys.readouterr().out
+    assert "railed:" in out and "episodes" in out
+
+
+def write_reference_csv(path, trial, quaternion: bool) -> None:
+    import math
+    rows = ["t_s,ax_g,ay_g,az_g,wx_dps,wy_dps,wz_dps," + ("qw,qx,qy,qz" if quaternion else "roll_deg,pitch_deg")]
+    from fusion.recordings import tilt_from_down
+    tilt = tilt_from_down(trial.down_body)
+    for i in range(len(trial.t_s)):
+        roll, pitch = tilt[i]
+        if quaternion:
+            cr, sr, cp, sp = math.cos(roll / 2), math.sin(roll / 2), math.cos(pitch / 2), math.sin(pitch / 2)
+            ref = [cr * cp, sr * cp, cr * sp, -sr * sp]
+        else:
+            ref = [math.degrees(roll), math.degrees(pitch)]
+        rows.append(",".join(f"{v:.6f}" for v in [trial.t_s[i], *trial.accel_g[i], *trial.gyro_dps[i], *ref]))
+    path.write_text("\n".join(rows) + "\n")
+
+
+@pytest.mark.parametrize("quaternion", [True, False])
+def test_reference_csv_scores_like_the_recording_it_holds(tmp_path, capsys, quaternion):
+    trial = read_broad(EXCERPT)
+    path = tmp_path / "bench.csv"
+    write_reference_csv(path, trial, quaternion)
+    assert run_evaluate(str(EXCERPT), str(path), "--estimators", "helicopter") == 0
+    out = capsys.readouterr().out
+    assert "bench" in out and "geometric mean" in out
+
+
+def test_folders_are_read_and_bad_files_named(tmp_path):
+    (tmp_path / "notes.csv").write_text("time,x\n1,2\n2,3\n")
+    with pytest.raises(evaluate_tool.UserError, match="notes.csv"):
+        run_evaluate(str(tmp_path))
+    with pytest.raises(evaluate_tool.UserError, match="no such file"):
+        run_evaluate(str(tmp_path / "missing.mat"))

@@ -12,14 +12,15 @@ import time
 import numpy as np
 import pytest
 
+from fusion.sim import SimBlock
 from gateway.errors import UserError
 from gateway.files import capture, detect_format, iter_capture_chunks, read_capture_header, read_samples
 from gateway.files.capture import CaptureWriter, RecordingLink
 from gateway.files.replay import _Pacer
 from gateway.files.text import CSV_HEADER_LINE
 from gateway.files.tlog import MIN_PART_BYTES, open_tlog, read_tlog
+from gateway.links.sim import encode_block
 from gateway.mavlink.endpoints import EndpointError, TlogWriter
-from gateway.simulator import SimBlock, encode_block
 from tests.support import HEADER, chunks_of, flight, write_capture
 
 

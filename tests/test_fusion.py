@@ -1,4 +1,9 @@
-"""The estimators users choose with --estimator: accuracy ordering, start-up, bias capture, settings."""
+"""The estimators users choose with --estimator: accuracy ordering, start-up, recovery, railing, bias, settings.
+
+The start, knock and rail tests run on data the default's model did not make:
+broadband random motion and the simulator's flights (fusion.sim), still
+boards knocked by a gyro shock, a flip past the gyro's range.
+"""
 
 from __future__ import annotations
 
@@ -12,8 +17,9 @@ import pytest
 from fusion.boards import load_board
 from fusion.estimators import DEFAULT_ESTIMATOR, ESTIMATORS, make_estimator
 from fusion.estimators.helicopter import Helicopter, HelicopterSettings
-from fusion.evaluation import evaluate, simulated_trial
-from gateway.simulator import SCENARIOS, FlightSimulator
+from fusion.evaluation import Fed, errors, fed_from_calibration, run, score
+from fusion.sim import BROADBAND_STYLES, SCENARIOS, FlightSimulator, broadband_trial, railed_flip_trial, scenario_trial
+from tools.evaluate import replay_through_gateway
 
 RATE_HZ = 510.0
 DT = 1.0 / RATE_HZ
@@ -21,10 +27,43 @@ CAL = load_board("ts2").calibration("4g")
 
 
 def tilt_rms(name: str, scenario: str, seconds: float = 20.0, seeds: tuple[int, ...] = (4, 7)) -> np.ndarray:
-    """Roll and pitch RMS (°) of one estimator over simulated flights."""
-    trials = [simulated_trial(scenario, seconds, seed, CAL, RATE_HZ) for seed in seeds]
-    (score,), _ = evaluate([name], trials)
-    return score.angle_rms_deg[:2]
+    """Roll and pitch RMS (°) of one estimator over simulated flights, pooled over the seeds."""
+    squares = []
+    for seed in seeds:
+        trial = scenario_trial(SCENARIOS[scenario], seconds, RATE_HZ, seed)
+        result = score(run(name, trial, fed_from_calibration(trial, CAL)), trial)
+        squares.append([result.roll_rms_deg ** 2, result.pitch_rms_deg ** 2])
+    return np.sqrt(np.mean(squares, axis=0))
+
+
+def settled_after_s(tilt_error_deg: np.ndarray, t_s: np.ndarray, event_s: float, limit_deg: float = 1.0) -> float:
+    """Seconds from ``event_s`` until the error stays within ``limit_deg`` to the end (inf: never)."""
+    after = t_s >= event_s
+    outside = np.flatnonzero(after & (np.abs(tilt_error_deg) > limit_deg))
+    if not len(outside):
+        return 0.0
+    last = outside[-1]
+    return math.inf if last == len(t_s) - 1 else float(t_s[last + 1] - event_s)
+
+
+def knocked_samples(knocks: list[tuple[float, float]], seconds: float, roll_deg: float = 20.0,
+                    pitch_deg: float = -10.0, bias_dps=(1.0, -1.5, 0.8), seed: int = 3) -> list:
+    """A still, tilted board whose gyro is hit by shocks: (start s, angle °) each a 400 °/s burst about x and z.
+
+    The board never moves, so each burst knocks the estimate that far off; only the accelerometer can
+    bring it back.
+    """
+    roll, pitch = math.radians(roll_deg), math.radians(pitch_deg)
+    n = int(seconds * RATE_HZ)
+    t = np.arange(n) * DT
+    rng = np.random.default_rng(seed)
+    accel = np.array([math.sin(pitch), -math.cos(pitch) * math.sin(roll), -math.cos(pitch) * math.cos(roll)])
+    gyro = np.array(bias_dps) + rng.normal(0, 0.5, (n, 3))
+    for start_s, angle_deg in knocks:
+        burst = (t >= start_s) & (t < start_s + angle_deg / 400.0)
+        gyro[burst] += 400.0 * np.array([0.8, 0.0, 0.6])
+    counts = CAL.counts_from_body(accel + rng.normal(0, 0.01, (n, 3)), gyro)
+    return [CAL.apply(c) for c in counts.tolist()]
 
 
 def still_samples(roll_deg: float, pitch_deg: float, seconds: float, bias_dps=(2.0, -3.0, 1.5), seed: int = 3):
@@ -71,24 +110,25 @@ def test_default_converges_from_a_still_start(tilt):
 
 def test_gyro_bias_is_captured_at_rest_and_logged(caplog):
     block = FlightSimulator(SCENARIOS["still"], CAL, RATE_HZ, seed=5).next_block(int(4 * RATE_HZ))
-    estimator = Helicopter(HelicopterSettings(bias_still_s=2.0))
+    estimator = Helicopter(HelicopterSettings(still_s=2.0))
     with caplog.at_level(logging.INFO, logger="imu-gateway"):
         for sample in CAL.apply_reference(block.counts).tolist():
             attitude = estimator.update(sample, DT)
-    assert estimator.bias_captured
+    assert estimator.bias_from_still
     assert np.abs(np.array(estimator.gyro_bias_dps) - block.gyro_bias_dps[-1]).max() < 0.1
-    assert any("gyro bias captured" in r.getMessage() for r in caplog.records)
+    assert any("gyro bias from" in r.getMessage() for r in caplog.records)
     # the published rates are the bias-corrected gyro: near zero on a still board
     assert abs(math.degrees(attitude.rollspeed_rads)) < 3.0
 
 
-def test_bias_is_not_captured_while_moving():
-    block = FlightSimulator(SCENARIOS["aggressive"], CAL, RATE_HZ, seed=5).next_block(int(12 * RATE_HZ))
-    estimator = Helicopter(HelicopterSettings(bias_still_s=2.0))
-    samples = CAL.apply_reference(block.counts).tolist()
-    for sample in samples[int(SCENARIOS["aggressive"].still_start_s * RATE_HZ):]:
+@pytest.mark.parametrize("scenario", ["flight", "aggressive"])
+def test_bias_is_never_taken_from_a_moving_start(scenario):
+    moving = dataclasses.replace(SCENARIOS[scenario], still_start_s=0.0, motion_ramp_s=0.0)
+    trial = scenario_trial(moving, 20.0, RATE_HZ, seed=5)
+    estimator = Helicopter()
+    for sample in fed_from_calibration(trial, CAL).samples.tolist():
         estimator.update(sample, DT)
-    assert not estimator.bias_captured
+    assert not estimator.bias_from_still
 
 
 def test_pitch_through_90_degrees_gives_no_nan():
@@ -118,7 +158,7 @@ def test_every_setting_has_a_unit_a_range_and_a_meaning(name):
             setattr(settings, f.name, 0.0)
         raise dataclasses.FrozenInstanceError  # settings without fields are frozen too
     for f in dataclasses.fields(settings):
-        assert set(f.metadata) == {"unit", "min", "max", "doc"}, f.name
+        assert {"unit", "min", "max", "doc"} <= set(f.metadata) <= {"unit", "min", "max", "doc", "param"}, f.name
         assert f.metadata["min"] <= getattr(settings, f.name) <= f.metadata["max"], f.name
         with pytest.raises(ValueError, match=f.name):
             dataclasses.replace(settings, **{f.name: f.metadata["max"] * 2 + 1})
@@ -132,8 +172,8 @@ def test_configure_changes_behaviour_without_a_restart():
     for sample in samples[:half]:
         before = kept.update(sample, DT)
         changed.update(sample, DT)
-    # no manoeuvres expected: the accelerometer is trusted
-    changed.configure(dataclasses.replace(changed.settings, gust_share=0.0, manoeuvre_share=0.0, level_vibration=0.0))
+    # the accelerometer trusted much more
+    changed.configure(dataclasses.replace(changed.settings, tilt_gain_per_s=10.0, accel_lowpass_hz=20.0))
     first_after = changed.update(samples[half], DT)
     kept.update(samples[half], DT)
     # no reset: the attitude carries on from where it was
@@ -143,39 +183,113 @@ def test_configure_changes_behaviour_without_a_restart():
     assert math.degrees(max(diffs)) > 0.3
 
 
-def test_default_beats_madgwick_in_flight():
-    """The filter that models manoeuvres and bias walk beats a first-order crossover (the issue's benchmark, short)."""
-    pytest.importorskip("ahrs")
-    for scenario in ("hover", "aggressive"):
-        default = tilt_rms(DEFAULT_ESTIMATOR, scenario, seconds=30.0)
-        madgwick = tilt_rms("madgwick", scenario, seconds=30.0)
-        assert (default < madgwick).all(), (scenario, default, madgwick)
-
-
-def test_thrust_tilt_share_is_learnt_in_flight():
-    """The share of tilted thrust that accelerates the airframe, which the accelerometer cannot see."""
-    sim = FlightSimulator(SCENARIOS["aggressive"], CAL, RATE_HZ, seed=4)
-    samples = CAL.apply_reference(sim.next_block(int(40 * RATE_HZ)).counts).tolist()
-    estimator = Helicopter()
-    for sample in samples:
-        estimator.update(sample, DT)
-    assert estimator.thrust_share == pytest.approx(sim._thrust_share, abs=0.1)
-
-
-def test_bias_is_tracked_after_capture():
-    """A bias that changes after the still capture is pulled in by the Kalman filter (tilted, so all axes show)."""
+def test_bias_is_taken_again_in_a_later_still_period():
+    """A bias that changed while the board moved is the mean gyro of the next still period."""
     estimator = Helicopter()
     for sample in still_samples(20.0, -15.0, seconds=3.0, bias_dps=(2.0, -3.0, 1.5)):
         estimator.update(sample, DT)
-    assert estimator.bias_captured
-    estimator.configure(dataclasses.replace(estimator.settings, bias_still_s=3600.0))
-    for sample in still_samples(20.0, -15.0, seconds=60.0, bias_dps=(2.3, -3.3, 1.5), seed=4):
+    assert estimator.gyro_bias_dps[0] == pytest.approx(2.0, abs=0.1)
+    for sample in knocked_samples([(0.5, 30.0)], 1.0, 20.0, -15.0, bias_dps=(2.0, -3.0, 1.5)):
+        estimator.update(sample, DT)
+    for sample in still_samples(20.0, -15.0, seconds=4.0, bias_dps=(2.6, -3.6, 1.2), seed=4):
         attitude = estimator.update(sample, DT)
-    assert estimator.gyro_bias_dps[0] == pytest.approx(2.3, abs=0.1)
-    assert estimator.gyro_bias_dps[1] == pytest.approx(-3.3, abs=0.1)
-    # a steady tilt is partly taken for thrust-tilt share (indistinguishable while nothing moves)
+    assert estimator.gyro_bias_dps == pytest.approx([2.6, -3.6, 1.2], abs=0.1)
     assert math.degrees(attitude.roll_rad) == pytest.approx(20.0, abs=0.5)
     assert math.degrees(attitude.pitch_rad) == pytest.approx(-15.0, abs=0.5)
+
+
+def tilt_errors(name: str, trial, fed: Fed) -> np.ndarray:
+    """N×2 roll and pitch errors (°)."""
+    return errors(run(name, trial, fed), trial)[:, 1:]
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_moving_start_levels_within_5_s(seed):
+    """Broadband hand-held rotation from the first sample, gyro bias up to ±3 °/s: within 2° after 5 s.
+
+    No linear acceleration: the accelerometer tells the truth, so what is tested is the start-up itself.
+    """
+    moving = dataclasses.replace(BROADBAND_STYLES["handheld"], still_start_s=0.0, linear_accel_rms_g=0.0)
+    trial = broadband_trial(moving, 20.0, RATE_HZ, seed)
+    err = tilt_errors(DEFAULT_ESTIMATOR, trial, fed_from_calibration(trial, CAL))
+    after = trial.t_s >= 5.0
+    assert np.abs(err[after]).max() <= 2.0
+
+
+def test_flight_joined_in_the_air_levels_within_5_s():
+    """The issue's case: the simulator's flight, rolling and yawing when the gateway starts."""
+    moving = dataclasses.replace(SCENARIOS["flight"], still_start_s=0.0, motion_ramp_s=0.0,
+                                 roll_amp_deg=28.0, yaw_rate_amp_dps=45.0, manoeuvre_amp_g=0.0, vibration_g=())
+    trial = scenario_trial(moving, 30.0, RATE_HZ, seed=3)
+    err = tilt_errors(DEFAULT_ESTIMATOR, trial, fed_from_calibration(trial, CAL))
+    assert np.abs(err[trial.t_s >= 5.0]).max() <= 2.0
+
+
+@pytest.mark.parametrize("knock_deg", [120.0, 179.0])
+def test_knocked_off_on_a_still_board_back_within_1_degree_in_5_s(knock_deg):
+    samples = knocked_samples([(4.0, knock_deg)], 14.0)
+    estimator = make_estimator(DEFAULT_ESTIMATOR)
+    out = np.degrees([estimator.update(s, DT)[:2] for s in samples])
+    t = np.arange(len(samples)) * DT
+    err = (out - [20.0, -10.0] + 180.0) % 360.0 - 180.0
+    knock_end_s = 4.0 + knock_deg / 400.0
+    assert np.abs(err[(t > knock_end_s) & (t < knock_end_s + 0.1)]).max() > 45.0   # it was knocked off
+    assert settled_after_s(np.abs(err).max(axis=1), t, knock_end_s) <= 5.0
+
+
+def test_relevels_in_every_still_period():
+    knocks = [(3.0, 90.0), (10.0, 150.0), (17.0, 60.0)]
+    samples = knocked_samples(knocks, 24.0)
+    estimator = make_estimator(DEFAULT_ESTIMATOR)
+    out = np.degrees([estimator.update(s, DT)[:2] for s in samples])
+    t = np.arange(len(samples)) * DT
+    err = np.abs((out - [20.0, -10.0] + 180.0) % 360.0 - 180.0).max(axis=1)
+    for start_s, angle_deg in knocks:
+        end_s = start_s + angle_deg / 400.0
+        window = (t > end_s + 5.0) & (t < start_s + 7.0)
+        assert err[window].max() < 1.0, start_s
+
+
+def test_railed_flip_is_detected_and_back_within_1_degree_5_s_after():
+    """A 900 °/s flip on a ±500 °/s gyro, through the gateway's decoder and rail detector."""
+    trial = railed_flip_trial(RATE_HZ, seed=0)
+    replay = replay_through_gateway(trial, CAL)
+    assert replay.rail_episodes >= 1 and replay.clip_counts[3] > 0
+    err = tilt_errors(DEFAULT_ESTIMATOR, trial, replay.fed)
+    flip_end_s = 8.8
+    assert np.abs(err[(trial.t_s > flip_end_s) & (trial.t_s < flip_end_s + 0.5)]).max() > 20.0
+    assert settled_after_s(np.abs(err).max(axis=1), trial.t_s, flip_end_s) <= 5.0
+
+
+def test_railed_accelerometer_samples_stay_out_of_the_tilt():
+    """A level still board whose accelerometer then reads 30° of roll: railed, it is ignored; not railed, followed."""
+    level = still_samples(0.0, 0.0, seconds=3.0)
+    wrong = still_samples(30.0, 0.0, seconds=3.0, seed=4)
+    final = {}
+    for railed in (0b000111, 0):
+        estimator = make_estimator(DEFAULT_ESTIMATOR)
+        for sample in level:
+            estimator.update(sample, DT)
+        for sample in wrong:
+            attitude = estimator.update(sample, DT, railed)
+        final[railed] = math.degrees(attitude.roll_rad)
+    assert abs(final[0b000111]) < 0.5
+    assert final[0] == pytest.approx(30.0, abs=1.0)
+
+
+def test_clipping_under_vibration_is_detected_and_the_tilt_holds():
+    from fusion.sim import clipped_vibration_trial
+    trial = clipped_vibration_trial(RATE_HZ, seed=0)
+    replay = replay_through_gateway(trial, CAL)
+    assert replay.clip_counts[2] > 100 and replay.rail_episodes > 10
+    assert score(run(DEFAULT_ESTIMATOR, trial, replay.fed), trial).inclination_rms_deg < 1.0
+
+
+@pytest.mark.parametrize("rate_hz", [100.0, 286.0, 1000.0])
+def test_default_runs_from_100_to_1000_hz(rate_hz):
+    trial = broadband_trial("handheld", 20.0, rate_hz, seed=4)
+    result = score(run(DEFAULT_ESTIMATOR, trial, fed_from_calibration(trial, CAL)), trial)
+    assert result.inclination_rms_deg < 3.0
 
 
 def test_configure_of_the_report_filter_keeps_its_state():

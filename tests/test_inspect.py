@@ -7,8 +7,9 @@ import re
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from fusion.sim import SimBlock
+from gateway.links.sim import encode_block
 from gateway.mavlink.endpoints import TlogWriter
-from gateway.simulator import SimBlock, encode_block
 from tests.support import CHUNK_FRAMES, RATE_HZ, chunks_of, flight, write_capture
 
 

@@ -3,7 +3,7 @@
 Every test starts ``python -m gateway.cli`` as a subprocess and looks only at
 what leaves it: UDP datagrams parsed by pymavlink, tlog files, its exit status
 and its stderr. The "serial port" is a pseudo-terminal fed at the IMU's 510 Hz
-with protocol-1 bytes from ``gateway.simulator``, whose truth (Euler angles,
+with protocol-1 bytes from ``fusion.sim``, whose truth (Euler angles,
 ADC counts) the tests keep. Listeners bind 127.0.0.1 port 0, so no test touches
 a ground station on 14550 and parallel runs do not collide. Every wait has a
 deadline and every subprocess and thread is stopped in fixture teardown.
@@ -31,7 +31,8 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
 from fusion.boards import load_board
-from gateway.simulator import SCENARIOS, FlightSimulator, SimBlock, encode_block
+from fusion.sim import SCENARIOS, FlightSimulator, SimBlock
+from gateway.links.sim import encode_block
 from tests.support import ROOT, START_TIMEOUT_S, Gateway
 
 RATE_HZ = 510

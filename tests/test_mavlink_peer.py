@@ -21,7 +21,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
 from fusion.boards import load_board
-from gateway.simulator import SCENARIOS, FlightSimulator
+from fusion.sim import SCENARIOS, FlightSimulator
 from tests.support import Gateway, free_udp_port
 
 ROOT = Path(__file__).parents[1]
@@ -436,7 +436,7 @@ def test_replay_does_not_pick_up_the_live_gateways_overrides(tmp_path):
     (home / "imu-gateway").mkdir(parents=True)
     (home / "imu-gateway" / "params.yaml").write_text("settings: {SR_ATTITUDE: 5}\n")
     cal = load_board("ts2").calibration("4g")
-    from gateway.simulator import encode_block
+    from gateway.links.sim import encode_block
     (tmp_path / "f.bin").write_bytes(encode_block(FlightSimulator(SCENARIOS["bench"], cal, 510.0, 1).next_block(1020)))
     env = {**os.environ, "XDG_CONFIG_HOME": str(home)}
     subprocess.run([sys.executable, "-m", "gateway.cli", "replay", str(tmp_path / "f.bin"), "--speed", "0", "-q",

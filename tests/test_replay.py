@@ -25,9 +25,10 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
+from fusion.sim import SimBlock
 from gateway.files import iter_capture_chunks, read_samples
 from gateway.files.tlog import read_tlog
-from gateway.simulator import SimBlock, encode_block
+from gateway.links.sim import encode_block
 from tests.support import CHUNK_FRAMES, RATE_HZ, chunks_of, flight, free_udp_port, write_capture
 
 ROOT = Path(__file__).parents[1]

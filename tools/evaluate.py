@@ -1,33 +1,57 @@
-"""``imu-gateway evaluate``: estimators side by side against a reference, as the report's Tables 6.9–6.10."""
+"""``imu-gateway evaluate``: estimators side by side against a reference orientation.
+
+Each trial (a BROAD ``.mat``, a reference CSV, a folder of them, a rig
+recording, or a simulated flight) becomes a board's 12-bit counts and goes
+the way live data goes: protocol-1 bytes → the gateway's decoder → sample
+clock → calibration → rail detector → estimator (``build_pipeline`` with no
+endpoints and a tap). Every estimator then gets the same decoded samples.
+"""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib.util
+import math
+from typing import Sequence
 
-from fusion.boards import ACCEL_RANGES, CHANNELS, load_board
-from fusion.estimators import ESTIMATORS
-from fusion.evaluation import (AXES, Run, Trial, evaluate as evaluate_trials, format_table, potentiometer_trial, run,
-                               simulated_trial)
+import numpy as np
+
+from fusion.boards import ACCEL_RANGES, CHANNELS, Calibration, load_board
+from fusion.estimators import DEFAULT_ESTIMATOR, ESTIMATORS
+from fusion.estimators.base import Attitude
+from fusion.evaluation import AXES, Fed, Run, Score, format_table, potentiometer_trial, run, score
 from fusion.peers import PEER_MODULES, PEERS
+from fusion.recordings import BROAD_CITATION, RecordingError, ReferenceTrial, read_trials
+from fusion.sim import SCENARIOS, scenario_trial
 from gateway.cli import positive_float
+from gateway.config import load_config
 from gateway.errors import UserError
-from gateway.simulator import SCENARIOS
+from gateway.framing import encode_protocol1
+from gateway.pipeline import Pipeline, build_pipeline
 
-_EPILOG = """\
+_EPILOG = f"""\
 examples:
-  imu-gateway evaluate --scenario hover --seconds 60 --seeds 3
-  imu-gateway evaluate --scenario aggressive --estimators helicopter,fusion-ahrs,madgwick --plot figures/
+  imu-gateway evaluate ../shared/datasets/broad/            # every BROAD trial in the folder, board TS2 at 4 g
+  imu-gateway evaluate 06_undisturbed_fast_rotation_A.mat --board ts1 --plot figures/
+  imu-gateway evaluate my_bench.csv --estimators helicopter,fusion-ahrs
+  imu-gateway evaluate --scenario aggressive --seconds 60 --seeds 3
   imu-gateway evaluate rig.bin --reference-channel ax --reference-axis roll --board ts1 --accel-range 2g
 
-On a recording, one ADC channel carries the rig's potentiometer (angle = 69.5 V - 54.3,
-smoothed over 21 samples, as the report's rig); that channel is fed to the estimators as zero.
-Peers (fusion-ahrs, madgwick, mahony, ekf) need the optional extras: pip install 'imu-gateway[evaluate]'.
-Their gyro bias is the mean over the still start (--still-s), their gains fusion.peers.TUNED.
+A trial passes through the board's inverse calibration into 12-bit counts (clipped at the
+ADC's ends: TS1's gyro rails on fast rotation), then through the gateway's decoder,
+calibration, rail detector and estimator. Scores: the inclination error (angle between true
+and estimated gravity direction; BROAD's heading-free measure) and roll/pitch, RMS over the
+scored samples (BROAD: its movement phase).
+Reference CSV: a header with t_s,ax_g,ay_g,az_g,wx_dps,wy_dps,wz_dps (body FRD), then
+qw,qx,qy,qz (body to NED) or roll_deg,pitch_deg, optionally scored (1 where errors count).
+BROAD recordings: {BROAD_CITATION}.
+Peers (fusion-ahrs, madgwick, mahony, ekf) need the optional extras: pip install 'imu-gateway[evaluate]';
+their gyro bias is the mean over the trial's still start, their gains fusion.peers.TUNED.
 """
 
-# always run for the figures, which draw them as the report's Figures 6.62-6.66 do
-_PLOT_REFERENCES = ("accel-only", "gyro-only")
+# always run for the figures
+_PLOT_REFERENCES = ("accel-only",)
 
 
 def _available_peers() -> list[str]:
@@ -38,28 +62,29 @@ def register(sub: argparse._SubParsersAction, summary: str) -> None:
     parser = sub.add_parser("evaluate", help=summary,
                             description="Run estimators side by side and print their RMS errors and cost.",
                             epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("path", nargs="?", metavar="RECORDING",
-                        help="recording with a reference channel (any format gateway.files reads)")
+    parser.add_argument("paths", nargs="*", metavar="RECORDING",
+                        help="BROAD .mat, reference .csv, folders of them, or one rig recording "
+                             "with --reference-channel (any format gateway.files reads)")
     parser.add_argument("--scenario", choices=list(SCENARIOS), default="bench",
                         help="simulated flight when no RECORDING is given (default bench)")
-    parser.add_argument("--seconds", type=positive_float, default=60.0, metavar="S", help="simulated length (default 60)")
+    parser.add_argument("--seconds", type=positive_float, default=60.0, metavar="S",
+                        help="simulated length (default 60)")
     parser.add_argument("--seed", type=int, default=0, metavar="N", help="first simulation seed (default 0)")
     parser.add_argument("--seeds", type=int, default=1, metavar="K", help="flights, seeds N..N+K-1 (default 1)")
     parser.add_argument("--estimators", metavar="A,B,...",
                         help=f"which to run (default: all of {', '.join([*ESTIMATORS, *PEERS])} that are installed)")
-    parser.add_argument("--reference-channel", choices=CHANNELS, help="channel carrying the potentiometer")
+    parser.add_argument("--reference-channel", choices=CHANNELS,
+                        help="rig recording: channel carrying the potentiometer")
     parser.add_argument("--reference-axis", choices=AXES[:2], default="roll",
-                        help="the rig's degree of freedom (default roll)")
+                        help="rig recording: its degree of freedom (default roll)")
     parser.add_argument("--still-s", type=float, default=2.0, metavar="S",
-                        help="recording: length of the still start, for the peers' gyro bias (default 2)")
-    parser.add_argument("--skip-s", type=float, default=1.0, metavar="S",
-                        help="not scored at the start (default 1)")
+                        help="rig recording: length of the still start, for the peers' gyro bias (default 2)")
     parser.add_argument("--board", default="ts2", metavar="ts1|ts2|PATH", help="sensor board (default ts2)")
     parser.add_argument("--accel-range", choices=ACCEL_RANGES, default="4g", help="g-select range (default 4g)")
     parser.add_argument("--rate", type=positive_float, default=510.0, metavar="HZ", dest="rate_hz",
-                        help="sample rate per channel (default 510)")
+                        help="simulation and rig recording: sample rate per channel (default 510)")
     parser.add_argument("--frame-variant", choices=("auto", "9", "10"), default="auto",
-                        help="protocol-1 payload of a raw recording (default auto)")
+                        help="protocol-1 payload of a raw rig recording (default auto)")
     parser.add_argument("--plot", metavar="DIR", help="write PNG figures here (needs matplotlib)")
     parser.set_defaults(func=evaluate)
 
@@ -79,36 +104,108 @@ def _names(text: str | None) -> list[str]:
     return names
 
 
-def _trials(args: argparse.Namespace) -> list[Trial]:
-    calibration = load_board(args.board).calibration(args.accel_range)
-    if args.path is None:
-        if args.seconds <= 0 or args.seeds < 1:
-            raise UserError("--seconds must be positive and --seeds at least 1")
-        return [simulated_trial(args.scenario, args.seconds, seed, calibration, args.rate_hz)
+def _trials(args: argparse.Namespace, calibration: Calibration) -> list[ReferenceTrial]:
+    if not args.paths:
+        if args.seeds < 1:
+            raise UserError("--seeds must be at least 1")
+        return [scenario_trial(SCENARIOS[args.scenario], args.seconds, args.rate_hz, seed)
                 for seed in range(args.seed, args.seed + args.seeds)]
-    if args.reference_channel is None:
-        raise UserError("a recording needs --reference-channel: the ADC channel carrying the potentiometer")
-    from gateway.files import read_samples
-    variant = None if args.frame_variant == "auto" else int(args.frame_variant)
-    recording = read_samples(args.path, rate_hz=args.rate_hz, frame_variant=variant)
-    return [potentiometer_trial(args.path, recording.t_s, recording.counts, calibration, args.reference_channel,
-                                args.reference_axis, args.still_s, args.rate_hz)]
+    if args.reference_channel is not None:
+        if len(args.paths) != 1:
+            raise UserError("--reference-channel scores one rig recording at a time")
+        from gateway.files import read_samples
+        variant = None if args.frame_variant == "auto" else int(args.frame_variant)
+        recording = read_samples(args.paths[0], rate_hz=args.rate_hz, frame_variant=variant)
+        return [potentiometer_trial(args.paths[0], recording.t_s, recording.counts, calibration,
+                                    args.reference_channel, args.reference_axis, args.still_s, args.rate_hz)]
+    try:
+        return read_trials(args.paths)
+    except RecordingError as exc:
+        raise UserError(f"{exc} (a rig recording needs --reference-channel)") from None
+
+
+@dataclasses.dataclass
+class GatewayReplay:
+    """A trial as the gateway saw it: what its estimator was fed, what the default estimator said, the rails."""
+
+    fed: Fed
+    attitude_deg: np.ndarray     # N×6 of the estimator the pipeline ran (°, °/s)
+    rail_episodes: int
+    clip_counts: list[int]
+
+
+def replay_through_gateway(trial: ReferenceTrial, calibration: Calibration, board: str = "ts2",
+                           estimator: str = DEFAULT_ESTIMATOR) -> GatewayReplay:
+    """The trial's counts as protocol-1 bytes (with frame counters), through ``build_pipeline``'s path."""
+    counts = trial.counts(calibration)
+    data = b"".join(encode_protocol1(c, i & 0xFF) for i, c in enumerate(counts.tolist()))
+    cfg = load_config(None, {"source": None, "protocol": 1, "frame_variant": 10, "board": board,
+                             "accel_range": calibration.accel_range, "rate_hz": trial.rate_hz,
+                             "estimator": estimator})
+    samples: list[Sequence[float]] = []
+    railed: list[int] = []
+    stamps: list[float] = []
+    attitudes: list[Attitude] = []
+    pipeline: Pipeline
+
+    def tap(t_s: float, frame_counts: Sequence[int] | None, sample: Sequence[float], attitude: Attitude) -> None:
+        samples.append(sample)
+        railed.append(pipeline.rails.mask)
+        stamps.append(t_s)
+        attitudes.append(attitude)
+
+    pipeline = build_pipeline(cfg, calibration, None, tap=tap)
+    chunk = 4096
+    for i in range(0, len(data), chunk):
+        pipeline.feed(data[i:i + chunk])
+    if len(samples) != len(counts):
+        raise RuntimeError(f"{trial.name}: {len(counts)} frames sent, {len(samples)} decoded")
+    t = np.array(stamps)
+    dt = np.diff(t, prepend=t[0] - 1.0 / trial.rate_hz)
+    fed = Fed(np.array(samples, dtype=float), dt, np.array(railed, dtype=np.int64))
+    return GatewayReplay(fed, np.degrees(np.array(attitudes, dtype=float)), pipeline.rails.episodes,
+                         list(pipeline.rails.clip_counts))
+
+
+def _summary(trials: Sequence[ReferenceTrial], scores: dict[str, list[Score]]) -> str:
+    names = list(scores)
+    width = max(12, *(len(n) + 2 for n in names))
+    head = f"{'trial':<34}" + "".join(f"{n:>{width}}" for n in names)
+    lines = ["inclination RMS (°) per trial", head, "-" * len(head)]
+    for i, trial in enumerate(trials):
+        cells = "".join(f"{scores[n][i].inclination_rms_deg:{width}.2f}" for n in names)
+        lines.append(f"{trial.name[:33]:<34}{cells}")
+    gm = [math.exp(float(np.mean(np.log([max(s.inclination_rms_deg, 1e-9) for s in scores[n]])))) for n in names]
+    lines.append(f"{'geometric mean':<34}" + "".join(f"{v:{width}.2f}" for v in gm))
+    return "\n".join(lines)
 
 
 def evaluate(args: argparse.Namespace) -> int:
     names = _names(args.estimators)
-    trials = _trials(args)
-    scores, runs = evaluate_trials(names, trials, args.skip_s)
-    title = args.path or f"{args.scenario}: {len(trials)} × {args.seconds:g} s from seed {args.seed}"
-    print(format_table(f"{title} (RMS after {args.skip_s:g} s; median cost per update)", scores))
-    if args.plot:
-        if importlib.util.find_spec("matplotlib") is None:
-            raise UserError("--plot needs matplotlib: pip install 'imu-gateway[evaluate]'")
-        from fusion.plots import plot_trial
-        for i, trial in enumerate(trials):
-            drawn: dict[str, Run] = {name: runs[name][i] for name in names}
+    calibration = load_board(args.board).calibration(args.accel_range)
+    trials = _trials(args, calibration)
+    if args.plot and importlib.util.find_spec("matplotlib") is None:
+        raise UserError("--plot needs matplotlib: pip install 'imu-gateway[evaluate]'")
+    scores: dict[str, list[Score]] = {name: [] for name in names}
+    for trial in trials:
+        replay = replay_through_gateway(trial, calibration, args.board)
+        runs = {name: run(name, trial, replay.fed) for name in names}
+        for name in names:
+            scores[name].append(score(runs[name], trial))
+        rails = (f"; railed: {replay.rail_episodes} episodes, samples per channel "
+                 f"{' '.join(map(str, replay.clip_counts))}" if replay.rail_episodes else "")
+        print(format_table(f"\n{trial.name} ({len(trial.t_s)} samples at {trial.rate_hz:.6g} Hz, "
+                           f"board {args.board} {args.accel_range}{rails})",
+                           [scores[name][-1] for name in names]))
+        if trial.source:
+            print(f"data: {trial.source}")
+        if args.plot:
+            from fusion.plots import plot_trial
+            drawn: dict[str, Run] = dict(runs)
             for name in _PLOT_REFERENCES:
-                drawn.setdefault(name, run(name, trial))
+                drawn.setdefault(name, run(name, trial, replay.fed))
             for path in plot_trial(trial, drawn, args.plot):
                 print(f"wrote {path}")
+    if len(trials) > 1:
+        print("\n" + _summary(trials, scores))
     return 0

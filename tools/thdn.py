@@ -9,6 +9,7 @@ import sys
 import numpy as np
 
 from fusion.boards import CHANNELS
+from fusion.plots import fitted_range
 from fusion.quality import ThdnResult, rate_from_times, thdn
 from gateway.cli import positive_float
 from gateway.errors import UserError
@@ -82,7 +83,10 @@ def _sweep(args: argparse.Namespace) -> int:
     if args.plot:
         plt = pyplot()
         figure, ax = plt.subplots(figsize=(7, 4))
-        ax.plot([r.test_freq_hz for _, r in measured], [r.thdn for _, r in measured], "o-")
+        thdn = [r.thdn for _, r in measured]
+        ax.plot([r.test_freq_hz for _, r in measured], thdn, "o-")
+        # from zero, and at least 0.05 tall: a flat sweep stays a flat line, not a peak
+        ax.set_ylim(0.0, max(fitted_range([np.array(thdn)], 0.0, 100.0, min_span=0.05)[1], 0.05))
         ax.set_xlabel("test frequency (Hz)")
         ax.set_ylabel("THD+N")
         ax.set_title(f"THD+N of the acquisition channel, {args.channel}")

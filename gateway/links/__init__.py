@@ -13,8 +13,8 @@ def open_link(source: str, calibration: Calibration, rate_hz: float) -> Link:
     """A link from ``--source``; LinkError with what was wrong and the forms accepted."""
     try:
         if source == "sim" or source.startswith("sim:"):
+            from fusion.sim import SCENARIOS
             from gateway.links.sim import SimLink
-            from gateway.simulator import SCENARIOS
             scenario = source.partition(":")[2] or "flight"
             if scenario not in SCENARIOS:
                 raise LinkError(f"source {source!r}: unknown scenario (choose {', '.join(SCENARIOS)})")

@@ -5,7 +5,8 @@ from __future__ import annotations
 import time
 
 from fusion.boards import Calibration
-from gateway.simulator import SCENARIOS, FlightSimulator, encode_block
+from fusion.sim import SCENARIOS, FlightSimulator, SimBlock
+from gateway.framing import encode_protocol1
 
 
 class SimLink:
@@ -40,3 +41,11 @@ class SimLink:
 
     def close(self) -> None:
         pass
+
+
+def encode_block(block: SimBlock, with_counter: bool = True) -> bytes:
+    """The block as protocol-1 bytes, as the board sends them."""
+    counts = block.counts.tolist()
+    if with_counter:
+        return b"".join(encode_protocol1(c, k) for c, k in zip(counts, block.counters.tolist(), strict=True))
+    return b"".join(encode_protocol1(c) for c in counts)

@@ -1,0 +1,226 @@
+"""Recordings with a reference orientation, as evaluation trials: BROAD ``.mat`` files and reference CSVs.
+
+A :class:`ReferenceTrial` holds what a real IMU measured, in physical units
+and body FRD (specific force in g, rates in °/s), with the true gravity
+direction in body axes (the heading-free part of the reference). The
+evaluation turns it into a board's 12-bit counts (:meth:`ReferenceTrial.counts`)
+and runs those through the gateway's own decode → calibrate → estimate path.
+
+BROAD — D. Laidig, M. Caruso, A. Cereatti, T. Seel, "BROAD — A Benchmark for
+Robust Inertial Orientation Estimation", Data 6 (7), 2021,
+doi:10.3390/data6070072, CC BY 4.0 — stores accelerometer (m/s²) and gyro
+(rad/s) in a z-up sensor frame and the optical orientation as a quaternion,
+sensor → ENU. Negating y and z of both sensors gives body FRD; the reference
+goes the same way.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fusion.boards import Calibration
+
+G_MS2 = 9.80665
+BROAD_CITATION = ("BROAD: D. Laidig, M. Caruso, A. Cereatti, T. Seel, Data 6 (7) 2021, "
+                  "doi:10.3390/data6070072, CC BY 4.0")
+# body FRD = BROAD's z-up sensor frame turned 180° about x
+_SENSOR_TO_BODY = np.diag([1.0, -1.0, -1.0])
+# NED from ENU: north = y, east = x, down = −z
+_ENU_TO_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+# CSV columns: time, the six channels (body FRD, g and °/s), then a quaternion or roll/pitch
+CSV_CHANNELS = ("t_s", "ax_g", "ay_g", "az_g", "wx_dps", "wy_dps", "wz_dps")
+CSV_QUATERNION = ("qw", "qx", "qy", "qz")
+CSV_TILT = ("roll_deg", "pitch_deg")
+CSV_SCORED = "scored"
+
+
+class RecordingError(ValueError):
+    """A recording that cannot be read as a trial; the message names the file and what is wrong."""
+
+
+@dataclass
+class ReferenceTrial:
+    """A recording (or a simulated flight) with its truth, in physical units, body FRD."""
+
+    name: str
+    rate_hz: float
+    t_s: np.ndarray            # N
+    accel_g: np.ndarray        # N×3 specific force
+    gyro_dps: np.ndarray       # N×3 body rates as the gyro reads them
+    down_body: np.ndarray      # N×3 unit gravity direction in body axes (NaN: no reference)
+    yaw_deg: np.ndarray        # N reference yaw (NaN: none); its zero is arbitrary
+    scored: np.ndarray         # N bool: where errors count (BROAD: the movement phase)
+    still_s: float             # length of the still start (0: none), where peers take their gyro bias
+    source: str = ""           # citation of the data, for tables and figures
+
+    def counts(self, calibration: Calibration) -> np.ndarray:
+        """N×6 ADC counts the board would read, board order (its inverse calibration, rounded and clipped)."""
+        return calibration.counts_from_body(self.accel_g, self.gyro_dps)
+
+    @property
+    def reference_tilt_deg(self) -> np.ndarray:
+        """N×2 roll and pitch (°) of the reference gravity direction, as :func:`tilt_from_down`."""
+        return np.degrees(tilt_from_down(self.down_body))
+
+
+def tilt_from_down(down_body: np.ndarray) -> np.ndarray:
+    """N×2 ZYX roll, pitch (rad) of the unit down vectors in body axes (the third row of body → NED)."""
+    d = np.asarray(down_body, dtype=float)
+    return np.stack([np.arctan2(d[:, 1], d[:, 2]), np.arctan2(-d[:, 0], np.hypot(d[:, 1], d[:, 2]))], axis=1)
+
+
+def down_from_tilt(roll_rad: np.ndarray, pitch_rad: np.ndarray) -> np.ndarray:
+    """N×3 unit down vectors in body axes for ZYX roll and pitch (rad)."""
+    cp = np.cos(pitch_rad)
+    return np.stack([-np.sin(pitch_rad), cp * np.sin(roll_rad), cp * np.cos(roll_rad)], axis=1)
+
+
+def _rotation_matrices(quat_wxyz: np.ndarray) -> np.ndarray:
+    w, x, y, z = (quat_wxyz[:, i] for i in range(4))
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1),
+    ], axis=-2)
+
+
+def _down_and_yaw(body_to_ned: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Down in body axes (third row) and ZYX yaw (°, starting at 0 where first known) of N rotations."""
+    down = body_to_ned[:, 2, :]
+    yaw = np.degrees(np.arctan2(body_to_ned[:, 1, 0], body_to_ned[:, 0, 0]))
+    known = np.flatnonzero(np.isfinite(yaw))
+    if len(known):
+        yaw = yaw - yaw[known[0]]
+    return down, yaw
+
+
+def _still_start_s(scored: np.ndarray, rate_hz: float) -> float:
+    moving = np.flatnonzero(scored)
+    return float(moving[0] / rate_hz) if len(moving) else len(scored) / rate_hz
+
+
+def read_broad(path: str | Path) -> ReferenceTrial:
+    """One BROAD trial (``.mat``) in body FRD; scored over its ``movement`` phase where the cameras saw it."""
+    from scipy.io import loadmat
+    path = Path(path)
+    try:
+        data = loadmat(str(path))
+    except (OSError, ValueError, NotImplementedError) as exc:
+        raise RecordingError(f"{path}: not a readable MATLAB file ({exc})") from None
+    missing = [k for k in ("imu_acc", "imu_gyr", "opt_quat", "movement", "sampling_rate") if k not in data]
+    if missing:
+        raise RecordingError(f"{path}: not a BROAD trial, {', '.join(missing)} missing")
+    rate_hz = float(np.asarray(data["sampling_rate"]).ravel()[0])
+    accel_g = np.asarray(data["imu_acc"], dtype=float) @ _SENSOR_TO_BODY / G_MS2
+    gyro_dps = np.degrees(np.asarray(data["imu_gyr"], dtype=float) @ _SENSOR_TO_BODY)
+    quat = np.asarray(data["opt_quat"], dtype=float)
+    body_to_ned = _ENU_TO_NED @ _rotation_matrices(quat) @ _SENSOR_TO_BODY
+    down, yaw = _down_and_yaw(body_to_ned)
+    movement = np.asarray(data["movement"]).ravel().astype(bool)
+    scored = movement & np.isfinite(down).all(axis=1)
+    n = len(accel_g)
+    return ReferenceTrial(path.stem, rate_hz, np.arange(n) / rate_hz, accel_g, gyro_dps, down, yaw, scored,
+                          _still_start_s(movement, rate_hz), BROAD_CITATION)
+
+
+def read_reference_csv(path: str | Path) -> ReferenceTrial:
+    """A CSV with a header: ``t_s``, ``ax_g`` … ``wz_dps`` (body FRD), then ``qw qx qy qz`` (body → NED)
+    or ``roll_deg pitch_deg``, optionally ``scored`` (1 where errors count; default everywhere after
+    the still start, which is the samples before the first motion of more than 10 °/s)."""
+    path = Path(path)
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            rows = list(csv.reader(f))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise RecordingError(f"{path}: cannot read ({exc})") from None
+    if len(rows) < 3:
+        raise RecordingError(f"{path}: expected a header row and at least two samples")
+    header = [h.strip() for h in rows[0]]
+    missing = [c for c in CSV_CHANNELS if c not in header]
+    has_quat = all(c in header for c in CSV_QUATERNION)
+    if missing or not (has_quat or all(c in header for c in CSV_TILT)):
+        raise RecordingError(f"{path}: header needs {', '.join(CSV_CHANNELS)} and either "
+                             f"{', '.join(CSV_QUATERNION)} or {', '.join(CSV_TILT)}"
+                             + (f" ({', '.join(missing)} missing)" if missing else ""))
+    try:
+        values = np.array([[float(v) for v in row] for row in rows[1:] if row], dtype=float)
+    except ValueError as exc:
+        raise RecordingError(f"{path}: {exc}") from None
+    if values.shape[1] != len(header):
+        raise RecordingError(f"{path}: {values.shape[1]} columns per row, the header names {len(header)}")
+    col = {name: values[:, i] for i, name in enumerate(header)}
+    t = col["t_s"]
+    if not (np.diff(t) > 0).all():
+        raise RecordingError(f"{path}: t_s must increase")
+    rate_hz = (len(t) - 1) / (t[-1] - t[0])
+    accel = np.stack([col[c] for c in CSV_CHANNELS[1:4]], axis=1)
+    gyro = np.stack([col[c] for c in CSV_CHANNELS[4:7]], axis=1)
+    if has_quat:
+        quat = np.stack([col[c] for c in CSV_QUATERNION], axis=1)
+        quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+        down, yaw = _down_and_yaw(_rotation_matrices(quat))
+    else:
+        down = down_from_tilt(np.radians(col["roll_deg"]), np.radians(col["pitch_deg"]))
+        yaw = np.full(len(t), np.nan)
+    if CSV_SCORED in col:
+        scored = col[CSV_SCORED] > 0.5
+        still_s = _still_start_s(scored, rate_hz)
+    else:
+        moving = np.flatnonzero(np.abs(gyro - gyro[: max(1, int(rate_hz))].mean(axis=0)).max(axis=1) > 10.0)
+        still_s = float(t[moving[0]] - t[0]) if len(moving) else 0.0
+        scored = t - t[0] >= still_s
+    scored &= np.isfinite(down).all(axis=1)
+    return ReferenceTrial(path.stem, float(rate_hz), t - t[0], accel, gyro, down, yaw, scored, still_s)
+
+
+def read_trials(paths: list[str]) -> list[ReferenceTrial]:
+    """Each path a BROAD ``.mat``, a reference ``.csv`` or a folder of them (sorted by name)."""
+    files: list[Path] = []
+    for text in paths:
+        p = Path(text)
+        if p.is_dir():
+            found = sorted(q for q in p.iterdir() if q.suffix.lower() in (".mat", ".csv"))
+            if not found:
+                raise RecordingError(f"{p}: no .mat or .csv recordings in this folder")
+            files += found
+        elif p.exists():
+            files.append(p)
+        else:
+            raise RecordingError(f"{p}: no such file or folder")
+    out = []
+    for f in files:
+        if f.suffix.lower() == ".mat":
+            out.append(read_broad(f))
+        elif f.suffix.lower() == ".csv":
+            out.append(read_reference_csv(f))
+        else:
+            raise RecordingError(f"{f}: expected a BROAD .mat or a reference .csv")
+    return out
+
+
+def inclination_error_deg(down_true: np.ndarray, down_est: np.ndarray) -> np.ndarray:
+    """N angles (°) between true and estimated gravity directions: BROAD's heading-free error."""
+    cross = np.linalg.norm(np.cross(down_true, down_est), axis=1)
+    dot = np.einsum("ij,ij->i", down_true, down_est)
+    return np.degrees(np.arctan2(cross, dot))
+
+
+def still_tilt_check_deg(trial: ReferenceTrial, seconds: float = 1.0) -> float:
+    """Angle (°) between mean accelerometer and reference gravity over the first ``seconds`` with a reference.
+
+    A still board's specific force is −down: a sign or axis mistake in a
+    reader shows here as tens of degrees, a good conversion as one or two.
+    """
+    known = np.flatnonzero(np.isfinite(trial.down_body).all(axis=1))
+    if not len(known):
+        return math.nan
+    first = known[:max(1, int(seconds * trial.rate_hz))]
+    acc = -trial.accel_g[first].mean(axis=0)
+    ref = trial.down_body[first].mean(axis=0)
+    cos = float(np.dot(acc, ref) / (np.linalg.norm(acc) * np.linalg.norm(ref)))
+    return math.degrees(math.acos(max(-1.0, min(1.0, cos))))

@@ -1,0 +1,377 @@
+"""A simulated IMU on a helicopter: truth, sensor errors, and the ADC counts the board would read.
+
+A flight starts still (on the pad, rotors turning) and fades its motion in.
+Motion is a sum of sines per Euler angle (so rates are exact derivatives)
+and yaw turns. Manoeuvre acceleration is what a helicopter does: thrust
+along body −z, so horizontal acceleration comes from tilting the thrust and
+the accelerometer sees only part of the tilt; collective adds vertical
+acceleration. Then rotor and tail vibration, gyro bias with a random walk,
+white noise, the inverse of a board calibration and 12-bit quantisation.
+The bytes the board would send are :func:`gateway.links.sim.encode_block`'s job.
+Generated in blocks so a one-hour flight streams; the same seed always
+gives the same flight.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from fusion.boards import Calibration, load_board
+from fusion.frames import body_rates, dcm_body_to_ned, specific_force_body
+from fusion.recordings import ReferenceTrial, down_from_tilt
+
+_RAD = math.pi / 180.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """What the simulated flight does; every amplitude with its unit."""
+
+    name: str
+    roll_amp_deg: float = 10.0
+    pitch_amp_deg: float = 8.0
+    motion_freqs_hz: tuple[float, ...] = (0.05, 0.13, 0.31)
+    yaw_rate_amp_dps: float = 20.0
+    yaw_freq_hz: float = 0.02
+    # peak manoeuvre acceleration, g, on each NED axis: vertical from collective; horizontal
+    # partly from tilted thrust (the accelerometer cannot see it), partly from drag, gusts and
+    # rotor flapping with no tilt (the accelerometer takes it for tilt)
+    manoeuvre_amp_g: float = 0.05
+    manoeuvre_freqs_hz: tuple[float, ...] = (0.07, 0.21)
+    # share of the horizontal manoeuvre acceleration that comes from tilting the thrust
+    coordinated_share: float = 0.5
+    # (frequency Hz, amplitude g) of sinusoidal vibration on each accelerometer axis
+    vibration_g: tuple[tuple[float, float], ...] = ((40.0, 0.2), (200.0, 0.1))
+    vibration_gyro_dps: float = 1.0
+    gyro_bias_dps: float = 3.0
+    gyro_bias_walk_dps_per_sqrt_s: float = 0.02
+    accel_noise_g: float = 0.01
+    gyro_noise_dps: float = 0.5
+    # on the pad before the motion starts (vibration and sensor errors already on), s
+    still_start_s: float = 3.0
+    # the motion fades in over this long after the still start, s
+    motion_ramp_s: float = 2.0
+
+
+# rotor ~40 Hz and tail rotor ~200 Hz, at the amplitudes a scale helicopter's airframe sees
+_ROTOR_VIBRATION_G = ((40.0, 0.5), (200.0, 0.3))
+
+SCENARIOS: dict[str, Scenario] = {
+    s.name: s for s in (
+        Scenario("flight"),
+        Scenario("still", roll_amp_deg=0.0, pitch_amp_deg=0.0, yaw_rate_amp_dps=0.0,
+                 manoeuvre_amp_g=0.0, vibration_g=(), vibration_gyro_dps=0.0),
+        # the report's 1-DOF rig: a swinging arm, light vibration, gravity only
+        Scenario("bench", roll_amp_deg=25.0, pitch_amp_deg=2.0, motion_freqs_hz=(0.1, 0.23, 0.41),
+                 yaw_rate_amp_dps=0.0, manoeuvre_amp_g=0.0, vibration_g=((40.0, 0.02),),
+                 vibration_gyro_dps=0.2),
+        Scenario("hover", roll_amp_deg=5.0, pitch_amp_deg=5.0, manoeuvre_amp_g=0.1,
+                 vibration_g=_ROTOR_VIBRATION_G),
+        Scenario("aggressive", roll_amp_deg=30.0, pitch_amp_deg=20.0, motion_freqs_hz=(0.1, 0.3, 0.7),
+                 yaw_rate_amp_dps=60.0, yaw_freq_hz=0.05, manoeuvre_amp_g=0.3,
+                 vibration_g=_ROTOR_VIBRATION_G),
+    )
+}
+
+
+class SimBlock(NamedTuple):
+    """Consecutive samples of a simulated flight (N rows)."""
+
+    t_s: np.ndarray            # N, IMU clock
+    euler_rad: np.ndarray      # N×3 true roll, pitch, yaw
+    body_rate_rads: np.ndarray  # N×3 true body rates
+    gyro_bias_dps: np.ndarray  # N×3 true gyro bias (body axes)
+    counts: np.ndarray         # N×6 what the ADCs read
+    counters: np.ndarray       # N frame counters (mod 256)
+
+
+@dataclass
+class _Sines:
+    """Σ aᵢ sin(2π fᵢ t + φᵢ) with its derivative."""
+
+    amps: np.ndarray
+    freqs: np.ndarray
+    phases: np.ndarray
+
+    def value(self, t: np.ndarray) -> np.ndarray:
+        return (self.amps * np.sin(2 * np.pi * self.freqs * t[:, None] + self.phases)).sum(axis=1)
+
+    def rate(self, t: np.ndarray) -> np.ndarray:
+        w = 2 * np.pi * self.freqs
+        return (self.amps * w * np.cos(w * t[:, None] + self.phases)).sum(axis=1)
+
+
+def _sines(rng: np.random.Generator, amp: float, freqs: tuple[float, ...]) -> _Sines:
+    f = np.array(freqs, dtype=float) * rng.uniform(0.8, 1.25, len(freqs))
+    # split the amplitude so the peak stays near ``amp``
+    a = np.full(len(freqs), amp / max(len(freqs), 1))
+    return _Sines(a, f, rng.uniform(0, 2 * np.pi, len(freqs)))
+
+
+def _fade_in(t_s: np.ndarray, start_s: float, ramp_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Smooth-step envelope 0 → 1 from ``start_s`` over ``ramp_s``, and its time derivative (1/s)."""
+    if ramp_s <= 0:
+        return (t_s >= start_s).astype(float), np.zeros(len(t_s))
+    x = np.clip((t_s - start_s) / ramp_s, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x), 6.0 * x * (1.0 - x) / ramp_s
+
+
+@dataclass
+class FlightSimulator:
+    """Generates a flight block by block; keeps its truth."""
+
+    scenario: Scenario
+    calibration: Calibration
+    rate_hz: float = 510.0
+    seed: int = 0
+    _index: int = field(default=0, init=False)
+    _yaw_rad: float = field(default=0.0, init=False)
+    _yaw_rate_rads: float = field(default=0.0, init=False)
+
+    def __post_init__(self) -> None:
+        s, rng = self.scenario, np.random.default_rng(self.seed)
+        self._rng = rng
+        self._roll = _sines(rng, s.roll_amp_deg * _RAD, s.motion_freqs_hz)
+        self._pitch = _sines(rng, s.pitch_amp_deg * _RAD, s.motion_freqs_hz)
+        self._yaw_rate = _Sines(np.array([s.yaw_rate_amp_dps * _RAD]), np.array([s.yaw_freq_hz]),
+                                rng.uniform(0, 2 * np.pi, 1))
+        uncoordinated_g = (1.0 - s.coordinated_share) * s.manoeuvre_amp_g
+        self._accel = [_sines(rng, amp, s.manoeuvre_freqs_hz) for amp in
+                       (uncoordinated_g, uncoordinated_g, s.manoeuvre_amp_g)]
+        # the part of the thrust's horizontal component that accelerates the airframe (the rest
+        # is balanced by drag and wind), so its peak is the coordinated share of manoeuvre_amp_g
+        peak_tilt_rad = max(s.roll_amp_deg, s.pitch_amp_deg) * _RAD
+        coordinated_g = s.coordinated_share * s.manoeuvre_amp_g
+        self._thrust_share = min(1.0, coordinated_g / math.tan(peak_tilt_rad)) if peak_tilt_rad else 0.0
+        n_vib = max(len(s.vibration_g), 1)
+        self._vib_phase = rng.uniform(0, 2 * np.pi, (3, n_vib))
+        self._vib_freq_scale = rng.uniform(0.95, 1.05, n_vib)
+        self._bias_dps = rng.uniform(-1, 1, 3) * s.gyro_bias_dps
+
+    def _yaw(self, yaw_rate_rads: np.ndarray) -> np.ndarray:
+        """Yaw (rad) integrated from its rate by the trapezoid rule, carried across blocks."""
+        steps = np.concatenate([[self._yaw_rate_rads], yaw_rate_rads])
+        yaw = self._yaw_rad + np.cumsum(0.5 * (steps[1:] + steps[:-1]) / self.rate_hz)
+        if self._index == 0:
+            yaw -= yaw[0]
+        self._yaw_rad, self._yaw_rate_rads = float(yaw[-1]), float(yaw_rate_rads[-1])
+        return yaw
+
+    def _manoeuvre_ned_g(self, roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray,
+                         envelope: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """Acceleration in NED (N×3, g) of a helicopter whose thrust points along body −z."""
+        thrust_dir = -dcm_body_to_ned(roll, pitch, yaw)[:, :, 2]
+        accel = envelope[:, None] * np.stack([a.value(t) for a in self._accel], axis=1)
+        # thrust that holds height has magnitude 1/(cosφ cosθ) g
+        accel[:, :2] += self._thrust_share * thrust_dir[:, :2] / np.maximum(-thrust_dir[:, 2:], 0.1)
+        return accel
+
+    def next_block(self, n: int) -> SimBlock:
+        s, rng = self.scenario, self._rng
+        idx = np.arange(self._index, self._index + n)
+        t = idx / self.rate_hz
+        env, env_rate = _fade_in(t, s.still_start_s, s.motion_ramp_s)
+        roll_s, pitch_s = self._roll.value(t), self._pitch.value(t)
+        roll, pitch = env * roll_s, env * pitch_s
+        droll = env_rate * roll_s + env * self._roll.rate(t)
+        dpitch = env_rate * pitch_s + env * self._pitch.rate(t)
+        dyaw = env * self._yaw_rate.value(t)
+        yaw = self._yaw(dyaw)
+        self._index += n
+        rates = body_rates(roll, pitch, droll, dpitch, dyaw)
+        accel_g = specific_force_body(roll, pitch, yaw, self._manoeuvre_ned_g(roll, pitch, yaw, env, t))
+        vib_freqs = [freq * k for (freq, _), k in zip(s.vibration_g, self._vib_freq_scale, strict=False)]
+        for j, ((_, amp), freq) in enumerate(zip(s.vibration_g, vib_freqs, strict=True)):
+            accel_g += amp * np.sin(2 * np.pi * freq * t[:, None] + self._vib_phase[:, j])
+        accel_g += rng.normal(0.0, s.accel_noise_g, (n, 3)) if s.accel_noise_g else 0.0
+
+        walk = rng.normal(0.0, s.gyro_bias_walk_dps_per_sqrt_s / math.sqrt(self.rate_hz), (n, 3))
+        bias = self._bias_dps + np.cumsum(walk, axis=0)
+        self._bias_dps = bias[-1].copy()
+        gyro_dps = rates / _RAD + bias
+        if s.vibration_gyro_dps and s.vibration_g:
+            gyro_dps += s.vibration_gyro_dps * np.sin(2 * np.pi * vib_freqs[0] * t[:, None]
+                                                      + self._vib_phase[:, 0])
+        gyro_dps += rng.normal(0.0, s.gyro_noise_dps, (n, 3)) if s.gyro_noise_dps else 0.0
+        counts = self.calibration.counts_from_body(accel_g, gyro_dps)
+        return SimBlock(t, np.stack([roll, pitch, yaw], axis=1), rates, bias, counts, idx % 256)
+
+
+# ---------------------------------------------------------------------------------------------
+# Broadband flights for the benchmark, built without any estimator's model: the motion is a sum of
+# many sines at log-uniform random frequencies across MOTION_BAND_HZ (so the spectrum is broad, not
+# a few narrow lines), the linear acceleration likewise, independent of the attitude.
+
+MOTION_BAND_HZ = (0.05, 5.0)
+# simulated trials are scored from here on: the first second is every estimator's start-up
+SCORED_AFTER_S = 1.0
+_TONES = 40
+
+
+@dataclass(frozen=True)
+class BroadbandStyle:
+    """How a broadband flight moves and what disturbs its sensors; amplitudes with units."""
+
+    name: str
+    tilt_rms_deg: float            # RMS of roll and of pitch
+    yaw_rate_rms_dps: float
+    linear_accel_rms_g: float      # per NED axis, independent of the attitude
+    thrust_coupling: float         # share of the thrust's horizontal part that accelerates (0: none)
+    rotor_hz: float                # main rotor vibration (0: none); the tail rotor turns 4.6 times faster
+    vibration_g: float             # per axis, main rotor; the tail rotor adds half of it
+    vibration_gyro_dps: float
+    gyro_bias_dps: float           # each axis uniform in ± this
+    still_start_s: float           # still before the motion (0: moving from the first sample)
+
+
+BROADBAND_STYLES: dict[str, BroadbandStyle] = {
+    s.name: s for s in (
+        # a board waved by hand: tilts of tens of degrees, brisk, no vibration
+        BroadbandStyle("handheld", tilt_rms_deg=20.0, yaw_rate_rms_dps=40.0, linear_accel_rms_g=0.15,
+                       thrust_coupling=0.0, rotor_hz=0.0, vibration_g=0.0, vibration_gyro_dps=0.0,
+                       gyro_bias_dps=3.0, still_start_s=5.0),
+        # a scale helicopter: smaller tilts, accelerating by tilting, rotors vibrating, in the air at start
+        BroadbandStyle("helicopter", tilt_rms_deg=10.0, yaw_rate_rms_dps=25.0, linear_accel_rms_g=0.05,
+                       thrust_coupling=0.6, rotor_hz=27.0, vibration_g=0.4, vibration_gyro_dps=2.0,
+                       gyro_bias_dps=3.0, still_start_s=0.0),
+    )
+}
+
+
+def _tones(rng: np.random.Generator, rms: float, n: int = _TONES, slope: float = 1.0) -> _Sines:
+    """Sines at log-uniform frequencies over MOTION_BAND_HZ, amplitude ∝ f^−slope, RMS ``rms``.
+
+    Angles use slope 1 (their rates have a flat spectrum); accelerations slope 0 (a body that
+    moves to and fro does not accelerate one way for long).
+    """
+    low, high = MOTION_BAND_HZ
+    f = np.exp(rng.uniform(math.log(low), math.log(high), n))
+    a = f ** -slope
+    a *= rms * math.sqrt(2.0) / math.sqrt((a * a).sum())
+    return _Sines(a, f, rng.uniform(0, 2 * np.pi, n))
+
+
+def _anti_alias(freq_hz: float, rate_hz: float) -> float:
+    """Gain of the board's 4th-order anti-aliasing filter, its corner at 0.31 of the sample rate (160 Hz at 510)."""
+    return 1.0 / math.sqrt(1.0 + (freq_hz / (0.31 * rate_hz)) ** 8)
+
+
+def broadband_trial(style: str | BroadbandStyle, seconds: float, rate_hz: float, seed: int,
+                    start_s: float = 0.0) -> ReferenceTrial:
+    """A broadband flight (a style or its name) as a :class:`fusion.recordings.ReferenceTrial`.
+
+    ``start_s`` drops the first seconds: the same flight, joined mid-way.
+    """
+    s = BROADBAND_STYLES[style] if isinstance(style, str) else style
+    style_name = s.name
+    rng = np.random.default_rng(seed)
+    n = int(round((seconds + start_s) * rate_hz))
+    t = np.arange(n) / rate_hz
+    env, env_rate = _fade_in(t, s.still_start_s, 2.0 if s.still_start_s else 0.0)
+    roll_t, pitch_t = _tones(rng, s.tilt_rms_deg * _RAD), _tones(rng, s.tilt_rms_deg * _RAD)
+    yaw_rate_t = _tones(rng, s.yaw_rate_rms_dps * _RAD)
+    roll, pitch = env * roll_t.value(t), env * pitch_t.value(t)
+    droll = env_rate * roll_t.value(t) + env * roll_t.rate(t)
+    dpitch = env_rate * pitch_t.value(t) + env * pitch_t.rate(t)
+    dyaw = env * yaw_rate_t.value(t)
+    yaw = np.concatenate([[0.0], np.cumsum(0.5 * (dyaw[1:] + dyaw[:-1]) / rate_hz)])
+    rates_dps = body_rates(roll, pitch, droll, dpitch, dyaw) / _RAD
+    accel_ned = env[:, None] * np.stack([_tones(rng, s.linear_accel_rms_g, slope=0.0).value(t) for _ in range(3)],
+                                        axis=1)
+    if s.thrust_coupling:
+        thrust_dir = -dcm_body_to_ned(roll, pitch, yaw)[:, :, 2]
+        accel_ned[:, :2] += s.thrust_coupling * thrust_dir[:, :2] / np.maximum(-thrust_dir[:, 2:], 0.1)
+    accel_g = specific_force_body(roll, pitch, yaw, accel_ned)
+    if s.rotor_hz:
+        for freq, share in ((s.rotor_hz * rng.uniform(0.95, 1.05), 1.0), (4.6 * s.rotor_hz, 0.5)):
+            gain = _anti_alias(freq, rate_hz) * share
+            phases = rng.uniform(0, 2 * np.pi, (2, 3))
+            accel_g += gain * s.vibration_g * np.sin(2 * np.pi * freq * t[:, None] + phases[0])
+            rates_dps += gain * s.vibration_gyro_dps * np.sin(2 * np.pi * freq * t[:, None] + phases[1])
+    accel_g += rng.normal(0.0, 0.01, (n, 3))
+    bias = rng.uniform(-1, 1, 3) * s.gyro_bias_dps + np.cumsum(rng.normal(0.0, 0.02 / math.sqrt(rate_hz), (n, 3)),
+                                                              axis=0)
+    gyro_dps = rates_dps + bias + rng.normal(0.0, 0.5, (n, 3))
+    keep = t >= start_s
+    down = down_from_tilt(roll, pitch)
+    name = f"{style_name} {rate_hz:g} Hz seed {seed}" + (f" from {start_s:g} s" if start_s else "")
+    still_s = max(0.0, s.still_start_s - start_s)
+    t_trial = t[keep] - start_s
+    return ReferenceTrial(name, rate_hz, t_trial, accel_g[keep], gyro_dps[keep], down[keep],
+                          np.degrees(yaw[keep]), t_trial >= SCORED_AFTER_S, still_s)
+
+
+def scenario_trial(scenario: Scenario, seconds: float, rate_hz: float, seed: int,
+                   start_s: float = 0.0) -> ReferenceTrial:
+    """A :class:`FlightSimulator` flight (through TS2 at 4 g) as a trial, joined at ``start_s``."""
+    calibration = load_board("ts2").calibration("4g")
+    sim = FlightSimulator(scenario, calibration, rate_hz, seed)
+    block = sim.next_block(int(round((seconds + start_s) * rate_hz)))
+    keep = block.t_s >= start_s
+    values = calibration.apply_reference(block.counts[keep])
+    e = block.euler_rad[keep]
+    name = f"{scenario.name} {rate_hz:g} Hz seed {seed}" + (f" from {start_s:g} s" if start_s else "")
+    t = block.t_s[keep] - start_s
+    return ReferenceTrial(name, rate_hz, t, values[:, :3], values[:, 3:], down_from_tilt(e[:, 0], e[:, 1]),
+                          np.degrees(e[:, 2]), t >= SCORED_AFTER_S, max(0.0, scenario.still_start_s - start_s))
+
+
+def railed_flip_trial(rate_hz: float, seed: int, gyro_range_dps: float = 500.0) -> ReferenceTrial:
+    """Still 8 s, a 360° roll flip peaking at 900 °/s (the gyro clips at ``gyro_range_dps``), still 22 s.
+
+    The clipped rate loses about a third of the flip: the estimate comes out
+    of it far off and must re-level on the still board.
+    """
+    rng = np.random.default_rng(seed)
+    n = int(30.0 * rate_hz)
+    t = np.arange(n) / rate_hz
+    flip_s, length_s = 8.0, 0.8
+    phase = np.clip((t - flip_s) / length_s, 0.0, 1.0)
+    inside = (t >= flip_s) & (t <= flip_s + length_s)
+    droll = np.where(inside, 900.0 * _RAD * np.sin(np.pi * phase) ** 2, 0.0)   # ∫ = 360°
+    roll = 2 * np.pi * (phase - np.sin(2 * np.pi * phase) / (2 * np.pi)) + 4.0 * _RAD
+    roll = (roll + np.pi) % (2 * np.pi) - np.pi
+    pitch = np.full(n, -6.0 * _RAD)
+    zero = np.zeros(n)
+    rates_dps = body_rates(roll, pitch, droll, zero, zero) / _RAD
+    accel_g = specific_force_body(roll, pitch, zero, np.zeros((n, 3))) + rng.normal(0.0, 0.01, (n, 3))
+    bias = rng.uniform(-1, 1, 3) * 2.0
+    gyro_dps = np.clip(rates_dps + bias + rng.normal(0.0, 0.5, (n, 3)), -gyro_range_dps, gyro_range_dps)
+    return ReferenceTrial(f"railed flip {rate_hz:g} Hz seed {seed}", rate_hz, t, accel_g, gyro_dps,
+                          down_from_tilt(roll, pitch), zero.copy(), t >= SCORED_AFTER_S, flip_s)
+
+
+def clipped_vibration_trial(rate_hz: float, seed: int, accel_range_g: float = 4.0) -> ReferenceTrial:
+    """A slow hover wander under rotor vibration whose bursts clip the accelerometer at ± ``accel_range_g``.
+
+    Clipping cuts one side of the vibration: the mean of what is left is a
+    false tilt of several degrees unless railed samples are kept out.
+    """
+    rng = np.random.default_rng(seed)
+    n = int(40.0 * rate_hz)
+    t = np.arange(n) / rate_hz
+    env, env_rate = _fade_in(t, 3.0, 2.0)
+    roll_t, pitch_t, yaw_t = _tones(rng, 5 * _RAD, 12), _tones(rng, 5 * _RAD, 12), _tones(rng, 15 * _RAD, 12)
+    # hovering banked and nosed down (a steady wind), wandering about that
+    roll, pitch = 12.0 * _RAD + env * roll_t.value(t), -8.0 * _RAD + env * pitch_t.value(t)
+    droll = env_rate * roll_t.value(t) + env * roll_t.rate(t)
+    dpitch = env_rate * pitch_t.value(t) + env * pitch_t.rate(t)
+    dyaw = env * yaw_t.value(t)
+    yaw = np.concatenate([[0.0], np.cumsum(0.5 * (dyaw[1:] + dyaw[:-1]) / rate_hz)])
+    rates_dps = body_rates(roll, pitch, droll, dpitch, dyaw) / _RAD
+    accel_g = specific_force_body(roll, pitch, yaw, np.zeros((n, 3)))
+    # vibration bursts: 1.2 g always, up to 4.5 g in bursts of a few seconds (rotor loading)
+    burst = np.clip(np.sin(2 * np.pi * 0.11 * t + rng.uniform(0, 2 * np.pi)), 0.0, 1.0) ** 2
+    freq = 33.0 * rng.uniform(0.95, 1.05)
+    amp = (1.2 + 3.3 * burst)[:, None] * np.array([1.0, 0.9, 1.0]) * _anti_alias(freq, rate_hz)
+    accel_g += amp * np.sin(2 * np.pi * freq * t[:, None] + rng.uniform(0, 2 * np.pi, 3))
+    accel_g = np.clip(accel_g + rng.normal(0.0, 0.01, (n, 3)), -accel_range_g, accel_range_g)
+    bias = rng.uniform(-1, 1, 3) * 2.0
+    gyro_dps = rates_dps + bias + rng.normal(0.0, 0.5, (n, 3))
+    gyro_dps += 2.0 * np.sin(2 * np.pi * freq * t[:, None] + rng.uniform(0, 2 * np.pi, 3))
+    return ReferenceTrial(f"clipped vibration {rate_hz:g} Hz seed {seed}", rate_hz, t, accel_g, gyro_dps,
+                          down_from_tilt(roll, pitch), np.degrees(yaw), t >= SCORED_AFTER_S, 3.0)
