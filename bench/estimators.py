@@ -25,8 +25,8 @@ worse than the best peer and the geometric mean of default ÷ best peer is ≤
 0.8; on every simulated scenario the default's roll and pitch RMS are ≤ 0.8 ×
 the best peer's; the default's median update() cost is ≤ 25 µs.
 
-The table goes to ``bench/results/estimators.md`` and into README.md between
-its ``bench:estimators`` markers.
+The table goes to ``bench/results/estimators.md`` and into README.md and
+docs/estimator.md between their ``bench:estimators`` markers.
 
     .venv/bin/python bench/estimators.py            # ~10-15 min on one core with --jobs 1
     .venv/bin/python bench/estimators.py --quick    # a few trials, short flights: for iterating
@@ -57,7 +57,8 @@ from tools.evaluate import replay_through_gateway
 ROOT = Path(__file__).resolve().parent.parent
 BROAD_DIR = ROOT.parent / "shared" / "datasets" / "broad"
 RESULTS = ROOT / "bench" / "results" / "estimators.md"
-README = ROOT / "README.md"
+# the files that show the table, between MARKERS
+COPIES = (ROOT / "README.md", ROOT / "docs" / "estimator.md")
 MARKERS = ("<!-- bench:estimators -->", "<!-- /bench:estimators -->")
 MARGIN = 0.8
 MAX_COST_US = 25.0
@@ -217,14 +218,16 @@ def write_results(table: str, failures: list[str], quick: bool) -> None:
         return
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(text, encoding="utf-8")
-    readme = README.read_text(encoding="utf-8")
+    print(f"wrote {RESULTS}")
     start, end = MARKERS
-    if start in readme and end in readme:
-        pattern = re.compile(re.escape(start) + ".*?" + re.escape(end), re.S)
-        README.write_text(pattern.sub(lambda _: f"{start}\n{text}{end}", readme), encoding="utf-8")
-        print(f"wrote {RESULTS} and its copy in {README.name}")
-    else:
-        print(f"wrote {RESULTS} ({README.name} has no {start} markers)")
+    for path in COPIES:
+        current = path.read_text(encoding="utf-8") if path.exists() else ""
+        if start in current and end in current:
+            pattern = re.compile(re.escape(start) + ".*?" + re.escape(end), re.S)
+            path.write_text(pattern.sub(lambda _: f"{start}\n{text}{end}", current), encoding="utf-8")
+            print(f"copied it into {path.relative_to(ROOT)}")
+        else:
+            print(f"{path.relative_to(ROOT)} has no {start} markers: not copied")
 
 
 def benchmark(quick: bool, jobs: int) -> int:
@@ -246,37 +249,42 @@ def benchmark(quick: bool, jobs: int) -> int:
 
 # ---------------------------------------------------------------------------------------------
 # --tune-peers: one gain per library for the whole benchmark, the lowest geometric mean of the
-# error (BROAD inclination and simulated roll/pitch together) over the --quick trials
+# error (BROAD inclination and simulated roll/pitch together) over the --quick trials (five BROAD
+# recordings, one seed of every simulated scenario): a grid on the benchmark itself, which favours them
 
 PEER_GRIDS: dict[str, list[PeerSettings]] = {
-    "fusion-ahrs": [PeerSettings(gain=g) for g in (0.03, 0.1, 0.2, 0.3, 0.5, 1.0)],
-    "madgwick": [PeerSettings(gain=g) for g in (0.003, 0.01, 0.03, 0.1)],
+    "fusion-ahrs": [PeerSettings(gain=g) for g in (0.1, 0.2, 0.3, 0.5, 1.0)],
+    "madgwick": [PeerSettings(gain=g) for g in (0.01, 0.03, 0.1)],
     # the library refuses k_I = 0: 1e-6 is its integral term off
-    "mahony": [PeerSettings(gain=kp, integral_gain=ki) for kp in (0.1, 0.3, 1.0) for ki in (1e-6, 0.01)],
-    "ekf": [PeerSettings(gain=v) for v in (0.1, 1.0, 10.0, 100.0)],
+    "mahony": [PeerSettings(gain=0.3, integral_gain=1e-6), PeerSettings(gain=1.0, integral_gain=1e-6),
+               PeerSettings(gain=0.3, integral_gain=0.01)],
+    "ekf": [PeerSettings(gain=v) for v in (1.0, 10.0, 100.0)],
 }
 
 
-def _tune_task(task: tuple[TrialSpec, str, int]) -> tuple[str, int, float]:
-    spec, name, index = task
+def _tune_task(task: tuple[TrialSpec, str]) -> list[tuple[str, int, float]]:
+    """One trial, one library, its whole grid: the error measure of each grid point."""
+    spec, name = task
     trial = make_trial(spec)
     replay = replay_through_gateway(trial, load_board("ts2").calibration("4g"))
-    peer = make_peer(name, peer_start(trial, replay.fed), trial.rate_hz, PEER_GRIDS[name][index])
-    out = np.degrees(np.array([peer.update(tuple(s), dt)[:6] for s, dt in
-                               zip(replay.fed.samples.tolist(), replay.fed.dt_s.tolist(), strict=True)]))
-    err = errors(Run(name, out, 0.0), trial)[trial.scored]
-    rms = np.sqrt(np.mean(err ** 2, axis=0))
-    value = rms[0] if spec.kind == "broad" else 0.5 * (rms[1] + rms[2])
-    return name, index, float(value)
+    out = []
+    for index, settings in enumerate(PEER_GRIDS[name]):
+        peer = make_peer(name, peer_start(trial, replay.fed), trial.rate_hz, settings)
+        attitude = np.degrees(np.array([peer.update(tuple(s), dt) for s, dt in
+                                        zip(replay.fed.samples.tolist(), replay.fed.dt_s.tolist(), strict=True)]))
+        err = errors(Run(name, attitude, 0.0), trial)[trial.scored]
+        rms = np.sqrt(np.mean(err ** 2, axis=0))
+        out.append((name, index, float(rms[0] if spec.kind == "broad" else 0.5 * (rms[1] + rms[2]))))
+    return out
 
 
 def tune_peers(jobs: int) -> int:
     specs, skipped = trial_specs(quick=True)
     if skipped:
         print(skipped)
-    tasks = [(spec, name, i) for name, grid in PEER_GRIDS.items() for i in range(len(grid)) for spec in specs]
+    tasks = [(spec, name) for name in PEER_GRIDS for spec in specs]
     with ProcessPoolExecutor(jobs) as pool:
-        results = list(pool.map(_tune_task, tasks))
+        results = [row for rows in pool.map(_tune_task, tasks) for row in rows]
     for name, grid in PEER_GRIDS.items():
         rows = []
         for i, settings in enumerate(grid):
@@ -285,7 +293,7 @@ def tune_peers(jobs: int) -> int:
             rows.append((gm, i))
             print(f"{name:12} {settings}  geometric mean error {gm:.3f}°")
         best_gm, best = min(rows)
-        print(f"best {name}: {grid[best]} ({best_gm:.3f}°; now {TUNED[name]})\n")
+        print(f"best {name}: {grid[best]} ({best_gm:.3f}°; now {TUNED[name]})\n", flush=True)
     return 0
 
 

@@ -51,3 +51,21 @@ def test_mounting_maps_board_channels_to_body_bits():
     counts = _counts(board.calibration("4g"), (0.0, 0.0, -1.0), (0.0, 0.0, 0.0))
     counts[1] = 4095                                                # board ay at the ADC's top
     assert rails.check(counts) == 1 << 0                            # → body x
+
+
+def test_each_finished_episode_is_reported_once_and_logging_is_rate_limited(caplog):
+    import logging
+    cal = load_board("ts1").calibration("4g")
+    rails = RailDetector(cal)
+    railed = _counts(cal, (0.0, 0.0, -1.0), (0.0, 5000.0, 0.0))   # TS1 gyro y past the ADC
+    still = _counts(cal, (0.0, 0.0, -1.0), (0.0, 0.0, 0.0))
+    with caplog.at_level(logging.WARNING, logger="imu-gateway"):
+        for _ in range(3):
+            for c in [railed, railed, railed, still, still]:
+                rails.check(c)
+    episodes = rails.take_episodes()
+    assert [(e.number, e.channels, e.frames) for e in episodes] == [(1, 1 << 4, 3), (2, 1 << 4, 3), (3, 1 << 4, 3)]
+    assert episodes[0].text() == "IMU railed: gyro y (3 fr)" and len(episodes[0].text()) <= 50
+    assert rails.take_episodes() == []
+    # three episodes within ten seconds of frames: one log line
+    assert sum("IMU railed" in r.getMessage() for r in caplog.records) == 1

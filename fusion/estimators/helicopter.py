@@ -82,7 +82,7 @@ class HelicopterSettings(Settings):
     """The ground station's EST_ parameters: each a physical quantity with its unit."""
 
     accel_lowpass_hz: float = _setting(
-        1.0, "Hz", 0.05, 50.0, "EST_ACC_LPF",
+        0.5, "Hz", 0.05, 50.0, "EST_ACC_LPF",
         "corner of the 2nd-order low-pass on the NED specific force: lower rejects more motion, lags more")
     tilt_gain_per_s: float = _setting(
         0.3, "1/s", 0.0, 20.0, "EST_TILT_GAIN",
@@ -91,7 +91,7 @@ class HelicopterSettings(Settings):
         0.1, "g", 0.001, 10.0, "EST_MOTION_G",
         "deviation of the low-passed |specific force| from 1 g at which the tilt correction halves")
     bias_gain_per_s2: float = _setting(
-        0.005, "1/s²", 0.0, 10.0, "EST_BIAS_GAIN",
+        0.02, "1/s²", 0.0, 10.0, "EST_BIAS_GAIN",
         "integral gain of the gyro-bias tracking in motion (0: bias only from still periods)")
     still_gain_per_s: float = _setting(
         3.0, "1/s", 0.0, 50.0, "EST_STILL_GAIN", "re-levelling rate while the board is still")
@@ -278,6 +278,12 @@ class Helicopter:
             if self._t_s < INITIAL_S:
                 # the first sample's tilt is off by the vibration it caught: average it out at once, unfiltered
                 ln, le, ld = fn, fe, fd
+            elif still and still_for >= STILL_CONFIRM_S:
+                # still: the still detector's body-axis low-pass, rotated now, lags nothing and closes no loop
+                bx, by, bz = self.still.lp[0], self.still.lp[1], self.still.lp[2]
+                ln = r00 * bx + r01 * by + r02 * bz
+                le = r10 * bx + r11 * by + r12 * bz
+                ld = r20 * bx + r21 * by + r22 * bz
             horizontal = math.sqrt(ln * ln + le * le)
             magnitude = math.sqrt(horizontal * horizontal + ld * ld)
             if self._t_s < INITIAL_S:
