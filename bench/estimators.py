@@ -134,7 +134,7 @@ def _rows(results: list[tuple[TrialSpec, list[Score], float]], names: list[str])
     for spec, scores, _ in results:
         for s in scores:
             rows.setdefault(spec.scenario, {}).setdefault(s.estimator, []).append(s)
-    pooled = {}
+    pooled: dict[str, dict[str, Score]] = {}
     for scenario, by_name in rows.items():
         pooled[scenario] = {}
         for name in names:

@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import NamedTuple, Sequence
+from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 
@@ -103,7 +103,7 @@ class FusionAhrs(_Peer):
 class _AhrsImuPeer(_Peer):
     """An ``ahrs`` filter stepped with ``updateIMU(q, rad/s, m/s², dt)``."""
 
-    _filter: object
+    _filter: Any
 
     def _step(self, gyro_rads: np.ndarray, gravity_g: np.ndarray, dt_s: float) -> tuple[float, ...]:
         self._q = self._filter.updateIMU(self._q, gyro_rads, gravity_g * _G_MS2, dt_s)

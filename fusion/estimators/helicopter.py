@@ -244,7 +244,7 @@ class Helicopter:
                 logged = self._logged_bias_dps
                 if max(abs(bias[0] - logged[0]), abs(bias[1] - logged[1]), abs(bias[2] - logged[2])) > 0.1:
                     log.info("gyro bias from %.1f s still: %.2f %.2f %.2f deg/s", still_for, *bias)
-                    self._logged_bias_dps = tuple(bias)
+                    self._logged_bias_dps = (bias[0], bias[1], bias[2])
 
         w, x, y, z = self.q
         # body → NED rotation of the current estimate, the rows that rotate the specific force
@@ -332,6 +332,7 @@ class Helicopter:
 
     def _rotate_ned(self, ex: float, ey: float) -> None:
         """Turn the attitude by the NED rotation vector (ex, ey, 0) rad: yaw is never touched."""
+        assert self.q is not None
         hx, hy = 0.5 * ex, 0.5 * ey
         w, x, y, z = self.q
         self.q = (w - hx * x - hy * y, x + hx * w + hy * z, y - hx * z + hy * w, z + hx * y - hy * x)
