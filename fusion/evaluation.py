@@ -122,6 +122,16 @@ def score(result: Run, trial: ReferenceTrial) -> Score:
     return Score(result.estimator, float(rms[0]), float(rms[1]), float(rms[2]), result.cost_us)
 
 
+def settled_after_s(error_deg: np.ndarray, t_s: np.ndarray, event_s: float, limit_deg: float) -> float:
+    """Seconds from ``event_s`` until ``error_deg`` stays within ``limit_deg`` to the end (inf: never)."""
+    after = t_s >= event_s
+    outside = np.flatnonzero(after & (np.abs(error_deg) > limit_deg))
+    if not len(outside):
+        return 0.0
+    last = outside[-1]
+    return math.inf if last == len(t_s) - 1 else float(t_s[last + 1] - event_s)
+
+
 def moving_average(values: np.ndarray, samples: int) -> np.ndarray:
     """Centred moving average over ``samples`` (odd); the ends average what they have."""
     kernel = np.ones(samples)

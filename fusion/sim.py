@@ -375,3 +375,28 @@ def clipped_vibration_trial(rate_hz: float, seed: int, accel_range_g: float = 4.
     gyro_dps += 2.0 * np.sin(2 * np.pi * freq * t[:, None] + rng.uniform(0, 2 * np.pi, 3))
     return ReferenceTrial(f"clipped vibration {rate_hz:g} Hz seed {seed}", rate_hz, t, accel_g, gyro_dps,
                           down_from_tilt(roll, pitch), np.degrees(yaw), t >= SCORED_AFTER_S, 3.0)
+
+
+def knocked_still_trial(knocks: list[tuple[float, float]], seconds: float, rate_hz: float = 510.0,
+                        roll_deg: float = 20.0, pitch_deg: float = -10.0,
+                        bias_dps: tuple[float, float, float] = (1.0, -1.5, 0.8), seed: int = 3) -> ReferenceTrial:
+    """A still, tilted board whose gyro is hit by shocks: (start s, angle °) each a 400 °/s burst about (0.8, 0, 0.6).
+
+    The board never moves, so each burst knocks the estimate that far off (within the gyro's
+    range: nothing rails); only the accelerometer can bring it back.
+    """
+    n = int(seconds * rate_hz)
+    t = np.arange(n) / rate_hz
+    rng = np.random.default_rng(seed)
+    roll, pitch = np.full(n, roll_deg * _RAD), np.full(n, pitch_deg * _RAD)
+    zero = np.zeros(n)
+    accel = specific_force_body(roll, pitch, zero, np.zeros((n, 3))) + rng.normal(0, 0.01, (n, 3))
+    gyro = np.array(bias_dps) + rng.normal(0, 0.5, (n, 3))
+    for start_s, angle_deg in knocks:
+        burst = (t >= start_s) & (t < start_s + angle_deg / KNOCK_RATE_DPS)
+        gyro[burst] += KNOCK_RATE_DPS * np.array([0.8, 0.0, 0.6])
+    return ReferenceTrial(f"knocked {', '.join(f'{a:g}°' for _, a in knocks)}", rate_hz, t, accel, gyro,
+                          down_from_tilt(roll, pitch), zero, t >= SCORED_AFTER_S, knocks[0][0] if knocks else seconds)
+
+
+KNOCK_RATE_DPS = 400.0

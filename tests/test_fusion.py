@@ -17,8 +17,9 @@ import pytest
 from fusion.boards import load_board
 from fusion.estimators import DEFAULT_ESTIMATOR, ESTIMATORS, make_estimator
 from fusion.estimators.helicopter import Helicopter, HelicopterSettings
-from fusion.evaluation import Fed, errors, fed_from_calibration, run, score
-from fusion.sim import BROADBAND_STYLES, SCENARIOS, FlightSimulator, broadband_trial, railed_flip_trial, scenario_trial
+from fusion.evaluation import errors, fed_from_calibration, run, score, settled_after_s
+from fusion.sim import (BROADBAND_STYLES, KNOCK_RATE_DPS, SCENARIOS, FlightSimulator, broadband_trial, knocked_still_trial,
+                        railed_flip_trial, scenario_trial)
 from tools.evaluate import replay_through_gateway
 
 RATE_HZ = 510.0
@@ -36,34 +37,11 @@ def tilt_rms(name: str, scenario: str, seconds: float = 20.0, seeds: tuple[int, 
     return np.sqrt(np.mean(squares, axis=0))
 
 
-def settled_after_s(tilt_error_deg: np.ndarray, t_s: np.ndarray, event_s: float, limit_deg: float = 1.0) -> float:
-    """Seconds from ``event_s`` until the error stays within ``limit_deg`` to the end (inf: never)."""
-    after = t_s >= event_s
-    outside = np.flatnonzero(after & (np.abs(tilt_error_deg) > limit_deg))
-    if not len(outside):
-        return 0.0
-    last = outside[-1]
-    return math.inf if last == len(t_s) - 1 else float(t_s[last + 1] - event_s)
-
-
 def knocked_samples(knocks: list[tuple[float, float]], seconds: float, roll_deg: float = 20.0,
                     pitch_deg: float = -10.0, bias_dps=(1.0, -1.5, 0.8), seed: int = 3) -> list:
-    """A still, tilted board whose gyro is hit by shocks: (start s, angle °) each a 400 °/s burst about x and z.
-
-    The board never moves, so each burst knocks the estimate that far off; only the accelerometer can
-    bring it back.
-    """
-    roll, pitch = math.radians(roll_deg), math.radians(pitch_deg)
-    n = int(seconds * RATE_HZ)
-    t = np.arange(n) * DT
-    rng = np.random.default_rng(seed)
-    accel = np.array([math.sin(pitch), -math.cos(pitch) * math.sin(roll), -math.cos(pitch) * math.cos(roll)])
-    gyro = np.array(bias_dps) + rng.normal(0, 0.5, (n, 3))
-    for start_s, angle_deg in knocks:
-        burst = (t >= start_s) & (t < start_s + angle_deg / 400.0)
-        gyro[burst] += 400.0 * np.array([0.8, 0.0, 0.6])
-    counts = CAL.counts_from_body(accel + rng.normal(0, 0.01, (n, 3)), gyro)
-    return [CAL.apply(c) for c in counts.tolist()]
+    """Calibrated samples of fusion.sim.knocked_still_trial through the ADC."""
+    trial = knocked_still_trial(knocks, seconds, RATE_HZ, roll_deg, pitch_deg, tuple(bias_dps), seed)
+    return fed_from_calibration(trial, CAL).samples.tolist()
 
 
 def still_samples(roll_deg: float, pitch_deg: float, seconds: float, bias_dps=(2.0, -3.0, 1.5), seed: int = 3):
@@ -198,7 +176,7 @@ def test_bias_is_taken_again_in_a_later_still_period():
     assert math.degrees(attitude.pitch_rad) == pytest.approx(-15.0, abs=0.5)
 
 
-def tilt_errors(name: str, trial, fed: Fed) -> np.ndarray:
+def tilt_errors(name: str, trial, fed) -> np.ndarray:
     """N×2 roll and pitch errors (°)."""
     return errors(run(name, trial, fed), trial)[:, 1:]
 
@@ -232,9 +210,9 @@ def test_knocked_off_on_a_still_board_back_within_1_degree_in_5_s(knock_deg):
     out = np.degrees([estimator.update(s, DT)[:2] for s in samples])
     t = np.arange(len(samples)) * DT
     err = (out - [20.0, -10.0] + 180.0) % 360.0 - 180.0
-    knock_end_s = 4.0 + knock_deg / 400.0
+    knock_end_s = 4.0 + knock_deg / KNOCK_RATE_DPS
     assert np.abs(err[(t > knock_end_s) & (t < knock_end_s + 0.1)]).max() > 45.0   # it was knocked off
-    assert settled_after_s(np.abs(err).max(axis=1), t, knock_end_s) <= 5.0
+    assert settled_after_s(np.abs(err).max(axis=1), t, knock_end_s, 1.0) <= 5.0
 
 
 def test_relevels_in_every_still_period():
@@ -245,7 +223,7 @@ def test_relevels_in_every_still_period():
     t = np.arange(len(samples)) * DT
     err = np.abs((out - [20.0, -10.0] + 180.0) % 360.0 - 180.0).max(axis=1)
     for start_s, angle_deg in knocks:
-        end_s = start_s + angle_deg / 400.0
+        end_s = start_s + angle_deg / KNOCK_RATE_DPS
         window = (t > end_s + 5.0) & (t < start_s + 7.0)
         assert err[window].max() < 1.0, start_s
 
@@ -258,7 +236,7 @@ def test_railed_flip_is_detected_and_back_within_1_degree_5_s_after():
     err = tilt_errors(DEFAULT_ESTIMATOR, trial, replay.fed)
     flip_end_s = 8.8
     assert np.abs(err[(trial.t_s > flip_end_s) & (trial.t_s < flip_end_s + 0.5)]).max() > 20.0
-    assert settled_after_s(np.abs(err).max(axis=1), trial.t_s, flip_end_s) <= 5.0
+    assert settled_after_s(np.abs(err).max(axis=1), trial.t_s, flip_end_s, 1.0) <= 5.0
 
 
 def test_railed_accelerometer_samples_stay_out_of_the_tilt():

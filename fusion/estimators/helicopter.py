@@ -210,8 +210,8 @@ class Helicopter:
         self._lp = butterworth_lowpass(self.settings.accel_lowpass_hz, dt_s)
         self._dt_s = dt_s
         b0, _, a2 = self._lp
-        f = -math.sqrt(ax * ax + ay * ay + az * az)
-        # the low-pass starts in its steady state for this specific force (straight up in NED)
+        f = -1.0
+        # the low-pass starts in its steady state for 1 g straight up in NED (this sample may be vibrating)
         self._lp_state = [0.0, 0.0, 0.0, 0.0, (1.0 - b0) * f, (b0 - a2) * f]
         self.still.start(sample)
         self._rate_rads = (sample[3] * _RAD, sample[4] * _RAD, sample[5] * _RAD)
@@ -275,21 +275,28 @@ class Helicopter:
             ld = b0 * fd + st[4]
             st[4] = 2.0 * b0 * fd - a1 * ld + st[5]
             st[5] = b0 * fd - a2 * ld
-            if self._t_s < INITIAL_S:
-                # the first sample's tilt is off by the vibration it caught: average it out at once, unfiltered
-                ln, le, ld = fn, fe, fd
-            elif still and still_for >= STILL_CONFIRM_S:
+            # the motion weight's |f| always from the low-pass: one vibrating sample says nothing
+            magnitude = math.sqrt(ln * ln + le * le + ld * ld)
+            settled = still and still_for >= STILL_CONFIRM_S
+            if settled:
                 # still: the still detector's body-axis low-pass, rotated now, lags nothing and closes no loop
                 bx, by, bz = self.still.lp[0], self.still.lp[1], self.still.lp[2]
                 ln = r00 * bx + r01 * by + r02 * bz
                 le = r10 * bx + r11 * by + r12 * bz
                 ld = r20 * bx + r21 * by + r22 * bz
             horizontal = math.sqrt(ln * ln + le * le)
-            magnitude = math.sqrt(horizontal * horizontal + ld * ld)
-            if self._t_s < INITIAL_S:
-                gain, bias_gain = INITIAL_GAIN_PER_S, 0.0
-            elif still and still_for >= STILL_CONFIRM_S:
+            # the angle per unit of horizontal specific force (1/|f| for small angles)
+            k = math.atan2(horizontal, -ld) / horizontal if horizontal > 1e-12 else 1.0
+            if not settled and (self._t_s < INITIAL_S or not self.bias_from_still):
+                # the first sample's tilt is off by the vibration it caught: average it out at once; and until
+                # the bias is known the correction must be quick, which the low-pass's lag would not allow.
+                # The raw force enters linearly (its scale k stays the low-pass's): vibration averages out
+                ln, le, ld = fn, fe, fd
+                horizontal = math.sqrt(ln * ln + le * le)
+            if settled:
                 gain, bias_gain = s.still_gain_per_s, 0.0
+            elif self._t_s < INITIAL_S:
+                gain, bias_gain = INITIAL_GAIN_PER_S, 0.0
             else:
                 dev = (magnitude - 1.0) / s.motion_g
                 rate_sq = (gx * gx + gy * gy + gz * gz) * (1.0 / (MOTION_RATE_DPS * MOTION_RATE_DPS))
@@ -300,11 +307,9 @@ class Helicopter:
                     gain, bias_gain = UNSURE_GAIN_PER_S * weight, UNSURE_BIAS_GAIN_PER_S2 * weight
                 elif self._t_s < self._recover_until_s:
                     gain = max(gain, RAIL_RECOVERY_GAIN_PER_S * weight)
-            if horizontal > 1e-12 and magnitude > 1e-6:
+            if horizontal > 1e-12:
                 # measured down (−f / |f|) against NED down: the angle between, about the horizontal axis
                 # (−le, ln) / horizontal that turns the estimate onto it
-                angle = math.atan2(horizontal, -ld)
-                k = angle / horizontal
                 ex, ey = -le * k, ln * k
                 step = gain * dt_s
                 self._rotate_ned(step * ex, step * ey)
