@@ -48,10 +48,19 @@ import numpy as np
 
 from fusion.boards import load_board
 from fusion.estimators import DEFAULT_ESTIMATOR, ESTIMATORS
-from fusion.evaluation import Run, Score, errors, peer_start, run, score
+from fusion.evaluation import Run, Score, errors, fed_from_calibration, peer_start, run, score, settled_after_s
 from fusion.peers import PEERS, TUNED, PeerSettings, make_peer
 from fusion.recordings import BROAD_CITATION, ReferenceTrial, read_broad
-from fusion.sim import SCENARIOS, broadband_trial, clipped_vibration_trial, railed_flip_trial, scenario_trial
+from fusion.sim import (
+    BROADBAND_STYLES,
+    KNOCK_RATE_DPS,
+    SCENARIOS,
+    broadband_trial,
+    clipped_vibration_trial,
+    knocked_still_trial,
+    railed_flip_trial,
+    scenario_trial,
+)
 from tools.evaluate import replay_through_gateway
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -208,6 +217,34 @@ def report(results: list[tuple[TrialSpec, list[Score], float]], names: list[str]
     return "\n".join(out) + "\n", failures
 
 
+def recovery_lines() -> tuple[list[str], list[str]]:
+    """How fast the default comes back (the issue's start, knock and rail targets), on fusion.sim data."""
+    calibration = load_board("ts2").calibration("4g")
+    cases = []
+    rotation = dataclasses.replace(BROADBAND_STYLES["handheld"], still_start_s=0.0, linear_accel_rms_g=0.0)
+    for seed in (1, 2, 3):
+        trial = broadband_trial(rotation, 20.0, 510.0, seed)
+        cases.append((f"moving start, broadband rotation, seed {seed}", trial,
+                      fed_from_calibration(trial, calibration), 0.0, 2.0))
+    for angle in (120.0, 179.0):
+        trial = knocked_still_trial([(4.0, angle)], 14.0)
+        cases.append((f"knocked {angle:g}° on a still board", trial, fed_from_calibration(trial, calibration),
+                       4.0 + angle / KNOCK_RATE_DPS, 1.0))
+    trial = railed_flip_trial(510.0, 0)
+    cases.append(("railed flip (900 °/s on a ±500 °/s gyro)", trial,
+                  replay_through_gateway(trial, calibration).fed, 8.8, 1.0))
+    lines = ["", f"**Recovery of {DEFAULT_ESTIMATOR}** (time until the roll and pitch errors stay within the "
+             "limit; target ≤ 5 s):", "", "| case | limit | time (s) |", "|---|---:|---:|"]
+    failures = []
+    for name, trial, fed, event_s, limit in cases:
+        err = np.abs(errors(run(DEFAULT_ESTIMATOR, trial, fed), trial)[:, 1:]).max(axis=1)
+        seconds = settled_after_s(err, trial.t_s, event_s, limit)
+        lines.append(f"| {name} | {limit:g}° | {seconds:.2f} |")
+        if seconds > 5.0:
+            failures.append(f"{name}: {seconds:.2f} s to within {limit:g}°")
+    return lines, failures
+
+
 def write_results(table: str, failures: list[str], quick: bool) -> None:
     verdict = ("All checks pass." if not failures else
                "Checks that fail:\n\n" + "\n".join(f"- {f}" for f in failures))
@@ -240,6 +277,9 @@ def benchmark(quick: bool, jobs: int) -> int:
     with ProcessPoolExecutor(jobs) as pool:
         results = list(pool.map(_task, tasks))
     table, failures = report(results, names, skipped)
+    lines, late = recovery_lines()
+    table += "\n".join(lines) + "\n"
+    failures += late
     print(table)
     for line in failures or ["all checks pass"]:
         print(("FAIL: " if failures else "") + line)

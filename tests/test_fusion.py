@@ -18,8 +18,16 @@ from fusion.boards import load_board
 from fusion.estimators import DEFAULT_ESTIMATOR, ESTIMATORS, make_estimator
 from fusion.estimators.helicopter import Helicopter, HelicopterSettings
 from fusion.evaluation import errors, fed_from_calibration, run, score, settled_after_s
-from fusion.sim import (BROADBAND_STYLES, KNOCK_RATE_DPS, SCENARIOS, FlightSimulator, broadband_trial, knocked_still_trial,
-                        railed_flip_trial, scenario_trial)
+from fusion.sim import (
+    BROADBAND_STYLES,
+    KNOCK_RATE_DPS,
+    SCENARIOS,
+    FlightSimulator,
+    broadband_trial,
+    knocked_still_trial,
+    railed_flip_trial,
+    scenario_trial,
+)
 from tools.evaluate import replay_through_gateway
 
 RATE_HZ = 510.0
