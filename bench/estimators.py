@@ -221,7 +221,8 @@ def recovery_lines() -> tuple[list[str], list[str]]:
     """How fast the default comes back (the issue's start, knock and rail targets), on fusion.sim data."""
     calibration = load_board("ts2").calibration("4g")
     cases = []
-    rotation = dataclasses.replace(BROADBAND_STYLES["handheld"], still_start_s=0.0, linear_accel_rms_g=0.0)
+    rotation = dataclasses.replace(BROADBAND_STYLES["handheld"], still_start_s=0.0, position_rms_m=0.0,
+                                 tilt_rms_deg=20.0, yaw_rate_rms_dps=40.0)
     for seed in (1, 2, 3):
         trial = broadband_trial(rotation, 20.0, 510.0, seed)
         cases.append((f"moving start, broadband rotation, seed {seed}", trial,

@@ -25,6 +25,7 @@ from fusion.frames import body_rates, dcm_body_to_ned, specific_force_body
 from fusion.recordings import ReferenceTrial, down_from_tilt
 
 _RAD = math.pi / 180.0
+G_MS2 = 9.80665
 
 
 @dataclass(frozen=True)
@@ -103,6 +104,10 @@ class _Sines:
     def rate(self, t: np.ndarray) -> np.ndarray:
         w = 2 * np.pi * self.freqs
         return (self.amps * w * np.cos(w * t[:, None] + self.phases)).sum(axis=1)
+
+    def second_derivative(self, t: np.ndarray) -> np.ndarray:
+        w = 2 * np.pi * self.freqs
+        return -(self.amps * w * w * np.sin(w * t[:, None] + self.phases)).sum(axis=1)
 
 
 def _sines(rng: np.random.Generator, amp: float, freqs: tuple[float, ...]) -> _Sines:
@@ -219,7 +224,8 @@ class BroadbandStyle:
     name: str
     tilt_rms_deg: float            # RMS of roll and of pitch
     yaw_rate_rms_dps: float
-    linear_accel_rms_g: float      # per NED axis, independent of the attitude
+    linear_accel_rms_g: float      # per NED axis, independent of the attitude, flat over the band (flight)
+    position_rms_m: float          # per NED axis: a hand moves to and fro, so its acceleration is this's 2nd derivative
     thrust_coupling: float         # share of the thrust's horizontal part that accelerates (0: none)
     rotor_hz: float                # main rotor vibration (0: none); the tail rotor turns 4.6 times faster
     vibration_g: float             # per axis, main rotor; the tail rotor adds half of it
@@ -231,12 +237,12 @@ class BroadbandStyle:
 BROADBAND_STYLES: dict[str, BroadbandStyle] = {
     s.name: s for s in (
         # a board waved by hand: tilts of tens of degrees, brisk, no vibration
-        BroadbandStyle("handheld", tilt_rms_deg=20.0, yaw_rate_rms_dps=40.0, linear_accel_rms_g=0.15,
-                       thrust_coupling=0.0, rotor_hz=0.0, vibration_g=0.0, vibration_gyro_dps=0.0,
+        BroadbandStyle("handheld", tilt_rms_deg=30.0, yaw_rate_rms_dps=100.0, linear_accel_rms_g=0.0,
+                       position_rms_m=0.25, thrust_coupling=0.0, rotor_hz=0.0, vibration_g=0.0, vibration_gyro_dps=0.0,
                        gyro_bias_dps=3.0, still_start_s=5.0),
         # a scale helicopter: smaller tilts, accelerating by tilting, rotors vibrating, in the air at start
         BroadbandStyle("helicopter", tilt_rms_deg=10.0, yaw_rate_rms_dps=25.0, linear_accel_rms_g=0.05,
-                       thrust_coupling=0.6, rotor_hz=27.0, vibration_g=0.4, vibration_gyro_dps=2.0,
+                       position_rms_m=0.0, thrust_coupling=0.6, rotor_hz=27.0, vibration_g=0.4, vibration_gyro_dps=2.0,
                        gyro_bias_dps=3.0, still_start_s=0.0),
     )
 }
@@ -282,6 +288,9 @@ def broadband_trial(style: str | BroadbandStyle, seconds: float, rate_hz: float,
     rates_dps = body_rates(roll, pitch, droll, dpitch, dyaw) / _RAD
     accel_ned = env[:, None] * np.stack([_tones(rng, s.linear_accel_rms_g, slope=0.0).value(t) for _ in range(3)],
                                         axis=1)
+    if s.position_rms_m:
+        for axis in range(3):
+            accel_ned[:, axis] += env * _tones(rng, s.position_rms_m, slope=1.0).second_derivative(t) / G_MS2
     if s.thrust_coupling:
         thrust_dir = -dcm_body_to_ned(roll, pitch, yaw)[:, :, 2]
         accel_ned[:, :2] += s.thrust_coupling * thrust_dir[:, :2] / np.maximum(-thrust_dir[:, 2:], 0.1)

@@ -195,7 +195,8 @@ def test_moving_start_levels_within_5_s(seed):
 
     No linear acceleration: the accelerometer tells the truth, so what is tested is the start-up itself.
     """
-    moving = dataclasses.replace(BROADBAND_STYLES["handheld"], still_start_s=0.0, linear_accel_rms_g=0.0)
+    moving = dataclasses.replace(BROADBAND_STYLES["handheld"], still_start_s=0.0, position_rms_m=0.0,
+                                 tilt_rms_deg=20.0, yaw_rate_rms_dps=40.0)
     trial = broadband_trial(moving, 20.0, RATE_HZ, seed)
     err = tilt_errors(DEFAULT_ESTIMATOR, trial, fed_from_calibration(trial, CAL))
     after = trial.t_s >= 5.0
