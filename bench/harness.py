@@ -24,11 +24,8 @@ from typing import Any, Callable, NamedTuple
 from pymavlink.dialects.v20 import common as mavlink2
 
 from fusion.boards import load_board
-
-try:   # the simulator moves to fusion/ (issue 9); either place serves the benchmark
-    from fusion.sim import SCENARIOS, FlightSimulator, SimBlock, encode_block  # type: ignore[import-not-found]
-except ImportError:
-    from gateway.simulator import SCENARIOS, FlightSimulator, SimBlock, encode_block
+from fusion.sim import SCENARIOS, FlightSimulator, SimBlock
+from gateway.links.sim import encode_block
 
 ROOT = Path(__file__).resolve().parents[1]
 RATE_HZ = 510.0

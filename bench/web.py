@@ -44,9 +44,9 @@ def cpu_s(pid: int) -> float:
 def tap_cost_us(samples: int = 51_000) -> float:
     """WebTap.on_sample per sample, in this process, on the simulator's samples."""
     from fusion.boards import load_board
+    from fusion.sim import SCENARIOS, FlightSimulator
     from gateway.config import load_config
     from gateway.pipeline import build_pipeline
-    from gateway.simulator import SCENARIOS, FlightSimulator
     from gateway.web.tap import WebTap
 
     cfg = load_config(None, {})

@@ -61,7 +61,8 @@ class _Peer(ABC):
         self._q = np.array(tilt_quaternion(*still.accel_g))
         self._setup()
 
-    def _setup(self) -> None:  # noqa: B027 - a peer without settings to apply keeps this empty default
+    @abstractmethod
+    def _setup(self) -> None:
         """Build the library object for the current settings."""
 
     @abstractmethod
@@ -85,7 +86,7 @@ class FusionAhrs(_Peer):
         import imufusion
         self._ahrs = imufusion.Ahrs()
         self._ahrs.set_settings(imufusion.AhrsSettings(sample_rate=self.rate_hz, convention=imufusion.CONVENTION_NED,
-                                                       gain=self.settings.gain, gyroscope_range=500.0))
+                                                       gain=self.settings.gain, gyroscope_range=2000.0))
         self._ahrs.set_sample_period(1.0 / self.rate_hz)
         # its start-up ramp would re-level from vibrating samples at gain 10: start levelled instead
         self._ahrs.set_quaternion(self._q)
@@ -101,7 +102,7 @@ class FusionAhrs(_Peer):
 class _AhrsImuPeer(_Peer):
     """An ``ahrs`` filter stepped with ``updateIMU(q, rad/s, m/s², dt)``."""
 
-    _filter: Any   # the ahrs filter object (the library is untyped)
+    _filter: Any
 
     def _step(self, gyro_rads: np.ndarray, gravity_g: np.ndarray, dt_s: float) -> tuple[float, ...]:
         self._q = self._filter.updateIMU(self._q, gyro_rads, gravity_g * _G_MS2, dt_s)

@@ -11,12 +11,6 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 LAYERS = ("fusion", "gateway", "tools")   # bottom to top
-# Imports that point up today and are being moved by another open issue; each entry must still
-# exist (the test says when it no longer does, so the list cannot go stale).
-PENDING = {
-    # issue 9 moves the simulator to fusion/sim.py
-    ("fusion/evaluation.py", "gateway.simulator"),
-}
 
 
 def imports_of(path: Path, root: Path = ROOT) -> list[tuple[int, str]]:
@@ -49,15 +43,8 @@ def upward_imports() -> set[tuple[str, str, int]]:
 
 def test_no_layer_imports_one_above_it():
     found = upward_imports()
-    unexpected = sorted(f"{path}:{line}: imports {module}" for path, module, line in found
-                        if (path, module) not in PENDING)
+    unexpected = sorted(f"{path}:{line}: imports {module}" for path, module, line in found)
     assert not unexpected, "imports that point up a layer:\n" + "\n".join(unexpected)
-
-
-def test_every_pending_exception_still_exists():
-    found = {(path, module) for path, module, _ in upward_imports()}
-    gone = sorted(PENDING - found)
-    assert not gone, f"these imports no longer point up: remove them from PENDING: {gone}"
 
 
 def test_the_check_sees_an_upward_import(tmp_path):

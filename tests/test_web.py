@@ -27,9 +27,10 @@ from statistics import mean
 
 import pytest
 
+from fusion.sim import SCENARIOS, FlightSimulator
 from gateway import cli
 from gateway.framing import DecoderStats
-from gateway.simulator import SCENARIOS, FlightSimulator, encode_block
+from gateway.links.sim import encode_block
 from gateway.web import web_address
 from tests.webtools import (
     ROOT,

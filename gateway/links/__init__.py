@@ -15,8 +15,8 @@ def open_link(source: str, calibration: Calibration, rate_hz: float, wait: bool 
     ``wait``: a serial device or TCP bridge missing at start is waited for (else LinkError).
     """
     if source == "sim" or source.startswith("sim:"):
+        from fusion.sim import SCENARIOS
         from gateway.links.sim import SimLink
-        from gateway.simulator import SCENARIOS
         scenario = source.partition(":")[2] or "flight"
         if scenario not in SCENARIOS:
             raise LinkError(f"source {source!r}: unknown scenario (choose {', '.join(SCENARIOS)})")
