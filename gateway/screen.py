@@ -7,13 +7,16 @@ byte moves a 12-bit count by multiples of 256, a changed low byte by up to
 board's ranges (the decoder knows counts only, so this is a stage of its own):
 
 - **out of range**: a count whose calibrated value is beyond ``RANGE_MARGIN``
-  times the sensor's rated range (the accelerometer's g-select range, the
+  times the sensor's rated range (wide: real sensors go well past their rating
+  before they saturate, and fast hand-held rotation reaches 1,350 °/s) (the accelerometer's g-select range, the
   board's ``gyro_range_dps``); counts at the ADC's ends pass, as a railed
   sensor gives them (:mod:`fusion.saturation` reports those);
-- **implausible jump**: a count that moved further in one sample (2 ms at
-  510 Hz) than ``MAX_ANGULAR_ACCEL_DPS2`` (gyros) or ``MAX_JERK_G_PER_S``
-  (accelerometers, whose rotor and tail-rotor vibration moves them fast)
-  allow, from both the last accepted frame and the frame just before. Comparing with both costs a real step
+- **implausible jump**: a count that moved further in one sample than a
+  full-range sine at the anti-aliasing filter's cut-off (``ANTI_ALIAS_HZ``)
+  can move it, from both the last accepted frame and the frame just before.
+  Nothing slower than that bound is rejected: clipped rotor vibration and a
+  gyro coming off its rail are real, and a lost sample costs more than a
+  damaged one passed. Comparing with both costs a real step
   (a knock) one sample, and a lone spike is rejected without waiting for the
   next frame, so no frame is delayed.
 
@@ -24,17 +27,17 @@ its error kind there, so ``frames`` stays the samples that went on.
 
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 from fusion.boards import Calibration
 from fusion.saturation import ADC_END_COUNTS, accel_range_g
 from gateway.framing import DecoderStats
 
-RANGE_MARGIN = 2.0
-# per-sample limits, with room for vibration: the simulator's hover and aggressive flights step the
-# accelerometer by up to 0.85 g a sample (tail-rotor vibration), the gyros by a few °/s
-MAX_ANGULAR_ACCEL_DPS2 = 30_000.0
-MAX_JERK_G_PER_S = 750.0
+RANGE_MARGIN = 3.0
+# the boards' 4th-order anti-aliasing low-pass (the report's 160 Hz): no channel moves faster than a
+# sine of its full rated range at this frequency, 2π f A per second
+ANTI_ALIAS_HZ = 160.0
 # a board file without gyro_range_dps: the gyro's range is taken as this share of the ADC's span
 _UNRATED_SHARE = 0.5
 
@@ -52,11 +55,10 @@ class FrameScreen:
             counts_per_unit = 1.0 / abs(k) / calibration.volts_per_count   # per g or per °/s
             if ch < 3:
                 rated_counts = accel_range_g(calibration.accel_range) * counts_per_unit
-                step.append(MAX_JERK_G_PER_S / rate_hz * counts_per_unit)
             else:
                 rated_counts = (board.gyro_range_dps * counts_per_unit if board.gyro_range_dps
                                 else _UNRATED_SHARE * full_scale)
-                step.append(MAX_ANGULAR_ACCEL_DPS2 / rate_hz * counts_per_unit)
+            step.append(2 * math.pi * ANTI_ALIAS_HZ * rated_counts / rate_hz)
             centre = bias / calibration.volts_per_count
             low.append(max(ADC_END_COUNTS, centre - RANGE_MARGIN * rated_counts))
             high.append(min(full_scale - ADC_END_COUNTS, centre + RANGE_MARGIN * rated_counts))

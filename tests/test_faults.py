@@ -70,7 +70,8 @@ def test_a_spike_in_one_sample_is_rejected_and_the_next_sample_accepted():
     from gateway.pipeline import build_pipeline
     pipeline = build_pipeline(load_config(None, {}), load_board("ts2").calibration("4g"), None)
     level = (2270, 2308, 1950, 1938, 1919, 1953)
-    spiked = (2270, 2308, 1950, 1938 + 300, 1919, 1953)    # gyro x moves 300 °/s in 2 ms, and back
+    # gyro x moves 1,250 °/s in 2 ms, and back: faster than a full-range sine at the 160 Hz anti-aliasing cut-off
+    spiked = (2270, 2308, 1950, 1938 + 1200, 1919, 1953)
     stream = b"".join(encode_protocol1(c, k) for k, c in enumerate([level] * 5 + [spiked] + [level] * 5))
     assert pipeline.feed(stream) == 11
     assert pipeline.decoder.stats.implausible_jump == 1
