@@ -127,7 +127,9 @@ def test_mavsdk_reads_every_parameter_sets_float_and_integer_and_hears_a_refusal
     ints = {p.name: p.value for p in everything.int_params}
     floats = {p.name: p.value for p in everything.float_params}
     assert ints == {"MNT_AXES": 123, "MNT_SIGNS": 0}                # byte-wise integers read as integers
-    assert floats["CAL_AX_BIAS"] == pytest.approx(1.83) and len(floats) > 30
+    assert floats["CAL_AX_BIAS"] == pytest.approx(1.83, abs=1e-6)      # REAL32
+    announced = re.search(r"(\d+) MAVLink parameters", gw.stderr())
+    assert announced and len(ints) + len(floats) == int(announced.group(1)), "MAVSDK missed parameters"
 
     timings = {}
     t0 = time.monotonic()
