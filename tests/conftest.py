@@ -31,6 +31,9 @@ def isolated_home(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.
     home = tmp_path_factory.mktemp("home")
     monkeypatch.setenv("HOME", str(home))
     monkeypatch.setenv("XDG_CONFIG_HOME", str(home / ".config"))
+    # the gateway speaks MAVLink 2 (signing needs it): pymavlink's mavutil clients in the tests and the
+    # ground stations they start speak it too, whatever ran before in this worker
+    monkeypatch.setenv("MAVLINK20", "1")
     return home
 
 
