@@ -25,9 +25,9 @@ from fusion.estimators.base import Attitude
 from fusion.frames import RAD_PER_DEG as _RAD
 from fusion.quaternions import quaternion_from_euler
 from fusion.saturation import ACCEL_MASK, GYRO_MASK, RailDetector
+from fusion.vibration import VibrationMeter
 from gateway.framing import DecoderStats
 from gateway.mavlink.endpoints import Endpoint
-from gateway.mavlink.vibration import VibrationMeter
 
 DEFAULT_RATES_HZ = {"HEARTBEAT": 1.0, "SYS_STATUS": 1.0, "SYSTEM_TIME": 1.0, "ATTITUDE": 50.0,
                     "ATTITUDE_QUATERNION": 0.0, "RAW_IMU": 10.0, "SCALED_IMU": 10.0, "HIGHRES_IMU": 10.0,

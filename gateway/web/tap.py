@@ -17,12 +17,11 @@ import threading
 from collections import deque
 from typing import Any, Sequence
 
-import numpy as np
-from scipy import signal
-
+from fusion.boards import STANDARD_GRAVITY_MS2
 from fusion.estimators import ESTIMATORS, make_estimator
 from fusion.estimators.base import Attitude, Estimator
 from fusion.estimators.baselines import AccelOnly
+from fusion.vibration import VibrationMeter
 from gateway.pipeline import Pipeline
 
 log = logging.getLogger("imu-gateway")
@@ -31,36 +30,10 @@ PUSH_HZ = 30.0          # points per second of flight; the page's update rate at
 HISTORY_S = 30.0        # the traces' length
 _DEG = 180.0 / math.pi
 
-# ArduPilot's VIBRATION: the accelerometer above 5 Hz, squared, averaged by a 2 Hz low-pass, root
-_VIBRATION_HIGH_PASS_HZ = 5.0
-_VIBRATION_AVERAGE_HZ = 2.0
-# scipy's filters cost ~80 µs a call whatever the block: run them 5 times a second, not at every point
-# (at every point they were 11 µs per sample, most of the tap); points in between repeat the level
+# the vibration level over each 0.2 s of samples (fusion.vibration, as VIBRATION computes it): scipy's
+# filters cost ~80 µs a call whatever the block, so 5 times a second, not at every point; points in
+# between repeat the level
 _VIBRATION_EVERY_S = 0.2
-
-
-class VibrationMeter:
-    """RMS of the calibrated accelerometer above 5 Hz per body axis (g), fed in blocks of samples.
-
-    scipy's second-order sections keep their state between blocks, so the
-    result does not depend on how the samples are cut.
-    """
-
-    def __init__(self, rate_hz: float) -> None:
-        self._high = signal.butter(2, _VIBRATION_HIGH_PASS_HZ, "highpass", fs=rate_hz, output="sos")
-        self._mean = signal.butter(1, _VIBRATION_AVERAGE_HZ, "lowpass", fs=rate_hz, output="sos")
-        self._high_zi: np.ndarray | None = None
-        self._mean_zi = np.zeros((self._mean.shape[0], 2, 3))
-
-    def update(self, accel_g: np.ndarray) -> tuple[float, float, float]:
-        """``accel_g`` (n, 3) → the RMS after these samples."""
-        if self._high_zi is None:
-            # start settled on the first sample, so gravity is no step
-            self._high_zi = signal.sosfilt_zi(self._high)[:, :, None] * accel_g[0][None, None, :]
-        high, self._high_zi = signal.sosfilt(self._high, accel_g, axis=0, zi=self._high_zi)
-        mean_square, self._mean_zi = signal.sosfilt(self._mean, high * high, axis=0, zi=self._mean_zi)
-        x, y, z = np.sqrt(np.maximum(mean_square[-1], 0.0))
-        return float(x), float(y), float(z)
 
 
 def _degrees(a: Attitude) -> list[float]:
@@ -85,7 +58,7 @@ class WebTap:
         self._period_s = 1.0 / rate_hz
         self._raw = AccelOnly()
         self._vibration = VibrationMeter(rate_hz)
-        self._accel: list[Sequence[float]] = []
+        self._accel_samples = 0
         self._vibration_block = max(1, round(rate_hz * _VIBRATION_EVERY_S))
         self._vibration_g = (0.0, 0.0, 0.0)
         self._count = 0
@@ -145,16 +118,18 @@ class WebTap:
             self._follow_watchers()
         for name, estimator in self._running.items():
             self._latest[name] = estimator.update(sample, dt_s, railed)
-        self._accel.append(sample)
+        self._vibration.add(sample)
+        self._accel_samples += 1
         self._count += 1
         if self._count >= self.every:
             self._count = 0
             self._emit(t_s, attitude, raw)
 
     def _emit(self, t_s: float, attitude: Attitude, raw: Attitude) -> None:
-        if len(self._accel) >= self._vibration_block:
-            self._vibration_g = self._vibration.update(np.asarray(self._accel, dtype=float)[:, :3])
-            self._accel.clear()
+        if self._accel_samples >= self._vibration_block:
+            self._accel_samples = 0
+            x, y, z = self._vibration.levels_ms2()
+            self._vibration_g = (x / STANDARD_GRAVITY_MS2, y / STANDARD_GRAVITY_MS2, z / STANDARD_GRAVITY_MS2)
         vibration = self._vibration_g
         estimates = {AccelOnly.name: _degrees(raw)}
         for name, a in self._latest.items():

@@ -1,4 +1,5 @@
-"""VIBRATION's levels: the accelerometer's vibration per axis, as ArduPilot and QGroundControl read it.
+"""Vibration levels: the accelerometer's vibration per axis, as MAVLink's VIBRATION, ArduPilot and
+QGroundControl read it (the publisher's VIBRATION and the web view's trace both use this meter).
 
 The message's vibration_x/y/z are "vibration levels" in m/s²: ArduPilot takes
 the accelerometer minus its 5 Hz low-pass (what is left is vibration, not
