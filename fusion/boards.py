@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import copy
 import datetime
-import math
 import os
 from dataclasses import dataclass
 from importlib import resources
@@ -27,6 +26,7 @@ from typing import Any, Sequence
 import numpy as np
 import yaml
 
+from fusion import validation as check
 from fusion.yamlfile import parse_yaml, write_atomically
 
 CHANNELS = ("ax", "ay", "az", "wx", "wy", "wz")
@@ -150,12 +150,10 @@ class Calibration:
 def _axis(entry: Any, where: str, k_key: str) -> AxisCalibration:
     if not isinstance(entry, dict) or "bias_v" not in entry or k_key not in entry:
         raise BoardError(f"{where}: expected {{bias_v: VOLTS, {k_key}: NUMBER}}, got {entry!r}")
-    try:
-        bias, k = float(entry["bias_v"]), float(entry[k_key])
-    except (TypeError, ValueError):
-        raise BoardError(f"{where}: bias_v and {k_key} must be numbers, got {entry!r}") from None
-    if not (math.isfinite(bias) and math.isfinite(k)) or k == 0:
-        raise BoardError(f"{where}: bias_v and {k_key} must be finite and k non-zero, got {entry!r}")
+    bias = check.number(entry["bias_v"], f"{where}.bias_v", error=BoardError)
+    k = check.number(entry[k_key], f"{where}.{k_key}", error=BoardError)
+    if k == 0:
+        raise BoardError(f"{where}.{k_key}: expected a number other than 0, got 0")
     return AxisCalibration(bias, k)
 
 
@@ -210,14 +208,8 @@ def board_from_dict(data: Any, path: str) -> Board:
         if str(rng) not in ACCEL_RANGES:
             raise BoardError(f"board file {path}: accel range {rng!r} is not one of {', '.join(ACCEL_RANGES)}")
         ranges[str(rng)] = _triple(entry, f"board file {path}: accel.{rng}", "k_g_per_v")
-    try:
-        vref = float(data.get("vref_v", 3.3))
-        bits = int(data.get("adc_bits", 12))
-    except (TypeError, ValueError):
-        raise BoardError(f"board file {path}: vref_v and adc_bits must be numbers") from None
-    if not (0 < vref <= 10 and 1 <= bits <= 16):
-        raise BoardError(f"board file {path}: vref_v must be in (0, 10] V and adc_bits 1 to 16, "
-                         f"got {vref:g} V and {bits} bits")
+    vref = check.number(data.get("vref_v", 3.3), f"board file {path}: vref_v (V)", high=10, above=0, error=BoardError)
+    bits = check.whole_number(data.get("adc_bits", 12), f"board file {path}: adc_bits", 1, 16, error=BoardError)
     return Board(
         name=str(data["name"]),
         source=str(data["source"]).strip(),
@@ -233,15 +225,7 @@ def board_from_dict(data: Any, path: str) -> Board:
 
 
 def _positive_or_none(entry: Any, where: str) -> float | None:
-    if entry is None:
-        return None
-    try:
-        value = float(entry)
-    except (TypeError, ValueError):
-        raise BoardError(f"{where}: expected a positive number, got {entry!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise BoardError(f"{where}: expected a positive number, got {entry!r}")
-    return value
+    return None if entry is None else check.number(entry, where, above=0, error=BoardError)
 
 
 def load_board(name_or_path: str) -> Board:

@@ -7,12 +7,12 @@ key and what was expected, before anything opens.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from fusion import validation as check
 from fusion.boards import ACCEL_RANGES
 from fusion.estimators import ESTIMATORS
 from fusion.yamlfile import parse_yaml
@@ -89,67 +89,48 @@ def load_config(path: str | None, overrides: dict[str, Any]) -> GatewayConfig:
 
 
 def _validate(raw: dict[str, Any], origin: dict[str, str]) -> GatewayConfig:
-    def fail(key: str, expected: str) -> ConfigError:
-        return ConfigError(f"{origin.get(key, 'config')}: {key}: expected {expected}, got {raw.get(key)!r}")
+    def at(key: str) -> str:
+        """Where a key's value came from: the shipped defaults, a config file or the command line."""
+        return f"{origin.get(key, 'config')}: {key}"
 
-    def number(key: str, lo: float, hi: float, integer: bool = False) -> float:
-        value = raw.get(key)
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-                or not lo <= value <= hi or (integer and int(value) != value):
-            kind = "a whole number" if integer else "a number"
-            raise fail(key, f"{kind} from {lo:g} to {hi:g}")
-        return int(value) if integer else float(value)
-
-    def choice(key: str, options: tuple[str, ...] | list[str]) -> str:
-        value = raw.get(key)
-        if str(value) not in options:
-            raise fail(key, "one of " + ", ".join(options))
-        return str(value)
+    def optional_path(key: str) -> str | None:
+        return None if raw.get(key) is None else check.text(raw[key], at(key), "a file path", error=ConfigError)
 
     source = raw.get("source")
-    if source is not None and (not isinstance(source, str) or not source):
-        raise fail("source", "a source string such as /dev/rfcomm0,115200")
-    protocol = int(choice("protocol", ("1", "2")))
-    variant_text = choice("frame_variant", ("auto", "9", "10"))
-    board = raw.get("board")
-    if not isinstance(board, str) or not board:
-        raise fail("board", "ts1, ts2 or the path of a board file")
+    if source is not None:
+        check.text(source, at("source"), "a source string such as /dev/rfcomm0,115200", error=ConfigError)
+    protocol = int(check.choice(raw.get("protocol"), at("protocol"), ("1", "2"), error=ConfigError))
+    variant_text = check.choice(raw.get("frame_variant"), at("frame_variant"), ("auto", "9", "10"), error=ConfigError)
+    board = check.text(raw.get("board"), at("board"), "ts1, ts2 or the path of a board file", error=ConfigError)
     outputs = raw.get("outputs")
     if isinstance(outputs, str):
         outputs = [outputs]
     if not isinstance(outputs, list) or not all(isinstance(o, str) for o in outputs):
-        raise fail("outputs", "a list of outputs such as udpout:127.0.0.1:14550")
+        raise ConfigError(f"{at('outputs')}: expected a list of outputs such as udpout:127.0.0.1:14550, "
+                          f"got {raw.get('outputs')!r}")
     rates = raw.get("message_rates_hz") or {}
     if not isinstance(rates, dict):
-        raise fail("message_rates_hz", "a mapping of message name to Hz")
+        raise ConfigError(f"{at('message_rates_hz')}: expected a mapping of message name to Hz, got {rates!r}")
     checked_rates = {}
     for name, hz in rates.items():
         if name not in PUBLISHED:
-            raise ConfigError(f"{origin.get('message_rates_hz', 'config')}: message_rates_hz: "
-                              f"{name!r} is not a message the gateway sends ({', '.join(PUBLISHED)})")
-        if isinstance(hz, bool) or not isinstance(hz, (int, float)) or not 0 <= hz <= 1000:
-            raise ConfigError(f"{origin.get('message_rates_hz', 'config')}: message_rates_hz: "
-                              f"{name}: expected Hz from 0 to 1000, got {hz!r}")
-        checked_rates[name] = float(hz)
-    for key in ("params_file", "signing_key"):
-        if raw.get(key) is not None and (not isinstance(raw[key], str) or not raw[key]):
-            raise fail(key, "a file path")
-    unsigned = raw.get("signing_unsigned_listeners", False)
-    if not isinstance(unsigned, bool):
-        raise fail("signing_unsigned_listeners", "true or false")
+            raise ConfigError(f"{at('message_rates_hz')}: {name!r} is not a message the gateway sends "
+                              f"({', '.join(PUBLISHED)})")
+        checked_rates[name] = check.number(hz, f"{at('message_rates_hz')}: {name} (Hz)", 0, 1000, error=ConfigError)
     return GatewayConfig(
         source=source,
         protocol=protocol,
         frame_variant=None if variant_text == "auto" else int(variant_text),
         board=board,
-        accel_range=choice("accel_range", ACCEL_RANGES),
-        rate_hz=number("rate_hz", 1, 10000),
-        estimator=choice("estimator", list(ESTIMATORS)),
-        sysid=int(number("sysid", 1, 255, integer=True)),
-        component=choice("component", COMPONENTS),
+        accel_range=check.choice(raw.get("accel_range"), at("accel_range"), ACCEL_RANGES, error=ConfigError),
+        rate_hz=check.number(raw.get("rate_hz"), at("rate_hz"), 1, 10000, error=ConfigError),
+        estimator=check.choice(raw.get("estimator"), at("estimator"), list(ESTIMATORS), error=ConfigError),
+        sysid=check.whole_number(raw.get("sysid"), at("sysid"), 1, 255, error=ConfigError),
+        component=check.choice(raw.get("component"), at("component"), COMPONENTS, error=ConfigError),
         outputs=list(outputs),
         message_rates_hz=checked_rates,
-        params_file=raw.get("params_file"),
-        signing_key=raw.get("signing_key"),
-        signing_unsigned_listeners=unsigned,
+        params_file=optional_path("params_file"),
+        signing_key=optional_path("signing_key"),
+        signing_unsigned_listeners=check.flag(raw.get("signing_unsigned_listeners", False),
+                                              at("signing_unsigned_listeners"), error=ConfigError),
     )

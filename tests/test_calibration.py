@@ -83,7 +83,11 @@ def test_shipped_boards_name_their_source():
     ("name: [\n", "not valid YAML"),
     ("name: X\nsource: s\nadc_bits: -1\naccel: {4g: {x: {bias_v: 1, k_g_per_v: 1}, y: {bias_v: 1, k_g_per_v: 1}, "
      "z: {bias_v: 1, k_g_per_v: 1}}}\ngyro: {x: {bias_v: 1, k_dps_per_v: 1}, y: {bias_v: 1, k_dps_per_v: 1}, "
-     "z: {bias_v: 1, k_dps_per_v: 1}}\n", "adc_bits 1 to 16"),
+     "z: {bias_v: 1, k_dps_per_v: 1}}\n", "adc_bits: expected a whole number from 1 to 16, got -1"),
+    ("name: X\nsource: s\naccel: {4g: {x: {bias_v: 1, k_g_per_v: 0}, y: {bias_v: 1, k_g_per_v: 1}, "
+     "z: {bias_v: 1, k_g_per_v: 1}}}\ngyro: {}\n", r"accel\.4g\.x\.k_g_per_v: expected a number other than 0"),
+    ("name: X\nsource: s\naccel: {4g: {x: {bias_v: one, k_g_per_v: 1}, y: {bias_v: 1, k_g_per_v: 1}, "
+     "z: {bias_v: 1, k_g_per_v: 1}}}\ngyro: {}\n", r"accel\.4g\.x\.bias_v: expected a number, got 'one'"),
 ])
 def test_bad_board_files_say_what_and_where(tmp_path, text, message):
     path = tmp_path / "bad.yaml"

@@ -39,7 +39,8 @@ def test_file_overrides_defaults_and_flags_override_file(tmp_path):
     ("estimator: magic\n", "estimator: expected one of"),
     ("boards: ts1\n", "unknown key 'boards'"),
     ("message_rates_hz: {ATITUDE: 5}\n", "'ATITUDE' is not a message the gateway sends"),
-    ("message_rates_hz: {ATTITUDE: -1}\n", "ATTITUDE: expected Hz from 0 to 1000"),
+    ("message_rates_hz: {ATTITUDE: -1}\n", r"ATTITUDE \(Hz\): expected a number from 0 to 1000, got -1"),
+    ("signing_unsigned_listeners: yes please\n", "signing_unsigned_listeners: expected true or false"),
     ("- a\n- b\n", "expected a mapping"),
 ])
 def test_mistakes_name_the_file_and_key(tmp_path, text, message):

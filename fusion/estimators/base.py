@@ -10,6 +10,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, NamedTuple, Protocol, Sequence
 
+from fusion import validation as check
+
 
 class Attitude(NamedTuple):
     """ZYX Euler angles of body FRD in NED (rad) and body rates (rad/s), as MAVLink ATTITUDE."""
@@ -51,10 +53,9 @@ class Settings:
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):  # type: ignore[arg-type]
-            value, meta = getattr(self, f.name), f.metadata
-            if not meta["min"] <= value <= meta["max"]:
-                raise ValueError(f"{type(self).__name__}.{f.name} = {value} {meta['unit']}: "
-                                 f"expected {meta['min']} to {meta['max']}")
+            meta = f.metadata
+            check.number(getattr(self, f.name), f"{type(self).__name__}.{f.name} ({meta['unit']})",
+                         meta["min"], meta["max"])
 
 
 @dataclasses.dataclass(frozen=True)
