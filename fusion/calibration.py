@@ -10,7 +10,7 @@ per axis, as the board files store it.
 - :func:`fit_sensitivity_bias`: bias by g-select sensitivity variation (Table 6.5).
 - :func:`fit_six_position`: bias and scale so that |a| = 1 g in six still poses.
 
-Rig angle conventions (SPEC §4, body FRD, specific force): the rig angle θ is
+Rig angle conventions (docs/conventions.md §3, body FRD, specific force): the rig angle θ is
 positive pitch for ``ax`` and ``wy`` (nose up), positive roll for ``ay`` and
 ``wx`` (right side down), positive yaw for ``wz``, and any tilt from level for
 ``az``. The accelerometer then reads ``ax = sin θ``, ``ay = −sin θ``,
@@ -30,7 +30,7 @@ from scipy.ndimage import uniform_filter1d
 
 from fusion.boards import ACCEL_RANGES, AXES
 
-# MMA7260Q datasheet sensitivity at each g-select range, V/g (SPEC §1).
+# MMA7260Q datasheet sensitivity at each g-select range, V/g (docs/conventions.md §1).
 ACCEL_SENSITIVITY_V_PER_G = {"1.5g": 0.800, "2g": 0.600, "4g": 0.300, "6g": 0.200}
 # The report smooths the reference with a 21-sample centred moving average.
 REFERENCE_SMOOTHING_SAMPLES = 21

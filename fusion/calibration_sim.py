@@ -55,7 +55,7 @@ def rig_recording(calibration: Calibration, rotation_axis: str, reference_channe
                   pot: PotentiometerFit = REPORT_POTENTIOMETER, seed: int = 0) -> SimRecording:
     """The board on the rig turning about body ``x``, ``y`` or ``z``, the potentiometer on one channel.
 
-    The rig angle is roll, pitch or yaw (SPEC §4 signs); the gyro bias walks.
+    The rig angle is roll, pitch or yaw (docs/conventions.md §3 signs); the gyro bias walks.
     """
     rng = np.random.default_rng(seed)
     t_s, angle, rate = rig_motion(marks_deg)

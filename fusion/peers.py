@@ -3,7 +3,7 @@
 x-io Fusion (``imufusion``) and ``ahrs`` (Madgwick, Mahony, EKF) are optional
 extras (``pip install .[evaluate]``), never dependencies of the gateway.
 
-How each is given a fair chance (FUSION-NOTES):
+How each is given a fair chance:
 - Its sample rate is set (imufusion defaults to 100 Hz, ``ahrs`` to 100 Hz).
 - The gyro bias is removed first: the mean gyro over the flight's still start
   is subtracted from every sample (none of these has a bias state that works

@@ -1,6 +1,6 @@
 """Figures like the report's 6.62–6.66: estimates against the reference over time, and their errors.
 
-matplotlib is an optional extra (``pip install .[evaluate]``), imported only here.
+matplotlib is an optional extra (``pip install .[plot]``), imported only here.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Quality of the acquisition channel: THD+N of a recorded sine (SPEC §5, report §2.4 and §6.2.2.3).
+"""Quality of the acquisition channel: THD+N of a recorded sine (docs/conventions.md §5, report §2.4 and §6.2.2.3).
 
 ``THD+N = (P_total − P_fo) / P_fo`` (eq. 2.15) from the power spectrum of
 one channel. The report's listing (A.7) uses a plain FFT and takes the

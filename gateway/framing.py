@@ -1,4 +1,4 @@
-"""Encoding and decoding of the IMU's two serial wire protocols (SPEC §2).
+"""Encoding and decoding of the IMU's two serial wire protocols (docs/wire-protocols.md).
 
 Protocol 1 carries raw 12-bit ADC counts packed three bytes per channel pair,
 framed by ``0xFF`` ... ``0xFC`` with ``0xF0`` escapes, with or without a frame

@@ -35,7 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 TS1_4G = load_board("ts1").calibration("4g")
 BIAS_TOLERANCE_V = 0.005
 K_TOLERANCE = 0.01
-# which rig rotation turns each axis (SPEC §4): pitch for ax/wy, roll for ay/wx, yaw for wz
+# which rig rotation turns each axis (docs/conventions.md §3): pitch for ax/wy, roll for ay/wx, yaw for wz
 ROTATION = {"ax": "y", "az": "y", "wy": "y", "ay": "x", "wx": "x", "wz": "z"}
 
 

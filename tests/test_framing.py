@@ -1,4 +1,4 @@
-"""Wire-protocol framing (SPEC §2): round trips, escapes, corrupt streams, counters."""
+"""Wire-protocol framing (docs/wire-protocols.md): round trips, escapes, corrupt streams, counters."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""THD+N (SPEC §5): synthetic sines with known harmonics and noise, through the library and the CLI."""
+"""THD+N (docs/conventions.md §5): synthetic sines with known harmonics and noise, through the library and the CLI."""
 
 from __future__ import annotations
 

@@ -21,8 +21,14 @@ def format_table(header: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
 
 
 def pyplot() -> Any:
-    """matplotlib's pyplot on the file-only backend: the tools write PNGs, they open no windows."""
-    import matplotlib
+    """matplotlib's pyplot on the file-only backend: the tools write PNGs, they open no windows.
+
+    matplotlib is the ``[plot]`` extra; without it, the option that asked for a figure is the user's to drop.
+    """
+    try:
+        import matplotlib
+    except ImportError:
+        raise UserError("figures need matplotlib: pip install 'imu-gateway[plot]'") from None
 
     matplotlib.use("Agg")
     from matplotlib import pyplot as plt

@@ -106,7 +106,7 @@ def evaluate(args: argparse.Namespace) -> int:
     print(format_table(f"{title} (RMS after {args.skip_s:g} s; median cost per update)", scores))
     if args.plot:
         if importlib.util.find_spec("matplotlib") is None:
-            raise UserError("--plot needs matplotlib: pip install 'imu-gateway[evaluate]'")
+            raise UserError("--plot needs matplotlib: pip install 'imu-gateway[plot]'")
         from fusion.plots import plot_trial
         for i, trial in enumerate(trials):
             drawn: dict[str, Run] = {name: runs[name][i] for name in names}

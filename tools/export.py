@@ -30,7 +30,7 @@ examples:
 
 csv: t_s, raw counts (board channel order), volts, calibrated body-frame accelerations (m/s²)
 and rates (rad/s), and the estimator's attitude (rad, rad/s), with a header line.
-txt: the report's 8 columns: the six channels in volts, time s, 0 (SPEC §6).
+txt: the report's 8 columns: the six channels in volts, time s, 0 (docs/recordings.md).
 """
 
 

@@ -3,7 +3,7 @@
 Each axis has state ``[angle °, rate °/s]``, ``Φ = [[1, Δt], [0, 1]]``,
 ``H = I`` (yaw: rate only) and measurements ``[accelerometer angle,
 gyro Euler rate]``. The report's listing propagated ``P⁻ = Φ P Φ⁻¹ + Q``;
-this is the Kalman filter, ``P⁻ = Φ P Φᵀ + Q`` (SPEC errata).
+this is the Kalman filter, ``P⁻ = Φ P Φᵀ + Q`` (docs/conventions.md §6, the report's errata).
 """
 
 from __future__ import annotations

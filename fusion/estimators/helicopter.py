@@ -1,6 +1,6 @@
 """The default estimator: a quaternion filter whose tilt correction is a Kalman filter built for helicopter flight.
 
-Why it looks like this (FUSION-NOTES, issue 3): in flight the accelerometer's
+Why it looks like this: in flight the accelerometer's
 tilt is corrupted by manoeuvre acceleration at 0.05–0.3 Hz, and the gyro bias
 walks. A first-order crossover (Madgwick, Mahony, a PI complementary filter)
 cannot separate the two; a filter that models both can.

@@ -5,7 +5,7 @@ chosen by the file's magic bytes first and its extension second.
 
 - ``capture``: raw serial bytes with arrival times (:mod:`gateway.files.capture`), ``.imucap``
 - ``raw``: serial bytes alone, as ``cat /dev/rfcomm0 > flight.bin`` leaves them
-- ``txt``: the report's 8 whitespace-separated columns, volts and time (SPEC §6)
+- ``txt``: the report's 8 whitespace-separated columns, volts and time (docs/recordings.md)
 - ``csv``: the project's export (:data:`gateway.files.text.CSV_COLUMNS`)
 - ``tlog``: MAVLink telemetry logs (:mod:`gateway.files.tlog`)
 """

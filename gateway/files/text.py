@@ -1,4 +1,4 @@
-"""Sample recordings as text: the report's 8-column files (SPEC §6) and the project's CSV.
+"""Sample recordings as text: the report's 8-column files (docs/recordings.md) and the project's CSV.
 
 Both are read in blocks of rows, so a replay of an hour-long export does not
 hold it all in memory; :func:`read_blocks` gives each block as arrays.
