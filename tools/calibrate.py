@@ -63,7 +63,8 @@ def register(sub: argparse._SubParsersAction, summary: str) -> None:
         "rig", help="the report's method: one axis against a potentiometer on a 1-DOF rig",
         description="Fit (bias, k) of one axis by minimising the RMS error between its angle and the rig's "
                     "potentiometer (report §6.2.3.2). The rig angle is pitch for ax/wy, roll for ay/wx, yaw "
-                    "for wz and tilt from level for az, positive in the sense of docs/conventions.md §3 (--reverse otherwise).")
+                    "for wz and tilt from level for az, positive in the sense of docs/conventions.md §3 "
+                    "(--reverse otherwise).")
     rig.add_argument("recording", metavar="REC", help="recording with the potentiometer on one channel")
     rig.add_argument("--reference-channel", required=True, choices=CHANNELS,
                      help="the channel that carries the potentiometer")
