@@ -17,13 +17,15 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(BIN)/imu-gateway run $(ARGS)
 
-# The tests also compare against the open AHRS peers (the evaluate extra) and
-# drive MAVProxy, installed lean: its GUI and map dependencies (wxPython,
-# OpenCV, VTK) are not needed headless.
+# The tests also compare against the open AHRS peers (the evaluate extra), draw
+# figures (plot) and drive MAVProxy, installed lean and last: its GUI and map
+# dependencies (wxPython, OpenCV, VTK) are not needed headless, so it goes in
+# with --no-deps after the few it does need (pip then has no half-installed
+# MAVProxy to report conflicts about).
 $(TEST_STAMP): $(STAMP)
-	$(BIN)/pip install --quiet -e '.[test,evaluate]'
-	$(BIN)/pip install --quiet --no-deps MAVProxy
+	$(BIN)/pip install --quiet -e '.[test,evaluate,plot]'
 	$(BIN)/pip install --quiet pillow defusedxml pynmeagps
+	$(BIN)/pip install --quiet --no-deps MAVProxy
 	touch $(TEST_STAMP)
 
 # lint and types first (configured in pyproject.toml), then the tests
@@ -39,4 +41,4 @@ bench: $(TEST_STAMP)
 	$(BIN)/python bench/estimators.py
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis
+	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis .mypy_cache .ruff_cache

@@ -240,7 +240,7 @@ def read_board_data(name_or_path: str) -> tuple[Any, str]:
     the loader does not use (comments aside) survive a rewrite.
     """
     if name_or_path.lower() in SHIPPED_BOARDS:
-        ref = resources.files("gateway") / "config" / f"{name_or_path.lower()}.yaml"
+        ref = resources.files("fusion") / "board-files" / f"{name_or_path.lower()}.yaml"
         text, path = ref.read_text(encoding="utf-8"), f"config/{name_or_path.lower()}.yaml"
     else:
         p = Path(name_or_path)

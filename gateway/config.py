@@ -54,7 +54,7 @@ def _read_yaml(text: str, where: str) -> dict[str, Any]:
 
 
 def shipped_defaults() -> dict[str, Any]:
-    ref = resources.files("gateway") / "config" / "gateway.yaml"
+    ref = resources.files("gateway") / "default-config" / "gateway.yaml"
     return _read_yaml(ref.read_text(encoding="utf-8"), "config/gateway.yaml")
 
 
