@@ -13,11 +13,13 @@ from gateway import cli
 # `-n auto` (pyproject.toml) starts this many workers per core: most of the suite's time is
 # real-time tests (gateway subprocesses, paced replays) that wait on sockets and clocks, so
 # more workers than cores overlap those waits instead of queueing them.
+# PYTEST_XDIST_AUTO_NUM_WORKERS=N overrides it (on a machine busy with other work, fewer).
 WORKERS_PER_CORE = 2
 
 
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
-    return WORKERS_PER_CORE * (os.cpu_count() or 1)
+    override = os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS", "")
+    return int(override) if override.isdigit() and int(override) > 0 else WORKERS_PER_CORE * (os.cpu_count() or 1)
 
 
 @pytest.fixture(autouse=True)
