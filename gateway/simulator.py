@@ -183,8 +183,8 @@ class FlightSimulator:
         self._index += n
         rates = body_rates(roll, pitch, droll, dpitch, dyaw)
         accel_g = specific_force_body(roll, pitch, yaw, self._manoeuvre_ned_g(roll, pitch, yaw, env, t))
-        vib_freqs = [freq * k for (freq, _), k in zip(s.vibration_g, self._vib_freq_scale, strict=False)]
-        for j, ((_, amp), freq) in enumerate(zip(s.vibration_g, vib_freqs, strict=False)):
+        vib_freqs = [freq * k for (freq, _), k in zip(s.vibration_g, self._vib_freq_scale)]
+        for j, ((_, amp), freq) in enumerate(zip(s.vibration_g, vib_freqs)):
             accel_g += amp * np.sin(2 * np.pi * freq * t[:, None] + self._vib_phase[:, j])
         accel_g += rng.normal(0.0, s.accel_noise_g, (n, 3)) if s.accel_noise_g else 0.0
 
@@ -204,5 +204,5 @@ def encode_block(block: SimBlock, with_counter: bool = True) -> bytes:
     """The block as protocol-1 bytes, as the board sends them."""
     counts = block.counts.tolist()
     if with_counter:
-        return b"".join(encode_protocol1(c, k) for c, k in zip(counts, block.counters.tolist(), strict=False))
+        return b"".join(encode_protocol1(c, k) for c, k in zip(counts, block.counters.tolist()))
     return b"".join(encode_protocol1(c) for c in counts)
