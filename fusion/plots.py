@@ -7,7 +7,7 @@ and the inclination error. Each y-range fits what is drawn (robust
 percentiles, so one spike does not flatten the rest); legends sit right of
 the axes, off the data.
 
-matplotlib is an optional extra (``pip install .[evaluate]``), imported only here.
+matplotlib is an optional extra (``pip install .[plot]``), imported only here.
 """
 
 from __future__ import annotations

@@ -185,7 +185,7 @@ def evaluate(args: argparse.Namespace) -> int:
     calibration = load_board(args.board).calibration(args.accel_range)
     trials = _trials(args, calibration)
     if args.plot and importlib.util.find_spec("matplotlib") is None:
-        raise UserError("--plot needs matplotlib: pip install 'imu-gateway[evaluate]'")
+        raise UserError("--plot needs matplotlib: pip install 'imu-gateway[plot]'")
     scores: dict[str, list[Score]] = {name: [] for name in names}
     for trial in trials:
         replay = replay_through_gateway(trial, calibration, args.board)

@@ -1,7 +1,7 @@
 """The default estimator: a quaternion complementary filter whose corrections hold at any error size.
 
-What failed before and what this does instead (FUSION-NOTES, issue 9; the
-equations are in docs/estimator.md):
+What failed before and what this does instead (the equations are in
+docs/estimator.md):
 
 - Attitude: a unit quaternion (body FRD → NED) integrated from the
   bias-corrected gyro, trapezoid between samples.
