@@ -34,6 +34,7 @@ bench: $(TEST_STAMP)
 	$(BIN)/python bench/pipeline.py
 	$(BIN)/python bench/replay.py
 	$(BIN)/python bench/estimators.py
+	$(BIN)/python bench/inbound.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis

@@ -296,11 +296,10 @@ class _Saver:
                     return    # closed with nothing to save
                 self._first_s = None
                 self._writing = True
-                # a change made after this snapshot sets _first_s again and is saved next
-                mine = self.store.overrides()
             try:
-                self.store.save(mine)
-            except Exception:  # the gateway must go on: the values stay in memory
+                # a change made from here on sets _first_s again and is saved next time
+                self.store.save(self.store.overrides())
+            except Exception:  # the gateway must go on: the values stay in memory, the next change retries
                 log.exception("parameters file %s: saving failed", self.store.path)
             with self._lock:
                 self._writing = False
