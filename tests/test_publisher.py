@@ -130,3 +130,27 @@ def test_vibration_is_the_high_passed_accelerometer_rms_at_its_rate():
     assert last.vibration_x == pytest.approx(0.1 * 9.80665 / math.sqrt(2), rel=0.02)
     assert last.vibration_y == 0 and last.vibration_z < 0.01
     assert (last.clipping_0, last.clipping_1, last.clipping_2) == (0, 0, 0)
+
+
+def test_railed_accelerometer_shows_in_vibration_sys_status_and_one_statustext_per_episode():
+    from fusion.boards import load_board
+    from gateway.config import load_config
+    from gateway.framing import RawFrame
+    from gateway.pipeline import build_pipeline
+
+    end = Collect()
+    pipeline = build_pipeline(load_config(None, {}), load_board("ts2").calibration("4g"), [end])
+    level = (2048, 2048, 2048 - 400, 2048, 2048, 2048)
+    railed = (4095,) + level[1:]                    # accelerometer x at the ADC's end
+    frames = [RawFrame(level, i % 256) for i in range(600)]
+    frames += [RawFrame(railed, i % 256) for i in range(600, 610)]           # one episode, 10 samples
+    frames += [RawFrame(level, i % 256) for i in range(610, 4 * 510)]
+    for start in range(0, len(frames), 10):
+        pipeline.feed_frames(frames[start:start + 10])
+    vib = end.of("VIBRATION")[-1]
+    assert (vib.clipping_0, vib.clipping_1, vib.clipping_2) == (10, 0, 0)
+    statuses = end.of("SYS_STATUS")
+    accel = mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    assert [s.onboard_control_sensors_health & accel == 0 for s in statuses] == [False, False, True, False]
+    texts = [m.text for m in end.of("STATUSTEXT")]
+    assert len(texts) == 1 and "railed" in texts[0] and "1 episodes" in texts[0]
