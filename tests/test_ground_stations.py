@@ -58,7 +58,7 @@ def ground_station():
     """A MAVSDK ground station listening on a free port; destroyed at teardown."""
     made = []
 
-    def make(port: int) -> mavsdk.Mavsdk:
+    def make(port: int):
         sdk = mavsdk.Mavsdk(mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION))
         made.append(sdk)
         assert sdk.add_any_connection(f"udpin://127.0.0.1:{port}") == mavsdk.ConnectionResult.SUCCESS
@@ -210,9 +210,11 @@ class MavProxy:
             checked = len(self.lines)
             if time.monotonic() > deadline:
                 raise AssertionError(f"MAVProxy printed no {pattern!r} in {timeout_s} s:\n" + "\n".join(self.lines))
-            ready, _, _ = select.select([self.proc.stdout], [], [], 0.1)
+            stdout = self.proc.stdout
+            assert stdout is not None
+            ready, _, _ = select.select([stdout], [], [], 0.1)
             if ready:
-                line = self.proc.stdout.readline()
+                line = stdout.readline()
                 if not line:
                     raise AssertionError("MAVProxy exited:\n" + "\n".join(self.lines))
                 self.lines.append(line.rstrip())

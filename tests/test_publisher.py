@@ -29,6 +29,15 @@ class Collect:
     def send_to(self, packet: bytes, time_us: int, client) -> None:
         self.send(packet, time_us)
 
+    def poll(self) -> list:
+        return []
+
+    def trust(self, client) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
     def of(self, name: str) -> list:
         return [m for m in self.messages if m.get_type() == name]
 

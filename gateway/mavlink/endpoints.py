@@ -20,7 +20,7 @@ import logging
 import socket
 import struct
 import time
-from typing import Hashable, Protocol
+from typing import Any, Hashable, Protocol
 
 from gateway.errors import UserError
 
@@ -41,7 +41,9 @@ class EndpointError(UserError):
 
 class Endpoint(Protocol):
     url: str
-    send_errors: int
+
+    @property
+    def send_errors(self) -> int: ...     # sends that failed (an attribute or a property)
     # with signing on, a listener that has not sent a good signature gets nothing
     signed_listeners_only: bool
 
@@ -136,8 +138,8 @@ class _UdpEndpoint:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setblocking(False)
 
-    def _recv_all(self) -> list[tuple[bytes, tuple[str, int]]]:
-        got = []
+    def _recv_all(self) -> list[tuple[bytes, Hashable]]:
+        got: list[tuple[bytes, Hashable]] = []
         while len(got) < _DATAGRAMS_PER_POLL:
             try:
                 got.append(self.sock.recvfrom(_MAX_DATAGRAM))
@@ -149,7 +151,7 @@ class _UdpEndpoint:
                 break
         return got
 
-    def _sendto(self, packet: bytes, addr: tuple[str, int]) -> None:
+    def _sendto(self, packet: bytes, addr: Any) -> None:
         try:
             self.sock.sendto(packet, addr)
         except OSError:
@@ -168,7 +170,8 @@ class UdpOut(_UdpEndpoint):
         host, port = parse_host_port(target, url)
         super().__init__(url)
         try:
-            self.target = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0][4]
+            self.target: tuple[str, int] = socket.getaddrinfo(host, port, socket.AF_INET,
+                                                              socket.SOCK_DGRAM)[0][4]  # type: ignore[assignment]
         except socket.gaierror as exc:
             self.close()
             raise EndpointError(f"{url}: cannot resolve host ({exc.strerror})") from None

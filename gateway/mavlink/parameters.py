@@ -282,6 +282,7 @@ class _Saver:
             self._lock.notify()
 
     def _due_in(self) -> float | None:
+        """Seconds until the pending changes are due (0: now), None with nothing pending."""
         if self._first_s is None:
             return None
         now = time.monotonic()
@@ -290,8 +291,11 @@ class _Saver:
     def _run(self) -> None:
         while True:
             with self._lock:
-                while not self._closed and (self._due_in() is None or self._due_in() > 0):
-                    self._lock.wait(self._due_in())
+                while not self._closed:
+                    due_in = self._due_in()
+                    if due_in == 0.0:
+                        break
+                    self._lock.wait(due_in)
                 if self._first_s is None:
                     return    # closed with nothing to save
                 self._first_s = None
@@ -464,6 +468,7 @@ def estimator_params(estimator: Any) -> list[Param]:
 
 def rate_params(defaults_hz: dict[str, float], set_default: Callable[[str, float], None]) -> list[Param]:
     """SR_*: each message's rate on every link (a link's own MAV_CMD_SET_MESSAGE_INTERVAL comes on top)."""
-    return [Param(RATE_PARAM_NAMES[name], REAL32, "Hz", f"{name} messages per second, 0 off",
-                  lambda name=name: defaults_hz[name], lambda hz, name=name: set_default(name, hz), 0.0, 1000.0)
-            for name in RATE_PARAM_NAMES]
+    def param(name: str) -> Param:
+        return Param(RATE_PARAM_NAMES[name], REAL32, "Hz", f"{name} messages per second, 0 off",
+                     lambda: defaults_hz[name], lambda hz: set_default(name, hz), 0.0, 1000.0)
+    return [param(name) for name in RATE_PARAM_NAMES]
