@@ -10,7 +10,10 @@ packets count 0, 1, 2 … with no gap, whatever the other links get (MAVLink
 2 only asks that a component's sequence grows per packet; one sequence
 shared by all links would show a link at 10 Hz a gap at every packet a
 50 Hz link got in between, and ground stations read gaps as radio loss).
-The price is one pack per due link instead of one per message.
+The price is one pack per due link instead of one per message. A reply to
+one client of a udpin/tcpin link takes that link's next number, so another
+client of the same link sees a gap there (one sequence per client would
+mean one pack per client for every telemetry packet).
 """
 
 from __future__ import annotations
