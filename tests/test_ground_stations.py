@@ -81,9 +81,11 @@ def until(predicate, timeout_s: float, what: str):
 
 def test_mavsdk_finds_an_autopilot_with_the_attitude_imu_and_health_the_gateway_sent(start, ground_station):
     sdk_port, check_port = free_udp_port(), free_udp_port()
+    sdk = ground_station(sdk_port)
+    check = mavutil.mavlink_connection(f"udpin:127.0.0.1:{check_port}", dialect="common")
     start("run", "--source", "sim:still", "--out", f"udpout:127.0.0.1:{sdk_port}",
           "--out", f"udpout:127.0.0.1:{check_port}")
-    system = ground_station(sdk_port).first_autopilot(10.0)
+    system = sdk.first_autopilot(10.0)
     assert system is not None and system.has_autopilot() and system.get_system_id() == 1
     telemetry = Telemetry(system)
     seen: dict[int, tuple[float, float, float]] = {}
@@ -94,7 +96,6 @@ def test_mavsdk_finds_an_autopilot_with_the_attitude_imu_and_health_the_gateway_
             seen[angle.timestamp_us // 1000] = (angle.roll_deg, angle.pitch_deg, angle.yaw_deg)
 
     handle = telemetry.subscribe_attitude_euler(on_attitude)
-    check = mavutil.mavlink_connection(f"udpin:127.0.0.1:{check_port}", dialect="common")
     sent = {}
     deadline = time.monotonic() + 2.0
     while time.monotonic() < deadline:
@@ -120,8 +121,10 @@ def test_mavsdk_finds_an_autopilot_with_the_attitude_imu_and_health_the_gateway_
 def test_mavsdk_reads_every_parameter_sets_float_and_integer_and_hears_a_refusal_at_once(start, ground_station,
                                                                                          tmp_path):
     port, check_port = free_udp_port(), free_udp_port()
+    sdk = ground_station(port)
+    check = mavutil.mavlink_connection(f"udpin:127.0.0.1:{check_port}", dialect="common", source_system=254)
     gw = start("run", "--out", f"udpout:127.0.0.1:{port}", "--out", f"udpout:127.0.0.1:{check_port}")
-    system = ground_station(port).first_autopilot(10.0)
+    system = sdk.first_autopilot(10.0)
     params = Param(system)
     everything = params.get_all_params()
     ints = {p.name: p.value for p in everything.int_params}
@@ -148,10 +151,10 @@ def test_mavsdk_reads_every_parameter_sets_float_and_integer_and_hears_a_refusal
     assert params.get_param_float("CAL_AX_BIAS") == pytest.approx(1.83)
 
     # a second client's view of the integer is the same number (pymavlink, decoding byte-wise)
-    check = mavutil.mavlink_connection(f"udpin:127.0.0.1:{check_port}", dialect="common", source_system=254)
     check.wait_heartbeat(timeout=5)
     check.mav.param_request_read_send(1, 1, b"MNT_AXES", -1)
-    reply = check.recv_match(type="PARAM_VALUE", blocking=True, timeout=3)
+    reply = check.recv_match(type="PARAM_VALUE", blocking=True, timeout=3,
+                             condition="PARAM_VALUE.param_id=='MNT_AXES'")
     assert reply is not None
     import struct
     assert struct.unpack("<i", struct.pack("<f", reply.param_value))[0] == 213
@@ -166,8 +169,9 @@ def test_mavsdk_reads_every_parameter_sets_float_and_integer_and_hears_a_refusal
 
 def test_mavsdk_changes_a_message_rate(start, ground_station):
     port = free_udp_port()
+    sdk = ground_station(port)
     start("run", "--out", f"udpout:127.0.0.1:{port}")
-    system = ground_station(port).first_autopilot(10.0)
+    system = sdk.first_autopilot(10.0)
     telemetry = Telemetry(system)
     telemetry.set_rate_attitude_euler(10.0)
     stamps: list[int] = []
@@ -229,9 +233,11 @@ class MavProxy:
 @needs_mavproxy
 def test_mavproxy_counts_no_loss_sets_both_kinds_and_sees_no_fence(start, ground_station, tmp_path):
     port, sdk_port = free_udp_port(), free_udp_port()
-    start("run", "--out", f"udpout:127.0.0.1:{port}", "--out", f"udpout:127.0.0.1:{sdk_port}")
     proxy = MavProxy([f"--master=udpin:127.0.0.1:{port}"], tmp_path / "proxy")
+    sdk = ground_station(sdk_port)
     try:
+        proxy.wait_for(r"Waiting for heartbeat", 15)
+        start("run", "--out", f"udpout:127.0.0.1:{port}", "--out", f"udpout:127.0.0.1:{sdk_port}")
         proxy.wait_for(r"Received \d+ parameters", 25)
         time.sleep(5.0)
         proxy.command("link")
@@ -240,7 +246,7 @@ def test_mavproxy_counts_no_loss_sets_both_kinds_and_sees_no_fence(start, ground
         assert int(loss.group(1)) > 300 and int(loss.group(2)) == 0
         proxy.command("param set MNT_AXES 213")
         proxy.command("param set CAL_AZ_BIAS 1.9")
-        system = ground_station(sdk_port).first_autopilot(10.0)
+        system = sdk.first_autopilot(10.0)
         params = Param(system)
         until(lambda: params.get_param_int("MNT_AXES") == 213, 5, "MAVProxy's integer set not seen by MAVSDK")
         assert params.get_param_float("CAL_AZ_BIAS") == pytest.approx(1.9)
@@ -261,27 +267,28 @@ def test_mavproxy_counts_no_loss_sets_both_kinds_and_sees_no_fence(start, ground
 def test_three_gateways_behind_mavproxy_are_three_vehicles_to_two_ground_stations(start, ground_station, tmp_path):
     """MAVProxy routes three gateways (sysids 1, 2, 3, each with its own overrides file) to MAVSDK and to a
     pymavlink ground station; both see three vehicles, and MAVSDK reads each one's own parameters."""
-    vehicles = {}
-    for sysid in (1, 2, 3):
-        port = free_udp_port()
-        (tmp_path / f"params{sysid}.yaml").write_text(f"settings: {{SR_RAW_IMU: {sysid}}}\n")
-        start("run", "--sysid", str(sysid), "--out", f"udpout:127.0.0.1:{port}", params=f"params{sysid}.yaml")
-        vehicles[sysid] = port
+    # every listener is up before any gateway starts: a gateway's own socket takes an ephemeral port,
+    # which could otherwise be one picked here
+    vehicles = {sysid: free_udp_port() for sysid in (1, 2, 3)}
     sdk_port, gcs_port = free_udp_port(), free_udp_port()
     masters = [f"--master=udpin:127.0.0.1:{port}" for port in vehicles.values()]
     proxy = MavProxy([*masters, f"--out=udpout:127.0.0.1:{sdk_port}", f"--out=udpout:127.0.0.1:{gcs_port}"],
                      tmp_path / "proxy")
+    sdk = ground_station(sdk_port)
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", dialect="common", source_system=250)
     try:
+        proxy.wait_for(r"Waiting for heartbeat", 15)
+        for sysid, port in vehicles.items():
+            (tmp_path / f"params{sysid}.yaml").write_text(f"settings: {{SR_RAW_IMU: {sysid}}}\n")
+            start("run", "--sysid", str(sysid), "--out", f"udpout:127.0.0.1:{port}", params=f"params{sysid}.yaml")
         for sysid in vehicles:
             proxy.wait_for(rf"Detected vehicle {sysid}:1", 20)
-        sdk = ground_station(sdk_port)
         until(lambda: sdk.system_count() == 3, 15, "MAVSDK did not see three systems")
         systems = {s.get_system_id(): s for s in sdk.get_systems()}
         assert set(systems) == {1, 2, 3}
         for sysid, system in systems.items():
             until(system.has_autopilot, 5, f"system {sysid} not an autopilot")
             assert Param(system).get_param_float("SR_RAW_IMU") == sysid
-        gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", dialect="common", source_system=250)
         heard = set()
         deadline = time.monotonic() + 5
         while time.monotonic() < deadline and len(heard) < 3:
@@ -289,6 +296,6 @@ def test_three_gateways_behind_mavproxy_are_three_vehicles_to_two_ground_station
             if msg is not None:
                 heard.add(msg.get_srcSystem())
         assert heard >= {1, 2, 3}
-        gcs.close()
     finally:
+        gcs.close()
         proxy.close()
