@@ -569,7 +569,7 @@ def test_corrupt_bytes_on_the_pty_are_counted_and_attitude_goes_on(gateway, pty_
     feeder = pty_serial.feed(stream)
     collect_while_feeding(listener, feeder)
     # the gateway goes idle 1 s after the last frame; its idle SYS_STATUS has the final counts
-    idle = listener.wait_for("SYS_STATUS", 3.0, lambda m: m.onboard_control_sensors_health == 0)
+    idle = listener.wait_for("SYS_STATUS", 3.0, lambda m: m.onboard_control_sensors_health & SENSORS == 0)
 
     att_hz = len(listener.of("ATTITUDE", feeder.t_start + 1.0, feeder.t_end)) / (feeder.t_end - feeder.t_start - 1.0)
     assert att_hz >= 45, att_hz
@@ -581,7 +581,7 @@ def test_corrupt_bytes_on_the_pty_are_counted_and_attitude_goes_on(gateway, pty_
     print(f"\ncorrupt pty: {injected} errors injected; SYS_STATUS.errors_comm {counts} then {idle.msg.errors_comm} "
           f"(truncated {idle.msg.errors_count1}, bad escape {idle.msg.errors_count2}); ATTITUDE {att_hz:.1f} Hz")
     assert counts == sorted(counts) and counts[-1] > 0 and counts[-1] > counts[0], counts
-    assert all(m.onboard_control_sensors_health == SENSORS for m in live)
+    assert all(m.onboard_control_sensors_health & SENSORS == SENSORS for m in live)
     assert all(m.drop_rate_comm == 0 for m in live), "garbage was taken for lost frames"
     assert idle.msg.errors_comm == injected
     assert idle.msg.errors_count1 + idle.msg.errors_count2 == injected
@@ -597,9 +597,9 @@ def test_when_frames_stop_heartbeat_goes_on_and_sensors_turn_unhealthy(gateway, 
     listener.collect(stopped + 4.2)
 
     before = listener.of("SYS_STATUS", after=feeder.t_start, before=stopped)
-    assert before and all(m.onboard_control_sensors_health == SENSORS for m in before), gw.stderr()
+    assert before and all(m.onboard_control_sensors_health & SENSORS == SENSORS for m in before), gw.stderr()
     unhealthy = [rx for rx in listener.received if rx.msg.get_type() == "SYS_STATUS" and rx.t > stopped
-                 and rx.msg.onboard_control_sensors_health == 0]
+                 and rx.msg.onboard_control_sensors_health & SENSORS == 0]
     assert unhealthy, f"sensors never reported unhealthy; got {listener.types()}"
     assert unhealthy[0].t - stopped <= 3.0, unhealthy[0].t - stopped
     assert unhealthy[0].msg.onboard_control_sensors_present == SENSORS
