@@ -104,3 +104,46 @@ def test_a_gyro_override_holds_at_every_accelerometer_range(tmp_path):
     again = build_service(pipeline, [], str(tmp_path / "params.yaml")).params
     assert again.find("CAL_WY_BIAS")[1].get() == 1.55
     assert again.find("CAL_AX_BIAS")[1].get() == 1.82          # the 6 g table's own value
+
+
+def test_a_burst_of_changes_is_saved_in_few_writes_and_completely(tmp_path, monkeypatch):
+    import time
+
+    from gateway.mavlink import parameters
+
+    _, store = table(tmp_path)
+    writes = []
+    real_save = parameters.ParamStore.save
+
+    def counted(self, mine=None):
+        writes.append(time.monotonic())
+        real_save(self, mine)
+
+    monkeypatch.setattr(parameters.ParamStore, "save", counted)
+    for i in range(200):                                    # 200 changes in about 0.4 s
+        assert store.set("SR_RAW_IMU", float(1 + i % 50)) is None
+        time.sleep(0.002)
+    store.set("SR_RAW_IMU", 42.0)
+    deadline = time.monotonic() + 3
+    path = tmp_path / "params.yaml"
+    while time.monotonic() < deadline:
+        if path.exists() and (yaml.safe_load(path.read_text()) or {}).get("settings", {}).get("SR_RAW_IMU") == 42:
+            break
+        time.sleep(0.05)
+    else:
+        raise AssertionError("the last value never reached the file")
+    assert 1 <= len(writes) <= 3
+
+
+def test_temporary_files_a_killed_gateway_left_are_removed_at_start(tmp_path):
+    import os
+    import time
+
+    stale, fresh = tmp_path / ".params.yaml.abc123.tmp", tmp_path / ".params.yaml.def456.tmp"
+    for path in (stale, fresh):
+        path.write_text("half a file")
+    old = time.time() - 3600
+    os.utime(stale, (old, old))
+    table(tmp_path)
+    assert not stale.exists()
+    assert fresh.exists()          # may be another gateway's write in progress

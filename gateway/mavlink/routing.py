@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Callable, Sequence
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -56,7 +56,8 @@ class Router:
     """Decides, per message, whether the gateway handles it and where it is forwarded."""
 
     def __init__(self, identity: Identity, endpoints: Sequence[Endpoint], signing_key: bytes | None,
-                 time_us) -> None:
+                 time_us: Callable[[], int]) -> None:
+        """``time_us``: the publisher's clock, for the tlog stamps of forwarded packets."""
         self.ident = identity
         self.endpoints = list(endpoints)
         self.signing_key = signing_key
