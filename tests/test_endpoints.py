@@ -164,3 +164,25 @@ def test_idle_tcpin_clients_are_dropped_and_a_full_table_admits_a_newcomer(monke
         for s in idle:
             s.close()
         ep.close()
+
+
+def test_a_flood_from_new_addresses_cannot_push_out_a_ground_station_that_has_been_talking(monkeypatch):
+    monkeypatch.setattr(endpoints, "MAX_CLIENTS", 3)
+    port = free_udp_port()
+    ep = open_endpoint(f"udpin:{port}")
+    station = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    spoofers = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(20)]
+    try:
+        for _ in range(endpoints.ESTABLISHED_AFTER):       # a few heartbeats: established
+            station.sendto(b"heartbeat", ("127.0.0.1", port))
+            poll_until(ep, lambda g: len(g) == 1)
+        time.sleep(0.05)
+        for s in spoofers:                                  # newer than the station's last word
+            s.sendto(b"junk", ("127.0.0.1", port))
+            poll_until(ep, lambda g: len(g) == 1)
+        assert station.getsockname()[1] in {p for _, p in ep.clients.seen}
+        assert len(ep.clients.seen) == 3
+    finally:
+        station.close(), ep.close()
+        for s in spoofers:
+            s.close()

@@ -12,6 +12,9 @@ for :data:`CLIENT_TIMEOUT_S` (udpin) or :data:`TCP_IDLE_TIMEOUT_S` (tcpin,
 connected but sending nothing, not even a HEARTBEAT) is dropped, and a
 newcomer to a full table takes the place of the longest-silent client, so
 idle connections or spoofed addresses cannot lock a real ground station out.
+Clients heard fewer than :data:`ESTABLISHED_AFTER` times go first, so a flood
+from ever new addresses churns among its own entries and cannot push out a
+ground station that has been talking (HEARTBEATs once a second) all along.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ _TLOG_STAMP = struct.Struct(">Q")
 CLIENT_TIMEOUT_S = 10.0
 TCP_IDLE_TIMEOUT_S = 30.0
 MAX_CLIENTS = 32
+ESTABLISHED_AFTER = 5             # datagrams (or reads) before a client is evicted only after the new ones
 _MAX_DATAGRAM = 65535
 _DATAGRAMS_PER_POLL = 64          # more waits in the socket's buffer for the next poll
 _TCP_BACKLOG_BYTES = 256 * 1024   # a client this far behind loses packets, whole ones
@@ -74,6 +78,7 @@ class _Clients:
         self.url = url
         self.timeout_s = timeout_s
         self.seen: dict[Hashable, float] = {}
+        self.heard_count: dict[Hashable, int] = {}
         self.trusted: set[Hashable] = set()
         self.signed_listeners_only = False
         self.evicted = 0
@@ -83,16 +88,19 @@ class _Clients:
         evicted = None
         if client not in self.seen:
             if len(self.seen) >= MAX_CLIENTS:
-                evicted = min(self.seen, key=self.seen.__getitem__)
+                new = [c for c in self.seen if self.heard_count.get(c, 0) < ESTABLISHED_AFTER]
+                evicted = min(new or self.seen, key=self.seen.__getitem__)
                 self.forget(evicted)
                 self.evicted += 1
                 log.info("%s: %d clients, the most silent (%s) makes room", self.url, MAX_CLIENTS, _show(evicted))
             log.info("%s: client %s connected", self.url, _show(client))
         self.seen[client] = now
+        self.heard_count[client] = self.heard_count.get(client, 0) + 1
         return evicted
 
     def forget(self, client: Hashable) -> None:
         self.seen.pop(client, None)
+        self.heard_count.pop(client, None)
         self.trusted.discard(client)
 
     def expire(self, now: float) -> list[Hashable]:
@@ -304,7 +312,7 @@ class TcpIn(_Listening):
             if not data:
                 self._drop(client, "disconnected")
                 continue
-            self.clients.seen[client] = now
+            self.clients.heard(client, now)
             got.append((data, client))
             self._flush(client)
         return got
