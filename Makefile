@@ -35,6 +35,7 @@ bench: $(TEST_STAMP)
 	$(BIN)/python bench/replay.py
 	$(BIN)/python bench/estimators.py
 	$(BIN)/python bench/inbound.py
+	$(BIN)/python bench/vibration.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis
