@@ -311,11 +311,14 @@ def test_signing_refuses_unsigned_and_badly_signed_writes(start, tmp_path):
     assert command(conn, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink2.MAV_RESULT_UNSUPPORTED
 
 
-def test_signing_keeps_unsigned_udpin_listeners_out_by_default(start, tmp_path):
+def test_signing_keeps_unsigned_udpin_listeners_out_by_default(start, tmp_path, monkeypatch):
     key = bytes(range(32))
     port = free_udp_port()
     start("run", "--out", f"udpin:127.0.0.1:{port}", "--signing-key", _key_file(tmp_path, key))
     time.sleep(1.0)
+    # MAVLink 2 from the first packet: this client hears nothing it could switch versions on, and a
+    # MAVLink 1 packet cannot be signed (pymavlink would append a signature the gateway cannot read)
+    monkeypatch.setenv("MAVLINK20", "1")
     silent = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", dialect="common", source_system=254)
     deadline = time.monotonic() + 2.0
     while time.monotonic() < deadline:

@@ -95,7 +95,9 @@ class MavlinkService:
     def describe(self) -> str:
         """The counters a user reads in the log: what came in, what was refused, what failed to go out."""
         send_errors = sum(endpoint.send_errors for endpoint in self.endpoints)
-        return self.stats.summary() + (f", {send_errors} send errors" if send_errors else "")
+        refused = self.param_protocol.refused
+        return (self.stats.summary() + (f", {refused} PARAM_SET refused" if refused else "")
+                + (f", {send_errors} send errors" if send_errors else ""))
 
     @property
     def busy(self) -> bool:
