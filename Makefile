@@ -42,6 +42,8 @@ bench: $(TEST_STAMP)
 	$(BIN)/python -m bench.live
 	$(BIN)/python -m bench.faults
 	$(BIN)/python bench/web.py
+	$(BIN)/python bench/inbound.py
+	$(BIN)/python bench/vibration.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis .mypy_cache .ruff_cache

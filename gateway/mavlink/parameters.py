@@ -282,6 +282,7 @@ class _Saver:
             self._lock.notify()
 
     def _due_in(self) -> float | None:
+        """Seconds until the pending changes are due (0: now), None with nothing pending."""
         if self._first_s is None:
             return None
         now = time.monotonic()
@@ -291,19 +292,18 @@ class _Saver:
         while True:
             with self._lock:
                 while not self._closed:
-                    due_s = self._due_in()
-                    if due_s is not None and due_s <= 0:
+                    due_in = self._due_in()
+                    if due_in == 0.0:
                         break
-                    self._lock.wait(due_s)
+                    self._lock.wait(due_in)
                 if self._first_s is None:
                     return    # closed with nothing to save
                 self._first_s = None
                 self._writing = True
-                # a change made after this snapshot sets _first_s again and is saved next
-                mine = self.store.overrides()
             try:
-                self.store.save(mine)
-            except Exception:  # the gateway must go on: the values stay in memory
+                # a change made from here on sets _first_s again and is saved next time
+                self.store.save(self.store.overrides())
+            except Exception:  # the gateway must go on: the values stay in memory, the next change retries
                 log.exception("parameters file %s: saving failed", self.store.path)
             with self._lock:
                 self._writing = False
@@ -471,6 +471,4 @@ def rate_params(defaults_hz: dict[str, float], set_default: Callable[[str, float
     def param(name: str) -> Param:
         return Param(RATE_PARAM_NAMES[name], REAL32, "Hz", f"{name} messages per second, 0 off",
                      lambda: defaults_hz[name], lambda hz: set_default(name, hz), 0.0, 1000.0)
-
-    return [param(name)
-            for name in RATE_PARAM_NAMES]
+    return [param(name) for name in RATE_PARAM_NAMES]
