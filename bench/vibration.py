@@ -19,7 +19,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from gateway.simulator import SCENARIOS
+from fusion.sim import SCENARIOS
 from pymavlink import mavutil
 
 from fusion.boards import STANDARD_GRAVITY_MS2
