@@ -19,10 +19,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from fusion.sim import SCENARIOS
 from pymavlink import mavutil
 
 from fusion.boards import STANDARD_GRAVITY_MS2
+from fusion.sim import SCENARIOS
 
 ROOT = Path(__file__).resolve().parents[1]
 
