@@ -74,7 +74,7 @@ class LiveLoop:
         self.link, self.pipeline, self.peers, self.stop = link, pipeline, peers, stop
         self.selector = selectors.DefaultSelector()
         self._link_fd: int | None = None
-        self._peer_fds: dict[int, socket.socket] = {}
+        self._peer_fds: dict[tuple[int, int], socket.socket] = {}
         self.failures = 0
         self.warned_quiet = False
         self.first_frame_seen = False
@@ -86,14 +86,16 @@ class LiveLoop:
     # -- registration ---------------------------------------------------------------------------
 
     def _sync_peer_sockets(self) -> None:
-        """Register sockets opened since the last poll (TCP clients), forget closed ones."""
-        current = {sock.fileno(): sock for sock in _sockets(self.peers)}
-        current.pop(-1, None)
+        """Register sockets opened since the last poll (TCP clients), forget closed ones.
+
+        Keyed by the socket as well as its number: a client's number is reused by the next one.
+        """
+        current = {(sock.fileno(), id(sock)): sock for sock in _sockets(self.peers) if sock.fileno() >= 0}
         if current.keys() == self._peer_fds.keys():
             return
-        for fd in self._peer_fds.keys() - current.keys():
+        for fd, _ident in self._peer_fds.keys() - current.keys():
             self._unregister(fd)
-        for fd in current.keys() - self._peer_fds.keys():
+        for fd, _ident in current.keys() - self._peer_fds.keys():
             self.selector.register(fd, selectors.EVENT_READ, "peer")
         self._peer_fds = current
 
