@@ -311,6 +311,7 @@ def kill9_while_recording(seconds: float = 3.0) -> dict:
         with feeder.lock:
             sent = feeder.sent
             gateway.kill9()
+            unread = _drain(device.slave)   # still in the pty: never read, so never the gateway's to keep
     finally:
         feeder.stop()
         gateway.stop()
@@ -318,7 +319,26 @@ def kill9_while_recording(seconds: float = 3.0) -> dict:
         listener.close()
     decoder = Protocol1Decoder()
     recorded = sum(len(decoder.feed(data)) for _, data in iter_capture_chunks(str(capture)))
-    return {"sent": sent, "recorded": recorded, "lost_s": (sent - recorded) / RATE_HZ}
+    not_read = unread.count(END)
+    return {"sent": sent, "recorded": recorded, "not_read": not_read,
+            "lost_s": (sent - not_read - recorded) / RATE_HZ}
+
+
+def _drain(fd: int | None) -> bytes:
+    """What is waiting to be read on ``fd``."""
+    if fd is None:
+        return b""
+    os.set_blocking(fd, False)
+    chunks = []
+    while True:
+        try:
+            chunk = os.read(fd, 65536)
+        except (BlockingIOError, OSError):
+            break
+        if not chunk:
+            break
+        chunks.append(chunk)
+    return b"".join(chunks)
 
 
 def rss_soak(seconds: float, warmup_s: float = 5.0) -> dict:
@@ -380,8 +400,8 @@ def main() -> None:
     print(f"  started before its device: {w['heartbeats_while_absent']} HEARTBEAT while absent (sensors unhealthy: "
           f"{w['unhealthy_while_absent']}); first ATTITUDE {w['wait_s']:.2f} s after the device appeared")
     k = kill9_while_recording()
-    print(f"  kill -9 while recording: {k['sent']} frames written, {k['recorded']} in the capture: "
-          f"{1000 * k['lost_s']:.0f} ms lost")
+    print(f"  kill -9 while recording: {k['sent']} frames written, {k['not_read']} still unread in the pty, "
+          f"{k['recorded']} in the capture: {1000 * k['lost_s']:.0f} ms of what the gateway read lost")
     r = rss_soak(args.soak_s)
     print(f"  RSS over {args.soak_s:g} s at 510 Hz: {r['first_kb'] / 1024:.1f} → {r['last_kb'] / 1024:.1f} MB "
           f"(max {r['max_kb'] / 1024:.1f}), growth {r['growth_mb']:+.2f} MB")

@@ -12,7 +12,8 @@ A pty stands in for the serial port and the gateway runs as a user starts it
   receive time of its ATTITUDE datagram (SO_TIMESTAMPNS, both CLOCK_REALTIME),
   p50/p99/max, for single-frame writes and for bursts of ten frames per write;
   a datagram is matched to its frame by the publisher's schedule (ATTITUDE on
-  samples ceil(k · 510/50)), checked against its ``time_boot_ms``;
+  samples ceil(k · 510/50)), which the gateway's count of no lost or rejected
+  frame confirms;
 - **sustained rate**: frames written as fast as the pty takes them; frames per
   second until the last frame's ATTITUDE, and the gateway's own count of
   frames and drops at the end;
@@ -99,14 +100,20 @@ def live_run(frames: list[bytes], per_write: int, warmup_s: float = 2.0) -> dict
     listener.close()
     attitude = listener.of("ATTITUDE")
     schedule = attitude_samples(len(attitude))
-    latencies, mismatched = [], 0
-    for rx, k in zip(attitude, schedule, strict=True):
-        if k >= len(frames) or abs(rx.msg.time_boot_ms - 1000.0 * k / RATE_HZ) > 40:
-            mismatched += 1
-            continue
-        latencies.append((rx.t_ns - written[k // per_write]) / 1e6)
+    # the schedule counts samples published: it holds while no frame is lost or rejected, which
+    # the gateway's own counts at the end confirm (the time stamps do not: a stall of the machine
+    # over 0.5 s is bridged by the clock as an outage)
+    latencies = [(rx.t_ns - written[k // per_write]) / 1e6
+                 for rx, k in zip(attitude, schedule, strict=True) if k < len(frames)]
     return {"cpu_pct": 100 * (cpu_end - cpu[0]) / (t_cpu1 - t_cpu0), "latencies_ms": latencies,
-            "mismatched": mismatched, "attitude": len(attitude)}
+            "attitude": len(attitude), **final_counts(gateway)}
+
+
+def final_counts(gateway: Gateway) -> dict[str, int]:
+    """The gateway's own frame, error and drop counts from its last log line."""
+    stopped = re.search(r"stopped: (\d+) frames, (\d+) decoder errors.*?, (\d+) dropped", gateway.log())
+    frames, errors, dropped = (int(g) for g in stopped.groups()) if stopped else (-1, -1, -1)
+    return {"gateway_frames": frames, "errors": errors, "dropped": dropped}
 
 
 def paced_pipeline_us(frames: list[bytes]) -> float:
@@ -173,18 +180,16 @@ def sustained(n_frames: int) -> dict:
     gateway.stop()
     device.close()
     listener.close()
-    stopped = re.search(r"stopped: (\d+) frames, (\d+) decoder errors.*?, (\d+) dropped", gateway.log())
-    frames_seen, errors, dropped = (int(g) for g in stopped.groups()) if stopped else (-1, -1, -1)
     return {"frames": n_frames, "rate_fps": n_frames / ((seen[1] - t0) / 1e9) if seen[0] == expected else 0.0,
             "write_fps": n_frames / ((t_written - t0) / 1e9), "attitude": seen[0], "expected": expected,
-            "gateway_frames": frames_seen, "errors": errors, "dropped": dropped}
+            **final_counts(gateway)}
 
 
 def report_latency(name: str, run: dict) -> None:
     lat = run["latencies_ms"]
     print(f"  {name:<22} CPU {run['cpu_pct']:5.2f} % of a core; ATTITUDE latency p50 {percentile(lat, 50):.3f} ms, "
-          f"p99 {percentile(lat, 99):.3f} ms, max {max(lat):.3f} ms ({len(lat)} datagrams"
-          f"{', %d unmatched' % run['mismatched'] if run['mismatched'] else ''})")
+          f"p99 {percentile(lat, 99):.3f} ms, max {max(lat):.3f} ms ({len(lat)} datagrams; gateway counted "
+          f"{run['gateway_frames']} frames, {run['errors']} errors, {run['dropped']} dropped)")
 
 
 def main() -> None:
