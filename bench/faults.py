@@ -162,7 +162,8 @@ def corrupted_stream(seconds: float = 120.0, share: float = 0.01, seed: int = 7)
     block, frames = flight_frames(seconds, seed=seed)
     stream, damaged = corrupt(frames, share, seed)
     pipeline = _pipeline()
-    passed: list[tuple[tuple[int, ...], int | None]] = []
+    cal = pipeline.calibration
+    passed: list[tuple[int, ...]] = []
     pipeline.tap = lambda t, counts, sample, attitude: passed.append(counts)
     decoder = pipeline.decoder
     original = [Protocol1Decoder().feed(f)[0] for f in frames]
@@ -173,6 +174,7 @@ def corrupted_stream(seconds: float = 120.0, share: float = 0.01, seed: int = 7)
     # walk the output against the input: a sample equal to an input frame near where it should be
     # is that frame; anything else is a damaged frame that passed
     wrong, j = 0, 0
+    worst = [0.0] * 6   # largest error a passed damaged sample carried, per channel (g, °/s)
     for counts in passed:
         for ahead in range(8):
             if j + ahead < len(original) and original[j + ahead].counts == counts:
@@ -180,10 +182,15 @@ def corrupted_stream(seconds: float = 120.0, share: float = 0.01, seed: int = 7)
                 break
         else:
             wrong += 1
+            if j < len(original):
+                true = cal.apply(original[j].counts)
+                worst = [max(w, abs(a - b)) for w, a, b in zip(worst, cal.apply(counts), true, strict=True)]
     stats = decoder.stats
     n_damaged = sum(damaged)
     return {"frames": len(frames), "damaged": n_damaged, "passed_damaged": wrong, "end_error_s": end_error_s,
+            "worst_accel_g": max(worst[:3]), "worst_rate_dps": max(worst[3:]),
             "share_passed": wrong / n_damaged if n_damaged else 0.0,
+            "share_of_samples": wrong / len(passed) if passed else 0.0,
             "kinds": {k: v for k, v in stats.as_dict().items() if v and k not in ("frames", "garbage_bytes")}}
 
 
@@ -387,9 +394,11 @@ def main() -> None:
               f"{s['dropped']} dropped, {s['bad_counter']} bad counter")
     c = corrupted_stream()
     print(f"  1 % of bytes replaced: {c['damaged']} of {c['frames']} frames damaged, {c['passed_damaged']} passed "
-          f"as samples = {100 * c['share_passed']:.2f} %; counted: "
+          f"as samples = {100 * c['share_passed']:.2f} % of the damaged frames, "
+          f"{100 * c['share_of_samples']:.2f} % of the samples; counted: "
           + ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in c["kinds"].items())
-          + f"; IMU time at the end off by {1000 * c['end_error_s']:+.1f} ms")
+          + f"; IMU time at the end off by {1000 * c['end_error_s']:+.1f} ms; the worst damage that passed: "
+          f"{c['worst_accel_g']:.2f} g, {c['worst_rate_dps']:.1f} °/s on one sample")
     clean = clean_rejections()
     print("  clean flights, frames rejected: " + ", ".join(f"{k} {v}" for k, v in clean.items()))
     v = vanish_and_return(args.cycles)
