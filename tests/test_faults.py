@@ -60,8 +60,24 @@ def test_a_corrupted_stream_keeps_its_time_and_most_damage_is_caught():
           f"({100 * result['share_passed']:.1f} %), {result['kinds']}")
     assert abs(result["end_error_s"]) < 0.1
     assert result["share_passed"] < 0.5
+    assert result["share_of_samples"] < 0.06      # 8.6 % before the counter rule and the screen
     for kind in ("bad_counter", "out_of_range", "implausible_jump"):
         assert result["kinds"].get(kind, 0) > 0, kind
+
+
+def test_a_real_outage_keeps_its_length_in_time_live():
+    """3 s without frames (the counter wraps six times), then frames again: time follows the arrivals."""
+    from fusion.boards import load_board
+    from gateway.config import load_config
+    from gateway.pipeline import build_pipeline
+    pipeline = build_pipeline(load_config(None, {}), load_board("ts2").calibration("4g"), None, track_arrivals=True)
+    _, frames = flight_frames(8.0)
+    resume = 1000 + int(3 * RATE_HZ)
+    for k in list(range(0, 1000, 10)) + list(range(resume, len(frames) - 10, 10)):
+        pipeline.feed(b"".join(frames[k:k + 10]), (k + 10) / RATE_HZ)
+    last = len(frames) - 11
+    assert abs(pipeline.clock.t_s - last / RATE_HZ) < 0.05
+    assert pipeline.decoder.stats.bad_counter == 0
 
 
 def test_a_spike_in_one_sample_is_rejected_and_the_next_sample_accepted():
