@@ -29,7 +29,7 @@ class Pipeline:
         self.clock = clock
         self.calibration = calibration
         self.rails = RailDetector(calibration)
-        self.screen = FrameScreen(calibration, decoder.stats, clock.rate_hz)
+        self.screen = FrameScreen(calibration, decoder.stats, 1.0 / clock.nominal_period_s)
         self.estimator = estimator
         self.publisher = publisher
         self.tap = tap
