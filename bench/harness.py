@@ -8,8 +8,10 @@ UDP on 127.0.0.1 parsed by pymavlink. Every wait has a deadline.
 
 from __future__ import annotations
 
+import atexit
 import os
 import select
+import shutil
 import signal
 import socket
 import struct
@@ -214,7 +216,10 @@ class Listener:
 
 
 def workdir() -> Path:
-    return Path(tempfile.mkdtemp(prefix="imu-gateway-bench-"))
+    """A fresh folder for a gateway's HOME, parameters, log and recordings; removed at exit."""
+    folder = Path(tempfile.mkdtemp(prefix="imu-gateway-bench-"))
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+    return folder
 
 
 def percentile(values: list[float], q: float) -> float:
