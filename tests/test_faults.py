@@ -156,6 +156,34 @@ def test_rss_stays_flat_over_a_short_soak():
     assert result["growth_mb"] < 5.0, result
 
 
+def test_tcp_ground_stations_one_after_another_are_answered_from_the_same_wait(tmp_path):
+    """A TCP client that leaves frees its descriptor number for the next one; that one is served too."""
+    from pymavlink import mavutil
+
+    from tests.support import free_udp_port
+    port = free_udp_port()
+    gateway = Gateway(["--out", f"tcpin:127.0.0.1:{port}"], tmp_path)
+    try:
+        for _ in range(2):
+            deadline = time.monotonic() + 20
+            while True:
+                try:
+                    conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255, autoreconnect=False)
+                    break
+                except OSError:
+                    assert time.monotonic() < deadline and gateway.proc.poll() is None, gateway.log()
+                    time.sleep(0.2)
+            try:
+                assert conn.wait_heartbeat(timeout=10)
+                conn.mav.param_request_read_send(1, 1, b"SR_ATTITUDE", -1)
+                reply = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=5)
+                assert reply is not None and reply.param_id == "SR_ATTITUDE", gateway.log()
+            finally:
+                conn.close()
+    finally:
+        gateway.stop()
+
+
 # ---------------------------------------------------------------- wrong input says so
 
 def test_live_bytes_with_no_frames_warn_of_baud_rate_protocol_or_device(tmp_path):
