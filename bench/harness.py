@@ -33,6 +33,8 @@ except ImportError:
     from gateway.simulator import SCENARIOS, FlightSimulator, SimBlock, encode_block
 
 ROOT = Path(__file__).resolve().parents[1]
+# the checkout whose gateway runs: this one, or another for a before/after comparison
+GATEWAY_ROOT = Path(os.environ.get("IMU_GATEWAY_ROOT", ROOT))
 RATE_HZ = 510.0
 START_TIMEOUT_S = 15.0
 _CLK_TCK = os.sysconf("SC_CLK_TCK")
@@ -106,11 +108,11 @@ class Gateway:
         self.workdir = workdir
         self.err_path = workdir / f"gateway-{time.monotonic_ns()}.log"
         env = dict(os.environ, HOME=str(workdir), XDG_CONFIG_HOME=str(workdir / ".config"),
-                   PYTHONPATH=str(ROOT))
+                   PYTHONPATH=str(GATEWAY_ROOT))
         with open(self.err_path, "wb") as err:
             self.proc = subprocess.Popen([sys.executable, "-m", "gateway.cli", "run", *args,
                                           "--params-file", str(workdir / "params.yaml")],
-                                         cwd=ROOT, env=env, stdin=subprocess.DEVNULL,
+                                         cwd=GATEWAY_ROOT, env=env, stdin=subprocess.DEVNULL,
                                          stdout=subprocess.DEVNULL, stderr=err)
 
     @property

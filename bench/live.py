@@ -21,6 +21,8 @@ A pty stands in for the serial port and the gateway runs as a user starts it
   loop and paced at 510 Hz in this process (a sleep per frame: the floor for one wake per frame).
 
 Other processes on the machine move these figures: the load average is printed.
+``IMU_GATEWAY_ROOT=/path/to/another/checkout`` measures that checkout's gateway
+instead (before/after comparisons on the same machine).
 """
 
 from __future__ import annotations
