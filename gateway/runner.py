@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import gc
 import logging
+import math
 import selectors
 import socket
 import threading
@@ -33,6 +34,14 @@ _STATUS_EVERY_S = 5.0       # how often a live gateway logs its counters
 _HOUSEKEEPING_EVERY_S = 0.1  # outputs polled without a ready socket: tlog flush, TCP backlog, expiry
 _FIRST_FRAMES_S = 2.0       # live input that gives no frame this long after its first byte ...
 _FIRST_FRAMES_BYTES = 4096  # ... or in this many bytes is not this IMU's protocol
+# Frames on which no message is due may wait in the kernel and go through in one batch, hot in the
+# caches, just before the next frame that has a message due (a wake costs ~100 µs of CPU on a busy
+# machine, the pipeline in a batch ~25 µs a frame). The loop watches the link again this long
+# before that frame's earliest arrival, and never sleeps on it longer than _MAX_DEFER_S.
+_DEFER_MIN_SAMPLES = 3
+_DEFER_MARGIN_S = 0.003
+_MAX_DEFER_S = 0.05
+_FLOOR_RISE = 0.001         # the earliest-arrival estimate gives way this fast (s per s) to a slower link
 
 
 class Pollable(Protocol):
@@ -72,7 +81,8 @@ class LiveLoop:
 
     def __init__(self, link: Link, pipeline: Pipeline, peers: Sequence[Service], stop: threading.Event) -> None:
         self.link, self.pipeline, self.peers, self.stop = link, pipeline, peers, stop
-        self.selector = selectors.DefaultSelector()
+        self.selector = selectors.DefaultSelector()          # the link and the ground stations
+        self.peer_selector = selectors.DefaultSelector()     # the ground stations alone, while frames wait
         self._link_fd: int | None = None
         self._peer_fds: dict[tuple[int, int], socket.socket] = {}
         self.failures = 0
@@ -82,6 +92,9 @@ class LiveLoop:
         self.first_byte_s: float | None = None
         self.warned_no_frames = False
         self.was_connected = link.connected
+        self.defer_until = 0.0
+        self.lateness_floor_s = float("inf")   # least (arrival - IMU time) of a frame lately
+        self._floor_at = 0.0
 
     # -- registration ---------------------------------------------------------------------------
 
@@ -95,13 +108,15 @@ class LiveLoop:
             return
         for fd, _ident in self._peer_fds.keys() - current.keys():
             self._unregister(fd)
+            self._unregister(fd, self.peer_selector)
         for fd, _ident in current.keys() - self._peer_fds.keys():
             self.selector.register(fd, selectors.EVENT_READ, "peer")
+            self.peer_selector.register(fd, selectors.EVENT_READ, "peer")
         self._peer_fds = current
 
-    def _unregister(self, fd: int) -> None:
+    def _unregister(self, fd: int, selector: selectors.BaseSelector | None = None) -> None:
         try:
-            self.selector.unregister(fd)
+            (selector or self.selector).unregister(fd)
         except (KeyError, ValueError, OSError):
             pass
 
@@ -127,6 +142,7 @@ class LiveLoop:
         self.next_housekeeping = start
         next_timer = start
         select, read, feed = self.selector.select, link.read, self._feed
+        select_peers = self.peer_selector.select
         self._sync_peer_sockets()
         # what start-up built lives as long as the gateway: out of the collector's way, so its passes
         # stay short and do not stall frames
@@ -139,6 +155,11 @@ class LiveLoop:
                 if fd is None and link.connected:
                     data = read(_PACED_READ_S)                 # the simulator or a file: its own pace
                     peers_ready = bool(self._peer_fds) and bool(select(0))
+                elif (defer_s := self.defer_until - time.monotonic()) > 0:
+                    # nothing due yet: the link's bytes wait in the kernel, the ground stations do not
+                    wait_s = min(defer_s, next_timer - time.monotonic())
+                    peers_ready = bool(select_peers(wait_s if wait_s > 0 else 0))
+                    data = b""
                 else:
                     wait_s = next_timer - time.monotonic()
                     events = select(_MAX_WAIT_S if wait_s > _MAX_WAIT_S else wait_s if wait_s > 0 else 0)
@@ -147,6 +168,8 @@ class LiveLoop:
                 now = time.monotonic()
                 if data:
                     feed(data, now)
+                    if fd is not None:
+                        self._plan_wake(now)
                 elif self.was_connected != link.connected:
                     self.was_connected = link.connected
                     next_timer = self.next_idle = now      # an outage shows at once, not after 1 s
@@ -165,6 +188,26 @@ class LiveLoop:
                     return
         finally:
             self.selector.close()
+            self.peer_selector.close()
+
+    def _plan_wake(self, now: float) -> None:
+        """When to watch the link again: just before the earliest arrival of the next frame with a message due.
+
+        The earliest arrival is the frame's IMU time plus the least lateness seen lately, so a frame
+        never waits for the loop; frames between go through together when the loop wakes.
+        """
+        publisher, clock = self.pipeline.publisher, self.pipeline.clock
+        lateness_s = now - self.start - clock.t_s
+        floor_s = min(lateness_s, self.lateness_floor_s + (now - self._floor_at) * _FLOOR_RISE)
+        self.lateness_floor_s, self._floor_at = floor_s, now
+        ahead = publisher.samples_until_due() if publisher is not None else 0.0
+        if ahead < _DEFER_MIN_SAMPLES:
+            self.defer_until = 0.0
+            return
+        # the due frame is ceil(ahead) samples after the newest
+        due_in_s = (math.ceil(ahead) if ahead < 1e9 else 1e9) * clock.period_s
+        wake = self.start + clock.t_s + due_in_s + floor_s - _DEFER_MARGIN_S
+        self.defer_until = min(wake, now + _MAX_DEFER_S)
 
     def _feed(self, data: bytes, now: float) -> None:
         try:

@@ -177,6 +177,10 @@ class Publisher:
                     self.send(msg, due)
         self._next_due = next_due
 
+    def samples_until_due(self) -> float:
+        """Samples until the next one a message goes out on (inf: none): the live loop need not wake before."""
+        return self._next_due - self._index
+
     def on_idle(self, t_s: float) -> None:
         """No frames lately: heartbeat and status go on, reporting the sensors unhealthy."""
         self._t_s = t_s
