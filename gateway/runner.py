@@ -2,9 +2,11 @@
 
 One wait serves everything: the link's descriptor and the ground stations' sockets are waited on
 together (``selectors``), with a timeout to the next timer (idle heartbeat, status log, the
-outputs' housekeeping). A frame costs one wake, one read and the pipeline; timers are a compare.
-Sources without a descriptor (the simulator, a file) keep their own pacing, and the sockets are
-checked between their reads without waiting.
+outputs' housekeeping); timers are a compare. Frames on which no message is due are left in the
+kernel and read together just before the next frame that has one, so that frame is read as soon
+as it arrives and the others cost no wake of their own. Sources without a descriptor (the
+simulator, a file) keep their own pacing, and the sockets are checked between their reads without
+waiting.
 """
 
 from __future__ import annotations
