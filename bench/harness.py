@@ -8,8 +8,10 @@ UDP on 127.0.0.1 parsed by pymavlink. Every wait has a deadline.
 
 from __future__ import annotations
 
+import atexit
 import os
 import select
+import shutil
 import signal
 import socket
 import struct
@@ -28,6 +30,8 @@ from fusion.sim import SCENARIOS, FlightSimulator, SimBlock
 from gateway.links.sim import encode_block
 
 ROOT = Path(__file__).resolve().parents[1]
+# the checkout whose gateway runs: this one, or another for a before/after comparison
+GATEWAY_ROOT = Path(os.environ.get("IMU_GATEWAY_ROOT", ROOT))
 RATE_HZ = 510.0
 START_TIMEOUT_S = 15.0
 _CLK_TCK = os.sysconf("SC_CLK_TCK")
@@ -101,11 +105,11 @@ class Gateway:
         self.workdir = workdir
         self.err_path = workdir / f"gateway-{time.monotonic_ns()}.log"
         env = dict(os.environ, HOME=str(workdir), XDG_CONFIG_HOME=str(workdir / ".config"),
-                   PYTHONPATH=str(ROOT))
+                   PYTHONPATH=str(GATEWAY_ROOT))
         with open(self.err_path, "wb") as err:
             self.proc = subprocess.Popen([sys.executable, "-m", "gateway.cli", "run", *args,
                                           "--params-file", str(workdir / "params.yaml")],
-                                         cwd=ROOT, env=env, stdin=subprocess.DEVNULL,
+                                         cwd=GATEWAY_ROOT, env=env, stdin=subprocess.DEVNULL,
                                          stdout=subprocess.DEVNULL, stderr=err)
 
     @property
@@ -211,7 +215,10 @@ class Listener:
 
 
 def workdir() -> Path:
-    return Path(tempfile.mkdtemp(prefix="imu-gateway-bench-"))
+    """A fresh folder for a gateway's HOME, parameters, log and recordings; removed at exit."""
+    folder = Path(tempfile.mkdtemp(prefix="imu-gateway-bench-"))
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+    return folder
 
 
 def percentile(values: list[float], q: float) -> float:

@@ -60,8 +60,24 @@ def test_a_corrupted_stream_keeps_its_time_and_most_damage_is_caught():
           f"({100 * result['share_passed']:.1f} %), {result['kinds']}")
     assert abs(result["end_error_s"]) < 0.1
     assert result["share_passed"] < 0.5
+    assert result["share_of_samples"] < 0.06      # 8.6 % before the counter rule and the screen
     for kind in ("bad_counter", "out_of_range", "implausible_jump"):
         assert result["kinds"].get(kind, 0) > 0, kind
+
+
+def test_a_real_outage_keeps_its_length_in_time_live():
+    """3 s without frames (the counter wraps six times), then frames again: time follows the arrivals."""
+    from fusion.boards import load_board
+    from gateway.config import load_config
+    from gateway.pipeline import build_pipeline
+    pipeline = build_pipeline(load_config(None, {}), load_board("ts2").calibration("4g"), None, track_arrivals=True)
+    _, frames = flight_frames(8.0)
+    resume = 1000 + int(3 * RATE_HZ)
+    for k in list(range(0, 1000, 10)) + list(range(resume, len(frames) - 10, 10)):
+        pipeline.feed(b"".join(frames[k:k + 10]), (k + 10) / RATE_HZ)
+    last = len(frames) - 11
+    assert abs(pipeline.clock.t_s - last / RATE_HZ) < 0.05
+    assert pipeline.decoder.stats.bad_counter == 0
 
 
 def test_a_spike_in_one_sample_is_rejected_and_the_next_sample_accepted():
@@ -139,6 +155,34 @@ def test_rss_stays_flat_over_a_short_soak():
     result = faults.rss_soak(seconds=6.0, warmup_s=3.0)
     print(f"\nRSS: {result}")
     assert result["growth_mb"] < 5.0, result
+
+
+def test_tcp_ground_stations_one_after_another_are_answered_from_the_same_wait(tmp_path):
+    """A TCP client that leaves frees its descriptor number for the next one; that one is served too."""
+    from pymavlink import mavutil
+
+    from tests.support import free_udp_port
+    port = free_udp_port()
+    gateway = Gateway(["--out", f"tcpin:127.0.0.1:{port}"], tmp_path)
+    try:
+        for _ in range(2):
+            deadline = time.monotonic() + 20
+            while True:
+                try:
+                    conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255, autoreconnect=False)
+                    break
+                except OSError:
+                    assert time.monotonic() < deadline and gateway.proc.poll() is None, gateway.log()
+                    time.sleep(0.2)
+            try:
+                assert conn.wait_heartbeat(timeout=10)
+                conn.mav.param_request_read_send(1, 1, b"SR_ATTITUDE", -1)
+                reply = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=5)
+                assert reply is not None and reply.param_id == "SR_ATTITUDE", gateway.log()
+            finally:
+                conn.close()
+    finally:
+        gateway.stop()
 
 
 # ---------------------------------------------------------------- wrong input says so
