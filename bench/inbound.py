@@ -307,7 +307,11 @@ def run(seconds: float, floods: list[str], endpoints: list[str]) -> list[dict]:
                         for sock in info["idle"]:
                             sock.close()
                     if name == "param-set-burst":
-                        time.sleep(1.5)          # past the save delay: every accepted value is on disk
+                        # past the save delay after the last value the gateway accepted (a loaded gateway
+                        # still works through the burst after it ends): every accepted value is on disk
+                        settle_until = time.monotonic() + 10.0
+                        while time.time() - watcher.accepted_at < 1.5 and time.monotonic() < settle_until:
+                            time.sleep(0.05)
                         gateway.kill9()
                         result["kill_after_s"] = time.time() - watcher.accepted_at
                         accepted = {n: watcher.accepted[n] for n in info["names"] if n in watcher.accepted}
