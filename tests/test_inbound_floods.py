@@ -19,9 +19,14 @@ inbound = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(inbound)
 
 
+# every flood once and every endpoint kind several times (the benchmark runs the full cross product)
+PAIRS = {("param-requests", "udpin"), ("64k-datagrams", "udpout"), ("param-set-burst", "udpout"),
+         ("garbage", "tcpin"), ("wrong-mavlink", "udpin"), ("idle-tcp", "tcpin")}
+
+
 @pytest.fixture(scope="module")
 def results():
-    rows = inbound.run(1.0, list(inbound.FLOODS), list(inbound.ENDPOINTS))
+    rows = inbound.run(1.0, list(inbound.FLOODS), list(inbound.ENDPOINTS), only=PAIRS)
     for row in rows:
         print(inbound.format_row(row))
     return rows
