@@ -290,8 +290,9 @@ def benchmark(quick: bool, jobs: int) -> int:
 
 # ---------------------------------------------------------------------------------------------
 # --tune-peers: one gain per library for the whole benchmark, the lowest geometric mean of the
-# error (BROAD inclination and simulated roll/pitch together) over the --quick trials (five BROAD
-# recordings, one seed of every simulated scenario): a grid on the benchmark itself, which favours them
+# error (BROAD inclination and simulated roll/pitch together) over one seed of every simulated
+# scenario and the first minute of three BROAD recordings (the ahrs filters cost 130-350 µs a sample):
+# a grid on the benchmark itself, which favours them
 
 PEER_GRIDS: dict[str, list[PeerSettings]] = {
     "fusion-ahrs": [PeerSettings(gain=g) for g in (0.1, 0.2, 0.3, 0.5, 1.0)],
@@ -303,16 +304,40 @@ PEER_GRIDS: dict[str, list[PeerSettings]] = {
 }
 
 
-def _tune_task(task: tuple[TrialSpec, str]) -> list[tuple[str, int, float]]:
-    """One trial, one library, its whole grid: the error measure of each grid point."""
-    spec, name = task
-    trial = make_trial(spec)
-    replay = replay_through_gateway(trial, load_board("ts2").calibration("4g"))
+TUNE_BROAD = ("01", "06", "15")     # slow rotation, fast rotation, fast translation
+TUNE_MOVEMENT_S = 60.0              # of each, the still start and this much of the movement
+
+
+def _tune_trials() -> list[tuple[TrialSpec, ReferenceTrial]]:
+    specs, skipped = trial_specs(quick=True)
+    if skipped:
+        print(skipped)
+    out = []
+    for spec in specs:
+        if spec.kind == "broad" and spec.arg and Path(spec.arg).name[:2] not in TUNE_BROAD:
+            continue
+        trial = make_trial(spec)
+        if spec.kind == "broad":
+            n = int((trial.still_s + TUNE_MOVEMENT_S) * trial.rate_hz)
+            trial = dataclasses.replace(trial, t_s=trial.t_s[:n], accel_g=trial.accel_g[:n],
+                                        gyro_dps=trial.gyro_dps[:n], down_body=trial.down_body[:n],
+                                        yaw_deg=trial.yaw_deg[:n], scored=trial.scored[:n])
+        out.append((spec, trial))
+    return out
+
+
+def _tune_task(task: tuple[TrialSpec, ReferenceTrial, str]) -> list[tuple[str, int, float]]:
+    """One trial, one library, its whole grid: the error measure of each grid point.
+
+    The peers ignore the railed mask, so the matrix calibration feeds them what the gateway would.
+    """
+    spec, trial, name = task
+    fed = fed_from_calibration(trial, load_board("ts2").calibration("4g"))
     out = []
     for index, settings in enumerate(PEER_GRIDS[name]):
-        peer = make_peer(name, peer_start(trial, replay.fed), trial.rate_hz, settings)
+        peer = make_peer(name, peer_start(trial, fed), trial.rate_hz, settings)
         attitude = np.degrees(np.array([peer.update(tuple(s), dt) for s, dt in
-                                        zip(replay.fed.samples.tolist(), replay.fed.dt_s.tolist(), strict=True)]))
+                                        zip(fed.samples.tolist(), fed.dt_s.tolist(), strict=True)]))
         err = errors(Run(name, attitude, 0.0), trial)[trial.scored]
         rms = np.sqrt(np.mean(err ** 2, axis=0))
         out.append((name, index, float(rms[0] if spec.kind == "broad" else 0.5 * (rms[1] + rms[2]))))
@@ -320,10 +345,8 @@ def _tune_task(task: tuple[TrialSpec, str]) -> list[tuple[str, int, float]]:
 
 
 def tune_peers(jobs: int) -> int:
-    specs, skipped = trial_specs(quick=True)
-    if skipped:
-        print(skipped)
-    tasks = [(spec, name) for name in PEER_GRIDS for spec in specs]
+    trials = _tune_trials()
+    tasks = [(spec, trial, name) for name in PEER_GRIDS for spec, trial in trials]
     with ProcessPoolExecutor(jobs) as pool:
         results = [row for rows in pool.map(_tune_task, tasks) for row in rows]
     for name, grid in PEER_GRIDS.items():

@@ -14,10 +14,9 @@ How each is given a fair chance (FUSION-NOTES):
 - The accelerometer goes in as the gravity direction (minus the specific
   force) in body FRD, which is what each library's NED (or frame-agnostic
   [0, 0, 1]) reference expects, so every quaternion is body FRD → NED.
-- Gains are one set for all scenarios, chosen by ``bench/estimators.py
-  --tune-peers`` (a sweep of each library's gain over the three scenarios on
-  seeds the benchmark does not score), the same rule the default's own
-  settings had to pass.
+- Gains are one set for the whole benchmark, chosen by ``bench/estimators.py
+  --tune-peers``: a grid on the benchmark's own trials (BROAD and simulated),
+  which favours them.
 """
 
 from __future__ import annotations
@@ -141,14 +140,13 @@ class Ekf(_Peer):
         return tuple(self._q)
 
 
-# one gain set for every scenario, from ``bench/estimators.py --tune-peers`` (lowest mean roll/pitch
-# RMS over bench, hover and aggressive on the tuning seeds); the ahrs EKF's best is its accelerometer
-# variance at the top of the sweep, where it is nearly gyro-only
+# one gain set for the whole benchmark, from ``bench/estimators.py --tune-peers`` (the lowest geometric
+# mean error over one seed of each simulated scenario and the first minute of three BROAD recordings)
 TUNED: dict[str, PeerSettings] = {
-    FusionAhrs.name: PeerSettings(gain=0.003),
-    Madgwick.name: PeerSettings(gain=0.01),
-    Mahony.name: PeerSettings(gain=0.003, integral_gain=1e-6),
-    Ekf.name: PeerSettings(gain=1e6),
+    FusionAhrs.name: PeerSettings(gain=0.5),
+    Madgwick.name: PeerSettings(gain=0.03),
+    Mahony.name: PeerSettings(gain=0.3, integral_gain=1e-6),
+    Ekf.name: PeerSettings(gain=1.0),
 }
 PEERS: dict[str, type[_Peer]] = {cls.name: cls for cls in (FusionAhrs, Madgwick, Mahony, Ekf)}
 PEER_MODULES = {FusionAhrs.name: "imufusion", Madgwick.name: "ahrs", Mahony.name: "ahrs", Ekf.name: "ahrs"}
