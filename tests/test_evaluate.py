@@ -159,3 +159,16 @@ def test_folders_are_read_and_bad_files_named(tmp_path):
         run_evaluate(str(tmp_path))
     with pytest.raises(evaluate_tool.UserError, match="no such file"):
         run_evaluate(str(tmp_path / "missing.mat"))
+
+
+def test_inclination_error_is_the_angle_between_gravity_directions_whatever_the_heading():
+    from fusion.recordings import down_from_tilt, inclination_error_deg, tilt_from_down
+    roll, pitch = np.radians([10.0, -170.0, 45.0]), np.radians([5.0, 30.0, -80.0])
+    down = down_from_tilt(roll, pitch)
+    assert np.allclose(np.linalg.norm(down, axis=1), 1.0)
+    assert np.allclose(tilt_from_down(down), np.stack([roll, pitch], axis=1))
+    assert np.allclose(inclination_error_deg(down, down), 0.0, atol=1e-6)
+    # 3° more roll at level: 3° of inclination; upside down: 180°
+    level = down_from_tilt(np.zeros(1), np.zeros(1))
+    assert inclination_error_deg(level, down_from_tilt(np.radians([3.0]), np.zeros(1)))[0] == pytest.approx(3.0)
+    assert inclination_error_deg(level, -level)[0] == pytest.approx(180.0)
