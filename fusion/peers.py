@@ -78,7 +78,11 @@ class _Peer(ABC):
 
 
 class FusionAhrs(_Peer):
-    """x-io Fusion: NED convention, its start-up ramp, acceleration rejection left off (notes: no help)."""
+    """x-io Fusion: NED convention, its start-up ramp, acceleration rejection left off (notes: no help).
+
+    Its gyroscope range (which triggers its angular-rate recovery) is the TS2 ADC's span, ±2000 °/s:
+    at the IDG-500's rated 500 °/s it would reset itself on every fast BROAD rotation.
+    """
 
     name = "fusion-ahrs"
 
