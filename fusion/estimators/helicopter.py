@@ -13,6 +13,11 @@ equations are in docs/estimator.md):
   proportional to the *angle* between them (not its sine): upside down is
   corrected as firmly as 10° off, and nothing uses the estimate's own sign.
   Yaw is never touched.
+- The low-pass follows the motion: the measurement is a blend of the raw and
+  the low-passed NED force, raw while |f| stays near 1 g sample by sample
+  (rotation without translation: no lag), low-passed as translation and
+  vibration grow (the RMS of |f| − 1 g over :data:`ACTIVITY_WINDOW_S`
+  against :data:`BLEND_ACTIVITY_G`).
 - The correction rate adapts to motion: ``tilt_gain_per_s`` while the
   low-passed |f| is 1 g and the rates are small, falling as
   1 / (1 + (Δ|f| / motion_g)² + (|ω| / MOTION_RATE_DPS)²).
@@ -64,6 +69,8 @@ STILL_ACCEL_G = 0.02            # a still board's low-passed accelerometer stays
 STILL_MAGNITUDE_G = 0.05        # … and its magnitude this close to 1 g
 STILL_CONFIRM_S = 0.3           # still this long before the still re-levelling starts
 STILL_GUARD_S = 0.25            # the last samples of a still period, left out of its bias mean
+BLEND_ACTIVITY_G = 0.15         # RMS of |f| − 1 g at which raw and low-passed force count half each
+ACTIVITY_WINDOW_S = 0.5         # averaging time of that RMS
 RAIL_HOLD_S = 0.25              # no accelerometer correction this long after a railed accelerometer sample
 RAIL_RECOVERY_S = 5.0           # how long the faster correction lasts after a railed gyro sample
 BIAS_MAX_DPS = 20.0             # the bias integral stays within this (a larger offset is a calibration fault)
@@ -197,6 +204,8 @@ class Helicopter:
         self._rate_rads = (0.0, 0.0, 0.0)
         self._accel_hold_s = 0.0
         self._recover_until_s = 0.0
+        self._activity_g2 = 0.0
+        self._activity_c = 0.0
         self._logged_bias_dps = (math.inf, math.inf, math.inf)  # the bias last logged
 
     def configure(self, settings: HelicopterSettings) -> None:
@@ -208,6 +217,7 @@ class Helicopter:
         ax, ay, az = sample[0], sample[1], sample[2]
         self.q = tilt_quaternion(ax, ay, az)
         self._lp = butterworth_lowpass(self.settings.accel_lowpass_hz, dt_s)
+        self._activity_c = dt_s / (ACTIVITY_WINDOW_S + dt_s)
         self._dt_s = dt_s
         b0, _, a2 = self._lp
         f = -1.0
@@ -225,6 +235,7 @@ class Helicopter:
         if dt_s != self._dt_s:
             self._dt_s = dt_s
             self._lp = butterworth_lowpass(s.accel_lowpass_hz, dt_s)
+            self._activity_c = dt_s / (ACTIVITY_WINDOW_S + dt_s)
         ax, ay, az, gx, gy, gz = sample
         self._t_s += dt_s
         if railed & GYRO_MASK:
@@ -292,6 +303,16 @@ class Helicopter:
                 # the bias is known the correction must be quick, which the low-pass's lag would not allow.
                 # The raw force enters linearly (its scale k stays the low-pass's): vibration averages out
                 ln, le, ld = fn, fe, fd
+                horizontal = math.sqrt(ln * ln + le * le)
+            elif BLEND_ACTIVITY_G and not settled:
+                # the low-pass follows the motion: with little translation (|f| near 1 g sample by sample)
+                # the raw force is as good and has no lag; the more translation, the more low-pass
+                raw = math.sqrt(fn * fn + fe * fe + fd * fd) - 1.0
+                self._activity_g2 += self._activity_c * (raw * raw - self._activity_g2)
+                share = 1.0 / (1.0 + self._activity_g2 * (1.0 / (BLEND_ACTIVITY_G * BLEND_ACTIVITY_G)))
+                ln += share * (fn - ln)
+                le += share * (fe - le)
+                ld += share * (fd - ld)
                 horizontal = math.sqrt(ln * ln + le * le)
             if settled:
                 gain, bias_gain = s.still_gain_per_s, 0.0
