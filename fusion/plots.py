@@ -1,6 +1,6 @@
 """Figures like the report's 6.62–6.66: estimates against the reference over time, and their errors.
 
-One PNG per trial: roll, pitch and yaw (unwrapped, as its reference) with the
+One PNG per trial: roll, pitch and yaw (roll and yaw unwrapped, as their reference) with the
 reference and at most :data:`MAX_ESTIMATES` estimators, the accelerometer-only
 tilt in its own panel (it is far noisier and would set everyone's y-range),
 and the inclination error. Each y-range fits what is drawn (robust
@@ -73,7 +73,9 @@ def plot_trial(trial: ReferenceTrial, runs: Mapping[str, Run], directory: str) -
     slug = re.sub(r"[^a-z0-9]+", "-", trial.name.lower()).strip("-")
     t = trial.t_s - trial.t_s[0]
     shown = _shown(trial, runs)
-    reference = np.column_stack([trial.reference_tilt_deg, unwrap_deg(trial.yaw_deg)])
+    # roll and yaw unwrapped (a roll past ±180° would draw as vertical lines), estimates like their reference
+    reference = np.column_stack([unwrap_deg(trial.reference_tilt_deg[:, 0]), trial.reference_tilt_deg[:, 1],
+                                 unwrap_deg(trial.yaw_deg)])
     panels = 3 + (_ACCEL_ONLY in runs) + 1
     fig, axes = plt.subplots(panels, 1, sharex=True, figsize=(12, 2.3 * panels))
     for axis, ax in enumerate(axes[:3]):
@@ -81,7 +83,7 @@ def plot_trial(trial: ReferenceTrial, runs: Mapping[str, Run], directory: str) -
         ax.plot(t, reference[:, axis], "k", lw=1.6, label="reference")
         for name, colour in zip(shown, _COLOURS, strict=False):
             values = runs[name].attitude[:, axis]
-            if axis == 2:
+            if axis != 1:
                 values = unwrap_deg(values)
             drawn.append(values)
             ax.plot(t, values, color=colour, lw=0.9, label=name)
@@ -92,7 +94,7 @@ def plot_trial(trial: ReferenceTrial, runs: Mapping[str, Run], directory: str) -
                       fontsize=8, loc="left")
     if _ACCEL_ONLY in runs:
         ax = axes[3]
-        accel = runs[_ACCEL_ONLY].attitude
+        accel = np.column_stack([unwrap_deg(runs[_ACCEL_ONLY].attitude[:, 0]), runs[_ACCEL_ONLY].attitude[:, 1]])
         ax.plot(t, reference[:, 0], "k", lw=1.4, label="reference roll")
         ax.plot(t, reference[:, 1], color="0.5", lw=1.4, label="reference pitch")
         ax.plot(t, accel[:, 0], color="tab:purple", lw=0.5, label="accel-only roll")
