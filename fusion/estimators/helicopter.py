@@ -35,7 +35,10 @@ equations are in docs/estimator.md):
   railed (the integrated angle is lost there) the tilt correction is at least
   :data:`RAIL_RECOVERY_GAIN_PER_S`.
 - Railed accelerometer samples (the pipeline's mask) never reach the tilt:
-  the correction and the low-pass pause for :data:`RAIL_HOLD_S` after each.
+  the correction pauses until :data:`RAIL_HOLD_S` after the last one. The
+  low-pass still takes them: leaving clipped samples out biases its mean the
+  other way (the missing part is the clipped peaks), on BROAD's fast
+  translation 4× worse than feeding them.
 
 Scalar math per sample: at 510 Hz, per-sample numpy calls (~1 µs each) cost
 more than the whole filter.
@@ -71,7 +74,7 @@ STILL_CONFIRM_S = 0.3           # still this long before the still re-levelling 
 STILL_GUARD_S = 0.25            # the last samples of a still period, left out of its bias mean
 BLEND_ACTIVITY_G = 0.15         # RMS of |f| − 1 g at which raw and low-passed force count half each
 ACTIVITY_WINDOW_S = 0.5         # averaging time of that RMS
-RAIL_HOLD_S = 0.25              # no accelerometer correction this long after a railed accelerometer sample
+RAIL_HOLD_S = 0.25              # no tilt correction this long after a railed accelerometer sample
 RAIL_RECOVERY_S = 5.0           # how long the faster correction lasts after a railed gyro sample
 BIAS_MAX_DPS = 20.0             # the bias integral stays within this (a larger offset is a calibration fault)
 ACCEL_MASK = 0b000111
@@ -241,7 +244,7 @@ class Helicopter:
         if railed & GYRO_MASK:
             self._recover_until_s = self._t_s + RAIL_RECOVERY_S
         if railed & ACCEL_MASK:
-            self._accel_hold_s = RAIL_HOLD_S
+            self._accel_hold_s = RAIL_HOLD_S + dt_s
         bias = self.gyro_bias_dps
 
         # stillness: its mean gyro is the bias, and it re-levels
@@ -268,81 +271,86 @@ class Helicopter:
         p = (gx - bias[0]) * _RAD
         q = (gy - bias[1]) * _RAD
         r = (gz - bias[2]) * _RAD
-        if self._accel_hold_s > 0.0:
+        # how much the board translates (or vibrates): every sample counts, a railed one too (it read at least this)
+        raw = math.sqrt(ax * ax + ay * ay + az * az) - 1.0
+        self._activity_g2 += self._activity_c * (raw * raw - self._activity_g2)
+        # railed: the low-pass still takes the clipped sample (leaving it out would bias the mean the other
+        # way: the clipped peaks are the ones missing), but no correction until RAIL_HOLD_S after the last one
+        holding = self._accel_hold_s > 0.0
+        if holding:
             self._accel_hold_s -= dt_s
-        else:
-            fn = r00 * ax + r01 * ay + r02 * az
-            fe = r10 * ax + r11 * ay + r12 * az
-            fd = r20 * ax + r21 * ay + r22 * az
-            # 2nd-order low-pass in NED (transposed direct form II)
-            b0, a1, a2 = self._lp
-            st = self._lp_state
-            ln = b0 * fn + st[0]
-            st[0] = 2.0 * b0 * fn - a1 * ln + st[1]
-            st[1] = b0 * fn - a2 * ln
-            le = b0 * fe + st[2]
-            st[2] = 2.0 * b0 * fe - a1 * le + st[3]
-            st[3] = b0 * fe - a2 * le
-            ld = b0 * fd + st[4]
-            st[4] = 2.0 * b0 * fd - a1 * ld + st[5]
-            st[5] = b0 * fd - a2 * ld
-            # the motion weight's |f| always from the low-pass: one vibrating sample says nothing
-            magnitude = math.sqrt(ln * ln + le * le + ld * ld)
-            settled = still and still_for >= STILL_CONFIRM_S
-            if settled:
-                # still: the still detector's body-axis low-pass, rotated now, lags nothing and closes no loop
-                bx, by, bz = self.still.lp[0], self.still.lp[1], self.still.lp[2]
-                ln = r00 * bx + r01 * by + r02 * bz
-                le = r10 * bx + r11 * by + r12 * bz
-                ld = r20 * bx + r21 * by + r22 * bz
+        fn = r00 * ax + r01 * ay + r02 * az
+        fe = r10 * ax + r11 * ay + r12 * az
+        fd = r20 * ax + r21 * ay + r22 * az
+        # 2nd-order low-pass in NED (transposed direct form II)
+        b0, a1, a2 = self._lp
+        st = self._lp_state
+        ln = b0 * fn + st[0]
+        st[0] = 2.0 * b0 * fn - a1 * ln + st[1]
+        st[1] = b0 * fn - a2 * ln
+        le = b0 * fe + st[2]
+        st[2] = 2.0 * b0 * fe - a1 * le + st[3]
+        st[3] = b0 * fe - a2 * le
+        ld = b0 * fd + st[4]
+        st[4] = 2.0 * b0 * fd - a1 * ld + st[5]
+        st[5] = b0 * fd - a2 * ld
+        # the motion weight's |f| always from the low-pass: one vibrating sample says nothing
+        magnitude = math.sqrt(ln * ln + le * le + ld * ld)
+        settled = still and still_for >= STILL_CONFIRM_S
+        if settled:
+            # still: the still detector's body-axis low-pass, rotated now, lags nothing and closes no loop
+            bx, by, bz = self.still.lp[0], self.still.lp[1], self.still.lp[2]
+            ln = r00 * bx + r01 * by + r02 * bz
+            le = r10 * bx + r11 * by + r12 * bz
+            ld = r20 * bx + r21 * by + r22 * bz
+        horizontal = math.sqrt(ln * ln + le * le)
+        # the angle per unit of horizontal specific force (1/|f| for small angles)
+        k = math.atan2(horizontal, -ld) / horizontal if horizontal > 1e-12 else 1.0
+        if not settled and (self._t_s < INITIAL_S or not self.bias_from_still):
+            # the first sample's tilt is off by the vibration it caught: average it out at once; and until
+            # the bias is known the correction must be quick, which the low-pass's lag would not allow.
+            # The raw force enters linearly (its scale k stays the low-pass's): vibration averages out
+            ln, le, ld = fn, fe, fd
             horizontal = math.sqrt(ln * ln + le * le)
-            # the angle per unit of horizontal specific force (1/|f| for small angles)
-            k = math.atan2(horizontal, -ld) / horizontal if horizontal > 1e-12 else 1.0
-            if not settled and (self._t_s < INITIAL_S or not self.bias_from_still):
-                # the first sample's tilt is off by the vibration it caught: average it out at once; and until
-                # the bias is known the correction must be quick, which the low-pass's lag would not allow.
-                # The raw force enters linearly (its scale k stays the low-pass's): vibration averages out
-                ln, le, ld = fn, fe, fd
-                horizontal = math.sqrt(ln * ln + le * le)
-            elif BLEND_ACTIVITY_G and not settled:
-                # the low-pass follows the motion: with little translation (|f| near 1 g sample by sample)
-                # the raw force is as good and has no lag; the more translation, the more low-pass
-                raw = math.sqrt(fn * fn + fe * fe + fd * fd) - 1.0
-                self._activity_g2 += self._activity_c * (raw * raw - self._activity_g2)
-                share = 1.0 / (1.0 + self._activity_g2 * (1.0 / (BLEND_ACTIVITY_G * BLEND_ACTIVITY_G)))
-                ln += share * (fn - ln)
-                le += share * (fe - le)
-                ld += share * (fd - ld)
-                horizontal = math.sqrt(ln * ln + le * le)
-            if settled:
-                gain, bias_gain = s.still_gain_per_s, 0.0
-            elif self._t_s < INITIAL_S:
-                gain, bias_gain = INITIAL_GAIN_PER_S, 0.0
-            else:
-                dev = (magnitude - 1.0) / s.motion_g
-                rate_sq = (gx * gx + gy * gy + gz * gz) * (1.0 / (MOTION_RATE_DPS * MOTION_RATE_DPS))
-                weight = 1.0 / (1.0 + dev * dev + rate_sq)
-                gain, bias_gain = s.tilt_gain_per_s * weight, s.bias_gain_per_s2 * weight
-                if not self.bias_from_still:
-                    # no still period yet, so the bias is a guess: lean on the accelerometer, learn the bias
-                    gain, bias_gain = UNSURE_GAIN_PER_S * weight, UNSURE_BIAS_GAIN_PER_S2 * weight
-                elif self._t_s < self._recover_until_s:
-                    gain = max(gain, RAIL_RECOVERY_GAIN_PER_S * weight)
-            if horizontal > 1e-12:
-                # measured down (−f / |f|) against NED down: the angle between, about the horizontal axis
-                # (−le, ln) / horizontal that turns the estimate onto it
-                ex, ey = -le * k, ln * k
-                step = gain * dt_s
-                self._rotate_ned(step * ex, step * ey)
-                if bias_gain:
-                    # Mahony's integral in body axes: b −= k_I Rᵀ e Δt, so only the axes the tilt observes move
-                    c = -bias_gain * dt_s * _DEG
-                    bias[0] = _clamp(bias[0] + c * (r00 * ex + r10 * ey), BIAS_MAX_DPS)
-                    bias[1] = _clamp(bias[1] + c * (r01 * ex + r11 * ey), BIAS_MAX_DPS)
-                    bias[2] = _clamp(bias[2] + c * (r02 * ex + r12 * ey), BIAS_MAX_DPS)
-            elif ld > 0.0:
-                # exactly upside down: any horizontal axis will do
-                self._rotate_ned(gain * dt_s * math.pi, 0.0)
+        elif BLEND_ACTIVITY_G and not settled:
+            # the low-pass follows the motion: with little translation (|f| near 1 g sample by sample)
+            # the raw force is as good and has no lag; the more translation, the more low-pass
+            share = 1.0 / (1.0 + self._activity_g2 * (1.0 / (BLEND_ACTIVITY_G * BLEND_ACTIVITY_G)))
+            ln += share * (fn - ln)
+            le += share * (fe - le)
+            ld += share * (fd - ld)
+            horizontal = math.sqrt(ln * ln + le * le)
+        if settled:
+            gain, bias_gain = s.still_gain_per_s, 0.0
+        elif self._t_s < INITIAL_S:
+            gain, bias_gain = INITIAL_GAIN_PER_S, 0.0
+        else:
+            dev = (magnitude - 1.0) / s.motion_g
+            rate_sq = (gx * gx + gy * gy + gz * gz) * (1.0 / (MOTION_RATE_DPS * MOTION_RATE_DPS))
+            weight = 1.0 / (1.0 + dev * dev + rate_sq)
+            gain, bias_gain = s.tilt_gain_per_s * weight, s.bias_gain_per_s2 * weight
+            if not self.bias_from_still:
+                # no still period yet, so the bias is a guess: lean on the accelerometer, learn the bias
+                gain, bias_gain = UNSURE_GAIN_PER_S * weight, UNSURE_BIAS_GAIN_PER_S2 * weight
+            elif self._t_s < self._recover_until_s:
+                gain = max(gain, RAIL_RECOVERY_GAIN_PER_S * weight)
+        if holding:
+            gain = bias_gain = 0.0
+        if horizontal > 1e-12:
+            # measured down (−f / |f|) against NED down: the angle between, about the horizontal axis
+            # (−le, ln) / horizontal that turns the estimate onto it
+            ex, ey = -le * k, ln * k
+            step = gain * dt_s
+            self._rotate_ned(step * ex, step * ey)
+            if bias_gain:
+                # Mahony's integral in body axes: b −= k_I Rᵀ e Δt, so only the axes the tilt observes move
+                c = -bias_gain * dt_s * _DEG
+                bias[0] = _clamp(bias[0] + c * (r00 * ex + r10 * ey), BIAS_MAX_DPS)
+                bias[1] = _clamp(bias[1] + c * (r01 * ex + r11 * ey), BIAS_MAX_DPS)
+                bias[2] = _clamp(bias[2] + c * (r02 * ex + r12 * ey), BIAS_MAX_DPS)
+        elif ld > 0.0:
+            # exactly upside down: any horizontal axis will do
+            self._rotate_ned(gain * dt_s * math.pi, 0.0)
 
         # integrate the bias-corrected body rates from the previous sample to this one (trapezoid)
         p0, q0, r0 = self._rate_rads
