@@ -27,21 +27,19 @@ NEAR_RANGE_SHARE = 0.95
 ACCEL_MASK = 0b000111
 GYRO_MASK = 0b111000
 CHANNEL_NAMES = ("accel x", "accel y", "accel z", "gyro x", "gyro y", "gyro z")
-# finished episodes kept for the publisher between two take_episodes() calls; older ones are only counted
-EPISODES_KEPT = 16
 # at most one log line per this many seconds of frames (a vibrating accelerometer rails 30 times a second)
 LOG_EVERY_FRAMES = 510 * 10
 
 
 class RailEpisode(NamedTuple):
-    """One run of railed frames: which body channels railed in it, and for how many frames."""
+    """One run of railed frames: which body channels railed in it, and for how many frames (for the log)."""
 
     number: int          # 1, 2, … since start
     channels: int        # body mask, union over the run
     frames: int
 
     def text(self) -> str:
-        """A STATUSTEXT-sized line (≤ 50 characters)."""
+        """One short line (≤ 50 characters, a STATUSTEXT's size)."""
         names = ", ".join(n for i, n in enumerate(CHANNEL_NAMES) if self.channels >> i & 1)
         return f"IMU railed: {names} ({self.frames} fr)"[:50]
 
@@ -80,25 +78,15 @@ class RailDetector:
         self.clip_counts = [0] * 6      # railed samples per body channel since start
         self.episodes = 0               # runs of railed frames since start
         self.mask = 0                   # the last frame's mask
-        self._finished: list[RailEpisode] = []
-        self.episodes_dropped = 0       # finished episodes that did not fit in the list before it was taken
         self._run_channels = 0
         self._run_frames = 0
         self._frames = 0
         self._logged_at = -LOG_EVERY_FRAMES
         self._logged_episodes = 0
 
-    def take_episodes(self) -> list[RailEpisode]:
-        """The episodes finished since the last call (at most :data:`EPISODES_KEPT`): one STATUSTEXT each."""
-        out, self._finished = self._finished, []
-        return out
-
     def _end_episode(self) -> None:
+        """Log the episode that just ended (rate-limited; the publisher announces each one)."""
         episode = RailEpisode(self.episodes, self._run_channels, self._run_frames)
-        if len(self._finished) < EPISODES_KEPT:
-            self._finished.append(episode)
-        else:
-            self.episodes_dropped += 1
         if self._frames - self._logged_at >= LOG_EVERY_FRAMES:
             more = self.episodes - self._logged_episodes - 1
             log.warning("%s%s", episode.text(), f"; {more} more episodes since the last report" if more > 0 else "")

@@ -51,13 +51,7 @@ def wait(conn: mavutil.mavfile, mtype, timeout_s: float = 3.0, where=lambda m: T
 
 def all_params(conn: mavutil.mavfile) -> dict[str, mavlink2.MAVLink_param_value_message]:
     conn.mav.param_request_list_send(1, 1)
-    got: dict[str, mavlink2.MAVLink_param_value_message] = {}
-    first = wait(conn, "PARAM_VALUE")
-    got[first.param_id] = first
-    while len(got) < first.param_count:
-        msg = wait(conn, "PARAM_VALUE")
-        got[msg.param_id] = msg
-    return got
+    return all_params_after_request(conn)
 
 
 def saved(path: Path, timeout_s: float = 3.0) -> dict:
@@ -514,8 +508,9 @@ def test_a_reply_goes_only_to_the_udpin_client_that_asked(start):
     assert bystander_got == []
 
 
-def all_params_after_request(conn: mavutil.mavfile) -> dict:
-    got = {}
+def all_params_after_request(conn: mavutil.mavfile) -> dict[str, mavlink2.MAVLink_param_value_message]:
+    """Every PARAM_VALUE of the list a request started, by name."""
+    got: dict[str, mavlink2.MAVLink_param_value_message] = {}
     first = wait(conn, "PARAM_VALUE")
     got[first.param_id] = first
     while len(got) < first.param_count:

@@ -53,7 +53,7 @@ def test_mounting_maps_board_channels_to_body_bits():
     assert rails.check(counts) == 1 << 0                            # → body x
 
 
-def test_each_finished_episode_is_reported_once_and_logging_is_rate_limited(caplog):
+def test_each_finished_episode_is_counted_and_logging_is_rate_limited(caplog):
     import logging
     cal = load_board("ts1").calibration("4g")
     rails = RailDetector(cal)
@@ -63,9 +63,7 @@ def test_each_finished_episode_is_reported_once_and_logging_is_rate_limited(capl
         for _ in range(3):
             for c in [railed, railed, railed, still, still]:
                 rails.check(c)
-    episodes = rails.take_episodes()
-    assert [(e.number, e.channels, e.frames) for e in episodes] == [(1, 1 << 4, 3), (2, 1 << 4, 3), (3, 1 << 4, 3)]
-    assert episodes[0].text() == "IMU railed: gyro y (3 fr)" and len(episodes[0].text()) <= 50
-    assert rails.take_episodes() == []
-    # three episodes within ten seconds of frames: one log line
-    assert sum("IMU railed" in r.getMessage() for r in caplog.records) == 1
+    assert rails.episodes == 3 and rails.clip_counts == [0, 0, 0, 0, 9, 0]
+    lines = [r.getMessage() for r in caplog.records if "IMU railed" in r.getMessage()]
+    # three episodes within ten seconds of frames: one log line, naming the channel and the run's length
+    assert lines == ["IMU railed: gyro y (3 fr)"]
