@@ -4,49 +4,75 @@ QGroundControl read it (the publisher's VIBRATION and the web view's trace both 
 The message's vibration_x/y/z are "vibration levels" in m/s²: ArduPilot takes
 the accelerometer minus its 5 Hz low-pass (what is left is vibration, not
 flight), squares it, smooths it and takes the root. Here the same quantity
-comes from a 5 Hz Butterworth high-pass (scipy) run over the calibrated
-samples since the last message, its filter state carried from one message
-to the next, and the RMS over that window. Per frame the meter only keeps
-the sample; the filtering runs at the message rate (2 Hz by default).
+comes from a second-order 5 Hz Butterworth high-pass run over the calibrated
+samples since the last reading, its state carried from one reading to the
+next, and the RMS over that window. Per frame the meter only keeps the
+sample; the filtering runs when a level is read (VIBRATION's 2 Hz).
+
+The filter is one biquad written out here rather than ``scipy.signal``'s
+``butter`` and ``sosfilt``: importing ``scipy.signal`` costs the gateway
+0.9 s of start-up (three quarters of it) for two lines of arithmetic.
+``tests/test_vibration.py`` keeps scipy as the reference, coefficient for
+coefficient and sample for sample.
 """
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from typing import Sequence
-
-import numpy as np
-from scipy import signal
 
 from fusion.boards import STANDARD_GRAVITY_MS2
 
 HIGHPASS_HZ = 5.0      # ArduPilot's split between flight and vibration
-_MAX_WINDOW_S = 2.0    # samples kept between two messages at most (VIBRATION at 0.5 Hz or faster)
+_MAX_WINDOW_S = 2.0    # samples kept between two readings at most (a reading every 2 s or faster)
+
+
+def butterworth_highpass(cutoff_hz: float, sample_rate_hz: float) -> tuple[tuple[float, float, float],
+                                                                            tuple[float, float]]:
+    """Second-order Butterworth high-pass by the bilinear transform (pre-warped, as scipy designs it):
+    ``(b0, b1, b2), (a1, a2)`` with a0 = 1."""
+    k = math.tan(math.pi * cutoff_hz / sample_rate_hz)
+    norm = 1.0 / (1.0 + math.sqrt(2.0) * k + k * k)
+    return (norm, -2.0 * norm, norm), (2.0 * (k * k - 1.0) * norm, (1.0 - math.sqrt(2.0) * k + k * k) * norm)
 
 
 class VibrationMeter:
     """Calibrated accelerometer samples (g) in, RMS of their high-passed part per axis (m/s²) out."""
 
     def __init__(self, sample_rate_hz: float, highpass_hz: float = HIGHPASS_HZ) -> None:
-        self._sos = signal.butter(2, highpass_hz, "highpass", fs=sample_rate_hz, output="sos")
+        self._b, self._a = butterworth_highpass(highpass_hz, sample_rate_hz)
         self._pending: deque[Sequence[float]] = deque(maxlen=int(_MAX_WINDOW_S * sample_rate_hz))
-        self._zi: np.ndarray | None = None
+        # transposed direct form II state per axis: (z1, z2)
+        self._state: list[list[float]] | None = None
         self._levels = (0.0, 0.0, 0.0)
 
     def add(self, sample: Sequence[float]) -> None:
         """One calibrated sample (accel x, y, z in g first); cheap: the work waits for ``levels_ms2``."""
-        self._pending.append(sample[:3])
+        self._pending.append(sample)
 
     def levels_ms2(self) -> tuple[float, float, float]:
         """Vibration per body axis over the samples since the last call (the last levels if none came)."""
         if not self._pending:
             return self._levels
-        accel = np.asarray(self._pending, dtype=float)[:, :3] * STANDARD_GRAVITY_MS2
-        self._pending.clear()
-        if self._zi is None:
+        (b0, b1, b2), (a1, a2) = self._b, self._a
+        if self._state is None:
             # start as if the board had sat at its first sample forever: no step transient
-            self._zi = signal.sosfilt_zi(self._sos)[:, :, None] * accel[0]
-        high, self._zi = signal.sosfilt(self._sos, accel, axis=0, zi=self._zi)
-        x, y, z = np.sqrt(np.mean(high * high, axis=0))
-        self._levels = (float(x), float(y), float(z))
+            first = self._pending[0]
+            self._state = [[(b1 + b2) * first[axis], b2 * first[axis]] for axis in range(3)]
+        levels = []
+        for axis in range(3):
+            z = self._state[axis]
+            z1, z2 = z
+            total = 0.0
+            for sample in self._pending:
+                x = sample[axis]
+                y = b0 * x + z1
+                z1 = b1 * x - a1 * y + z2
+                z2 = b2 * x - a2 * y
+                total += y * y
+            z[0], z[1] = z1, z2
+            levels.append(math.sqrt(total / len(self._pending)) * STANDARD_GRAVITY_MS2)
+        self._pending.clear()
+        self._levels = (levels[0], levels[1], levels[2])
         return self._levels

@@ -161,7 +161,7 @@ def serve(cfg: GatewayConfig, calibration: Calibration, link: S, loop: Loop[S],
         params_path = cfg.params_file or (default_params_path(config_path) if overrides_by_default else None)
         service = build_service(pipeline, endpoints, params_path, key, cfg.signing_unsigned_listeners)
         if web is not None:
-            from gateway.web.view import WebView  # imports scipy: only when asked for
+            from gateway.web.view import WebView  # only when asked for: the page's server and its threads
             view = WebView(web, pipeline, cfg, link)
     except UserError:
         link.close()

@@ -21,6 +21,7 @@ from fusion.boards import STANDARD_GRAVITY_MS2
 from fusion.estimators import ESTIMATORS, make_estimator
 from fusion.estimators.base import Attitude, Estimator
 from fusion.estimators.baselines import AccelOnly
+from fusion.frames import DEG_PER_RAD as _DEG
 from fusion.vibration import VibrationMeter
 from gateway.pipeline import Pipeline
 
@@ -28,11 +29,9 @@ log = logging.getLogger("imu-gateway")
 
 PUSH_HZ = 30.0          # points per second of flight; the page's update rate at real time
 HISTORY_S = 30.0        # the traces' length
-_DEG = 180.0 / math.pi
 
-# the vibration level over each 0.2 s of samples (fusion.vibration, as VIBRATION computes it): scipy's
-# filters cost ~80 µs a call whatever the block, so 5 times a second, not at every point; points in
-# between repeat the level
+# the vibration level over each 0.2 s of samples (fusion.vibration, as VIBRATION computes it), read
+# 5 times a second rather than at every point: points in between repeat the level
 _VIBRATION_EVERY_S = 0.2
 
 
