@@ -12,9 +12,10 @@ from gateway import cli
 
 # `-n auto` (pyproject.toml) starts this many workers per core: most of the suite's time is
 # real-time tests (gateway subprocesses, paced replays) that wait on sockets and clocks, so
-# more workers than cores overlap those waits instead of queueing them.
+# more workers than cores overlap those waits instead of queueing them (2 cores, quiet: two
+# per core 91 s, four per core 75 s).
 # PYTEST_XDIST_AUTO_NUM_WORKERS=N overrides it (on a machine busy with other work, fewer).
-WORKERS_PER_CORE = 2
+WORKERS_PER_CORE = 4
 
 
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
