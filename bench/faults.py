@@ -164,7 +164,7 @@ def corrupted_stream(seconds: float = 120.0, share: float = 0.01, seed: int = 7)
     pipeline = _pipeline()
     cal = pipeline.calibration
     passed: list[tuple[int, ...]] = []
-    pipeline.tap = lambda t, counts, sample, attitude: passed.append(counts)
+    pipeline.add_tap(lambda t, counts, sample, attitude: passed.append(counts))
     decoder = pipeline.decoder
     original = [Protocol1Decoder().feed(f)[0] for f in frames]
     for start in range(0, len(stream), 120):
