@@ -34,16 +34,17 @@ test: $(TEST_STAMP)
 	$(BIN)/mypy
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
-# The speed and accuracy figures the issues name (several minutes; bench/web.py needs chromium).
+# The speed and accuracy figures the issues name (about 25 minutes; bench/web.py needs chromium).
+# The estimators' benchmark runs last: it exits 1 when the default misses one of its targets.
 bench: $(TEST_STAMP)
 	$(BIN)/python bench/pipeline.py
 	$(BIN)/python bench/replay.py
-	$(BIN)/python bench/estimators.py
 	$(BIN)/python -m bench.live
 	$(BIN)/python -m bench.faults
 	$(BIN)/python bench/web.py
 	$(BIN)/python bench/inbound.py
 	$(BIN)/python bench/vibration.py
+	$(BIN)/python bench/estimators.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .hypothesis .mypy_cache .ruff_cache
