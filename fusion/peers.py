@@ -27,11 +27,12 @@ from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 
+from fusion.boards import STANDARD_GRAVITY_MS2
 from fusion.estimators.base import Attitude, Settings, setting
 from fusion.frames import RAD_PER_DEG as _RAD
 from fusion.quaternions import quaternion_attitude, tilt_quaternion
 
-_G_MS2 = 9.80665
+_G_MS2 = STANDARD_GRAVITY_MS2
 
 
 @dataclass(frozen=True)

@@ -23,9 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from fusion.boards import Calibration
+from fusion.boards import STANDARD_GRAVITY_MS2, Calibration
 
-G_MS2 = 9.80665
+G_MS2 = STANDARD_GRAVITY_MS2
 BROAD_CITATION = ("BROAD: D. Laidig, M. Caruso, A. Cereatti, T. Seel, Data 6 (7) 2021, "
                   "doi:10.3390/data6070072, CC BY 4.0")
 # body FRD = BROAD's z-up sensor frame turned 180° about x

@@ -20,12 +20,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-from fusion.boards import Calibration, load_board
+from fusion.boards import STANDARD_GRAVITY_MS2, Calibration, load_board
+from fusion.frames import RAD_PER_DEG as _RAD
 from fusion.frames import body_rates, dcm_body_to_ned, specific_force_body
 from fusion.recordings import ReferenceTrial, down_from_tilt
 
-_RAD = math.pi / 180.0
-G_MS2 = 9.80665
+G_MS2 = STANDARD_GRAVITY_MS2
 
 
 @dataclass(frozen=True)
