@@ -62,3 +62,15 @@ def test_missing_file_is_reported():
 
 def test_the_shipped_config_documents_every_message_rate_the_publisher_falls_back_to():
     assert shipped_defaults()["message_rates_hz"] == DEFAULT_RATES_HZ
+
+
+def test_help_lists_every_command_with_its_summary(capsys):
+    """``imu-gateway --help`` imports each command's module for its one-line summary: none may be missing."""
+    from gateway import cli
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["--help"])
+    assert exit_info.value.code == 0
+    out = capsys.readouterr().out
+    for command in ("run", "replay", "export", "inspect", "calibrate", "thdn", "evaluate", "params"):
+        assert command in out
+    assert "score estimators against a reference" in out

@@ -30,6 +30,8 @@ from gateway.errors import UserError
 from gateway.framing import encode_protocol1
 from gateway.pipeline import Pipeline, build_pipeline
 
+SUMMARY = "score estimators against a reference: BROAD and CSV recordings, simulated flights, a rig"
+
 _EPILOG = f"""\
 examples:
   imu-gateway evaluate ../shared/datasets/broad/            # every BROAD trial in the folder, board TS2 at 4 g
