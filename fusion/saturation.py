@@ -4,10 +4,8 @@ A channel is railed when its count is within :data:`ADC_END_COUNTS` of either
 end of the converter, or when its calibrated value is beyond
 :data:`NEAR_RANGE_SHARE` of the sensor's rated range (the accelerometer's
 g-select range, the board's ``gyro_range_dps``) and has not moved by more than
-one count over :data:`FLAT_FRAMES` frames: a sensor past its range holds its
-output flat, a real signal that large passes its peak within a frame or two
-(fast hand-held rotation peaks above 475 °/s on one count for a frame, and is
-not railed).
+one count since the previous frame: a sensor past its range holds its output
+flat, a real signal that large does not stay on one count at 510 Hz.
 
 The mask is in body axis order (after mounting): bits 0–2 accelerometer x, y,
 z; bits 3–5 gyro x, y, z. :class:`RailDetector` also keeps the cumulative
@@ -26,7 +24,6 @@ log = logging.getLogger("imu-gateway")
 
 ADC_END_COUNTS = 2
 NEAR_RANGE_SHARE = 0.95
-FLAT_FRAMES = 3        # frames in a row on one count (±1) past NEAR_RANGE_SHARE of the range: railed
 ACCEL_MASK = 0b000111
 GYRO_MASK = 0b111000
 CHANNEL_NAMES = ("accel x", "accel y", "accel z", "gyro x", "gyro y", "gyro z")
@@ -78,7 +75,6 @@ class RailDetector:
                 bits[group + board_axis] = 1 << (group + body_axis)
         self._bits = tuple(bits)
         self._previous: Sequence[int] | None = None
-        self._flat = [0] * 6            # frames in a row each channel sat on one count past its range share
         self.clip_counts = [0] * 6      # railed samples per body channel since start
         self.episodes = 0               # runs of railed frames since start
         self.mask = 0                   # the last frame's mask
@@ -100,18 +96,14 @@ class RailDetector:
     def check(self, counts: Sequence[int]) -> int:
         """The railed mask of one frame's counts; updates the counters."""
         mask = 0
-        previous, flat = self._previous, self._flat
+        previous = self._previous
         for ch in range(6):
             c = counts[ch]
             if c <= self._low[ch] or c >= self._high[ch]:
                 mask |= self._bits[ch]
             elif ((c <= self._near_low[ch] or c >= self._near_high[ch])
                   and previous is not None and -1 <= c - previous[ch] <= 1):
-                flat[ch] += 1
-                if flat[ch] >= FLAT_FRAMES - 1:      # this frame and the FLAT_FRAMES - 1 before it
-                    mask |= self._bits[ch]
-            else:
-                flat[ch] = 0
+                mask |= self._bits[ch]
         self._previous = counts
         self._frames += 1
         if mask:

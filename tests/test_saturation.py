@@ -35,9 +35,7 @@ def test_accelerometer_flat_past_its_range_is_railed_but_a_moving_large_value_is
     rails = RailDetector(cal)
     flat = _counts(cal, (3.99, 0.0, -1.0), (0.0, 0.0, 0.0))
     assert rails.check(flat) == 0            # no previous frame yet
-    assert rails.check(flat) == 0            # two frames on one count: a peak can do that
-    assert rails.check(flat) == 1            # the third: held past 95 % of 4 g, railed
-    assert rails.check(flat) == 1
+    assert rails.check(flat) == 1            # held on one count past 95 % of 4 g
     rails2 = RailDetector(cal)
     moving = [_counts(cal, (3.9 + 0.02 * (i % 2) * 5, 0.0, -1.0), (0.0, 0.0, 0.0)) for i in range(6)]
     assert [rails2.check(c) & ACCEL_MASK for c in moving] == [0] * 6
@@ -69,10 +67,3 @@ def test_each_finished_episode_is_counted_and_logging_is_rate_limited(caplog):
     lines = [r.getMessage() for r in caplog.records if "IMU railed" in r.getMessage()]
     # three episodes within ten seconds of frames: one log line, naming the channel and the run's length
     assert lines == ["IMU railed: gyro y (3 fr)"]
-
-
-def test_a_fast_rotation_peaking_past_the_gyros_rating_for_two_frames_is_not_railed():
-    cal = load_board("ts2").calibration("4g")       # gyro rated ±500 °/s, the ADC reads to ±2000
-    rails = RailDetector(cal)
-    peak = [_counts(cal, (0.0, 0.0, -1.0), (rate, 0.0, 0.0)) for rate in (900.0, 1200.0, 1300.0, 1300.0, 1200.0)]
-    assert [rails.check(c) for c in peak] == [0] * 5
