@@ -8,6 +8,8 @@ from fusion.boards import Calibration
 from fusion.sim import SCENARIOS, FlightSimulator, SimBlock
 from gateway.framing import encode_protocol1
 
+_SIMULATE_AHEAD_S = 0.5
+
 
 class SimLink:
     """The simulator's flight, released on the wall clock; it keeps its truth (``simulator``)."""
@@ -25,21 +27,27 @@ class SimLink:
         self._start = time.monotonic()
         self._sent = 0
         self._batch = max(1, round(rate_hz / 25))
+        self._ahead = max(self._batch, round(rate_hz * _SIMULATE_AHEAD_S))
+        self._frames: list[bytes] = []     # simulated, encoded, not yet released
 
     def read(self, timeout_s: float) -> bytes:
         """The frames due by now, in batches of ~40 ms, as a Bluetooth serial port delivers them
         (its latency is tens of ms).
 
-        A simulator block costs ~200 µs of numpy set-up whatever its length (a block per frame
-        would take a fifth of a core at 510 Hz); 40 ms batches halve the 20 ms ones' 1 %.
+        A simulator block costs ~400 µs of numpy set-up whatever its length, so the flight is
+        simulated half a second ahead and released in batches: 1 % of a core for 40 ms blocks,
+        a tenth of that this way.
         """
         elapsed_s = time.monotonic() - self._start
         due = int(elapsed_s * self.rate_hz) - self._sent
         if due < self._batch:
             time.sleep(max(0.0, min(timeout_s, (self._sent + self._batch) / self.rate_hz - elapsed_s)))
             return b""
+        while len(self._frames) < due:
+            self._frames.extend(encode_frames(self.simulator.next_block(max(self._ahead, due))))
+        out, self._frames = self._frames[:due], self._frames[due:]
         self._sent += due
-        return encode_block(self.simulator.next_block(due))
+        return b"".join(out)
 
     def fileno(self) -> None:
         """No descriptor: the live loop paces this source on its own clock."""
@@ -49,9 +57,14 @@ class SimLink:
         pass
 
 
-def encode_block(block: SimBlock, with_counter: bool = True) -> bytes:
-    """The block as protocol-1 bytes, as the board sends them."""
+def encode_frames(block: SimBlock, with_counter: bool = True) -> list[bytes]:
+    """The block as protocol-1 frames, one bytes object each, as the board sends them."""
     counts = block.counts.tolist()
     if with_counter:
-        return b"".join(encode_protocol1(c, k) for c, k in zip(counts, block.counters.tolist(), strict=True))
-    return b"".join(encode_protocol1(c) for c in counts)
+        return [encode_protocol1(c, k) for c, k in zip(counts, block.counters.tolist(), strict=True)]
+    return [encode_protocol1(c) for c in counts]
+
+
+def encode_block(block: SimBlock, with_counter: bool = True) -> bytes:
+    """The block as protocol-1 bytes, as the board sends them."""
+    return b"".join(encode_frames(block, with_counter))
