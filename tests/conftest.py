@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 import signal
 from pathlib import Path
@@ -9,6 +10,21 @@ from pathlib import Path
 import pytest
 
 from gateway import cli
+
+
+class _LoggerTable(dict):
+    """The logging module's table of loggers, whose ``values()`` is a copy taken in one step.
+
+    pytest's log capture walks ``loggerDict.values()`` when it starts each test, while threads
+    a test left running (MAVSDK's, pymavlink listeners, selenium's) may create a logger: "dictionary
+    changed size during iteration" failed a test at random. Copying the values in C holds the GIL.
+    """
+
+    def values(self):  # a list, not a live view
+        return list(super().values())
+
+
+logging.Logger.manager.loggerDict = _LoggerTable(logging.Logger.manager.loggerDict)
 
 # `-n auto` (pyproject.toml) starts this many workers per core: most of the suite's time is
 # real-time tests (gateway subprocesses, paced replays) that wait on sockets and clocks, so
