@@ -68,6 +68,8 @@ class RailDetector:
             near_high.append(ends[1])
         self._low, self._high = tuple(low), tuple(high)
         self._near_low, self._near_high = tuple(near_low), tuple(near_high)
+        # counts strictly inside both limits cannot be railed: the common case, tested first in one go
+        self._quiet = tuple((max(a, b), min(c, d)) for a, b, c, d in zip(low, near_low, high, near_high, strict=True))
         # board channel → body bit, with the mounting folded in
         bits = [0] * 6
         for group in (0, 3):
@@ -95,6 +97,16 @@ class RailDetector:
 
     def check(self, counts: Sequence[int]) -> int:
         """The railed mask of one frame's counts; updates the counters."""
+        (l0, h0), (l1, h1), (l2, h2), (l3, h3), (l4, h4), (l5, h5) = self._quiet
+        c0, c1, c2, c3, c4, c5 = counts
+        # unrolled: this runs on every frame, and the loop below costs several times as much
+        if l0 < c0 < h0 and l1 < c1 < h1 and l2 < c2 < h2 and l3 < c3 < h3 and l4 < c4 < h4 and l5 < c5 < h5:
+            self._previous = counts
+            self._frames += 1
+            if self.mask:
+                self._end_episode()
+                self.mask = 0
+            return 0
         mask = 0
         previous = self._previous
         for ch in range(6):
