@@ -134,6 +134,8 @@ def test_a_tcp_bridge_not_up_yet_is_waited_for(tmp_path):
     try:
         gateway.wait_for_log("waiting for it")
         listener.wait_for("HEARTBEAT", 5.0)
+        waiting = listener.wait_for("SYS_STATUS", 5.0).msg
+        assert waiting.onboard_control_sensors_health & faults.SENSORS_HEALTHY == 0, "healthy with no bridge"
         server.listen(1)
         server.settimeout(5.0)
         conn, _ = server.accept()
@@ -142,6 +144,9 @@ def test_a_tcp_bridge_not_up_yet_is_waited_for(tmp_path):
                                   daemon=True)
         sender.start()
         listener.wait_for("ATTITUDE", 5.0)
+        healthy = listener.wait_for("SYS_STATUS", 5.0,
+                                    lambda m: m.onboard_control_sensors_health & faults.SENSORS_HEALTHY).msg
+        assert healthy.onboard_control_sensors_health & faults.SENSORS_HEALTHY == faults.SENSORS_HEALTHY
         sender.join(10)
     finally:
         gateway.stop()

@@ -162,8 +162,9 @@ def test_the_page_reconnects_when_the_gateway_restarts(browser, tmp_path):
                  "data from the new gateway")
         first = float(read_page(browser)["sample-time"])
         wait_for(lambda: float(read_page(browser)["sample-time"]) > first + 1, 5, "the page to go on updating")
+        assert read_page(browser)["connection"] == "connected"
         ARTIFACTS.mkdir(exist_ok=True)
-        browser.save_screenshot(str(ARTIFACTS / "web-view-after-restart.png"))
+        assert browser.save_screenshot(str(ARTIFACTS / "web-view-after-restart.png"))
         shutil.copy(ARTIFACTS / "web-view-after-restart.png", tmp_path / "web-view.png")
 
 
