@@ -14,6 +14,7 @@ from __future__ import annotations
 import gc
 import logging
 import math
+import select
 import selectors
 import socket
 import threading
@@ -40,9 +41,13 @@ _FIRST_FRAMES_BYTES = 4096  # ... or in this many bytes is not this IMU's protoc
 # Frames on which no message is due may wait in the kernel and go through in one batch, hot in the
 # caches, just before the next frame that has a message due (a wake costs ~100 µs of CPU on a busy
 # machine, the pipeline in a batch ~25 µs a frame). The loop watches the link again this long
-# before that frame's earliest arrival, and never sleeps on it longer than _MAX_DEFER_S.
+# before that frame's earliest arrival, and never sleeps on it longer than _MAX_DEFER_S. That wait
+# is timed by select(2), whose timeout is in µs: epoll's is in whole ms (CPython rounds up), which
+# made the loop wake up to 1 ms late, so the margin had to be 3 ms and the frames inside it cost a
+# wake each (177 → 122 wakes a second at 510 Hz).
+_FD_SETSIZE = 1024
 _DEFER_MIN_SAMPLES = 3
-_DEFER_MARGIN_S = 0.003
+_DEFER_MARGIN_S = 0.001
 _MAX_DEFER_S = 0.05
 _FLOOR_RISE = 0.001         # the earliest-arrival estimate gives way this fast (s per s) to a slower link
 
@@ -88,6 +93,8 @@ class LiveLoop:
         self.peer_selector = selectors.DefaultSelector()     # the ground stations alone, while frames wait
         self._link_fd: int | None = None
         self._peer_fds: dict[tuple[int, int], socket.socket] = {}
+        self._peer_socks: list[socket.socket] = []
+        self._peers_selectable = True     # every peer descriptor fits select(2)
         self.failures = 0
         self.warned_quiet = False
         self.first_frame_seen = False
@@ -116,6 +123,8 @@ class LiveLoop:
             self.selector.register(fd, selectors.EVENT_READ, "peer")
             self.peer_selector.register(fd, selectors.EVENT_READ, "peer")
         self._peer_fds = current
+        self._peer_socks = list(current.values())
+        self._peers_selectable = all(fd < _FD_SETSIZE for fd, _ident in current)
 
     def _unregister(self, fd: int, selector: selectors.BaseSelector | None = None) -> None:
         try:
@@ -145,7 +154,7 @@ class LiveLoop:
         self.next_housekeeping = start
         next_timer = start
         select, read, feed = self.selector.select, link.read, self._feed
-        select_peers = self.peer_selector.select
+        wait_peers = self._wait_peers
         self._sync_peer_sockets()
         # what start-up built lives as long as the gateway: out of the collector's way, so its passes
         # stay short and do not stall frames
@@ -161,7 +170,7 @@ class LiveLoop:
                 elif (defer_s := self.defer_until - time.monotonic()) > 0:
                     # nothing due yet: the link's bytes wait in the kernel, the ground stations do not
                     wait_s = min(defer_s, next_timer - time.monotonic())
-                    peers_ready = bool(select_peers(wait_s if wait_s > 0 else 0))
+                    peers_ready = wait_peers(wait_s if wait_s > 0 else 0.0)
                     data = b""
                 else:
                     wait_s = next_timer - time.monotonic()
@@ -195,6 +204,12 @@ class LiveLoop:
         finally:
             self.selector.close()
             self.peer_selector.close()
+
+    def _wait_peers(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` (to the µs) for a ground station; True if one sent something."""
+        if self._peers_selectable:
+            return bool(select.select(self._peer_socks, (), (), timeout_s)[0])
+        return bool(self.peer_selector.select(timeout_s))
 
     def _plan_wake(self, now: float) -> None:
         """When to watch the link again: just before the earliest arrival of the next frame with a message due.
