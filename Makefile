@@ -28,11 +28,13 @@ $(TEST_STAMP): $(STAMP)
 	$(BIN)/pip install --quiet --no-deps MAVProxy
 	touch $(TEST_STAMP)
 
-# lint and types first (configured in pyproject.toml), then the tests
+# lint and types first (configured in pyproject.toml), then the tests. The suite starts about a
+# hundred Python processes (workers, gateways, tools): their bytecode is cached even where the
+# machine sets PYTHONDONTWRITEBYTECODE.
 test: $(TEST_STAMP)
 	$(BIN)/ruff check --quiet .
 	$(BIN)/mypy
-	$(BIN)/python -m pytest $(PYTEST_ARGS)
+	PYTHONDONTWRITEBYTECODE= $(BIN)/python -m pytest $(PYTEST_ARGS)
 
 # The speed and accuracy figures the issues name (about 25 minutes; bench/web.py needs chromium).
 # The estimators' benchmark runs last: it exits 1 when the default misses one of its targets.

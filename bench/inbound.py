@@ -272,9 +272,8 @@ def answered(kind: str, address: tuple[str, int], timeout_s: float = 3.0) -> flo
         sock.close()
 
 
-def run(seconds: float, floods: list[str], endpoints: list[str],
-        only: set[tuple[str, str]] | None = None) -> list[dict]:
-    """Each flood at each endpoint (``only``: just these (flood, endpoint) pairs) against one gateway."""
+def run(seconds: float, floods: list[str], endpoints: list[str]) -> list[dict]:
+    """Each flood at each endpoint against one gateway."""
     rng = random.Random(10)
     results = []
     with tempfile.TemporaryDirectory(prefix="imu-inbound-") as tmpdir:
@@ -292,7 +291,7 @@ def run(seconds: float, floods: list[str], endpoints: list[str],
                 time.sleep(0.1)
             for name in floods:
                 for kind in endpoints:
-                    if name == "idle-tcp" and kind != "tcpin" or only is not None and (name, kind) not in only:
+                    if name == "idle-tcp" and kind != "tcpin":
                         continue
                     if name == "64k-datagrams" and kind == "tcpin":
                         pass      # 64 KB writes on the stream: the same bytes, in TCP's pieces

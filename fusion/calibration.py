@@ -16,6 +16,9 @@ positive pitch for ``ax`` and ``wy`` (nose up), positive roll for ``ay`` and
 ``az``. The accelerometer then reads ``ax = sin θ``, ``ay = −sin θ``,
 ``az = −cos θ`` (g), so the sensor-derived angles are the report's
 eq. 6.9–6.11 with this project's signs: ``asin(ax)``, ``asin(−ay)``, ``acos(−az)``.
+
+scipy is imported by the functions that use it: importing it whole costs about a second, which
+every command and test that only needs this module's constants or ``smooth`` would pay.
 """
 
 from __future__ import annotations
@@ -25,8 +28,6 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
-from scipy import integrate, linalg, optimize, stats
-from scipy.ndimage import uniform_filter1d
 
 from fusion.boards import ACCEL_RANGES, AXES
 
@@ -55,6 +56,7 @@ class CalibrationError(ValueError):
 
 def smooth(values: np.ndarray, samples: int = REFERENCE_SMOOTHING_SAMPLES) -> np.ndarray:
     """Centred moving average over ``samples`` (the ends repeat the edge value)."""
+    from scipy.ndimage import uniform_filter1d
     return uniform_filter1d(np.asarray(values, dtype=float), size=samples, axis=0, mode="nearest")
 
 
@@ -109,6 +111,7 @@ def fit_potentiometer(volts: np.ndarray, rate_hz: float, marks_deg: list[float])
     mark; ``angle = a V + b`` is the least-squares line through them (the
     minimum of the report's RMS surface, Figure 6.43a, without its grid).
     """
+    from scipy import stats
     if len(marks_deg) < 2:
         raise CalibrationError("fitting the potentiometer needs two marks or more")
     volts = np.asarray(volts, dtype=float)
@@ -205,6 +208,7 @@ class RigAccelProblem:
 
     def fit(self) -> AccelRigFit:
         """Start from the straight line volts vs gravity component, then minimise the angle RMS."""
+        from scipy import optimize, stats
         line = stats.linregress(self.component_g, self.volts)
         if line.slope <= 0:
             raise _sense_error(self.axis)
@@ -268,6 +272,7 @@ class RigGyroProblem:
 
     def _integrated_deg(self, window: int, bias_v: float, k: float) -> tuple[np.ndarray, np.ndarray]:
         """The gyro angle with the best start angle for (bias, k), and the reference."""
+        from scipy import integrate
         volts, t_s, reference = self.windows[window]
         angle = k * integrate.cumulative_trapezoid(volts - bias_v, t_s, initial=0.0)
         return angle + np.mean(reference - angle), reference
@@ -277,6 +282,7 @@ class RigGyroProblem:
         return rms(angle - reference)
 
     def _fit_window(self, window: int) -> GyroWindowFit:
+        from scipy import integrate, linalg
         volts, t_s, reference = self.windows[window]
         design = np.column_stack([np.ones_like(t_s), integrate.cumulative_trapezoid(volts, t_s, initial=0.0), -t_s])
         (_, k, k_bias), *_ = linalg.lstsq(design, reference)
@@ -318,6 +324,7 @@ def fit_sensitivity_bias(mean_volts: dict[str, np.ndarray]) -> SensitivityFit:
     through the ranges is the bias, free of the alignment error of a single
     "level" reading (eq. 6.8). The k of each range is the datasheet's.
     """
+    from scipy import stats
     ranges = tuple(r for r in ACCEL_RANGES if r in mean_volts)
     if len(ranges) < 2:
         raise CalibrationError("sensitivity variation needs still recordings at two ranges or more")
@@ -392,6 +399,7 @@ def _sphere_fit(accel_volts: np.ndarray, start: np.ndarray) -> tuple[np.ndarray,
     Axis-aligned poses alone leave cross-axis terms free (they change |a| only
     to second order); the Jacobian's rank at the solution tells.
     """
+    from scipy import optimize
     def residuals(params: np.ndarray) -> np.ndarray:
         return np.linalg.norm((accel_volts - params[:3]) @ _scale_matrix(params).T, axis=1) - 1.0
     # a meaningful step of each parameter: 10 mV of bias, 1 % of scale

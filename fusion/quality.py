@@ -16,7 +16,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal
 
 # Half-width of the fundamental's band: the report's 1 Hz, but at least the window's main lobe.
 FUNDAMENTAL_HALF_BAND_HZ = 1.0
@@ -39,6 +38,8 @@ class ThdnResult:
 
 def thdn(volts: np.ndarray, rate_hz: float) -> ThdnResult:
     """THD+N of one channel holding a sine test signal sampled at ``rate_hz``."""
+    from scipy import signal  # here, not at the top: a second to import, for this function alone
+
     volts = np.asarray(volts, dtype=float)
     if len(volts) < 64:
         raise ValueError(f"THD+N needs a longer recording ({len(volts)} samples; a few seconds is typical)")

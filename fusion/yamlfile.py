@@ -9,11 +9,15 @@ from typing import Any
 
 import yaml
 
+# libyaml's parser where PyYAML was built with it (PyPI's wheels are): the board and config files
+# load in a tenth of the time, which every start of the gateway and its tools pays
+_SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
 
 def parse_yaml(text: str, where: str, error: type[Exception]) -> Any:
     """``text`` parsed; a syntax error raises ``error("WHERE line N: not valid YAML (why)")``."""
     try:
-        return yaml.safe_load(text)
+        return yaml.load(text, Loader=_SAFE_LOADER)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         line = f" line {mark.line + 1}" if mark else ""

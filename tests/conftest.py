@@ -39,6 +39,12 @@ def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
     return int(override) if override.isdigit() and int(override) > 0 else WORKERS_PER_CORE * (os.cpu_count() or 1)
 
 
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Real-time (``slow``) tests first, each file's order kept: the workers start on the long waits
+    at once and the quick tests fill the gaps at the end, instead of a 20 s test starting last."""
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+
+
 @pytest.fixture(autouse=True)
 def isolated_home(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> Path:
     """HOME and XDG_CONFIG_HOME in a fresh temporary folder for every test.

@@ -1,4 +1,8 @@
-"""Filter cores against their library references: the report's Kalman against filterpy, the low-pass against scipy."""
+"""Filter cores against their library references: the report's Kalman against filterpy, the low-pass against scipy.
+
+The references are imported inside the tests that use them: filterpy pulls in scipy.stats, about
+1.5 s of CPU, which every test worker would pay at collection if they were imported at the top.
+"""
 
 from __future__ import annotations
 
@@ -6,8 +10,6 @@ import math
 
 import numpy as np
 import pytest
-from filterpy.kalman import KalmanFilter
-from scipy import signal
 
 from fusion.boards import load_board
 from fusion.estimators import make_estimator
@@ -18,7 +20,9 @@ RATE_HZ = 510.0
 DT = 1.0 / RATE_HZ
 
 
-def filterpy_reference(settings: AngularKalmanSettings, x0, dim_z: int) -> KalmanFilter:
+def filterpy_reference(settings: AngularKalmanSettings, x0, dim_z: int):
+    from filterpy.kalman import KalmanFilter
+
     kf = KalmanFilter(dim_x=2, dim_z=dim_z)
     kf.x = np.array([[x0[0]], [x0[1]]])
     kf.F = np.array([[1.0, DT], [0.0, 1.0]])
@@ -108,6 +112,8 @@ def test_unknown_estimator_names_the_choices():
 
 @pytest.mark.parametrize("corner_hz, rate_hz", [(0.5, 510.0), (1.0, 285.714), (5.0, 100.0), (20.0, 1000.0)])
 def test_lowpass_coefficients_are_scipys_butterworth(corner_hz, rate_hz):
+    from scipy import signal
+
     b0, a1, a2 = butterworth_lowpass(corner_hz, 1.0 / rate_hz)
     b, a = signal.butter(2, corner_hz, fs=rate_hz)
     assert np.allclose([b0, 2 * b0, b0], b, rtol=1e-9, atol=1e-15)

@@ -16,6 +16,8 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
+
 from bench import faults
 from bench.harness import RATE_HZ, Gateway, Listener, PtyDevice, flight_frames
 from gateway.framing import encode_protocol1
@@ -102,6 +104,7 @@ def test_a_spike_in_one_sample_is_rejected_and_the_next_sample_accepted():
 
 # ---------------------------------------------------------------- the device comes and goes
 
+@pytest.mark.slow
 def test_a_serial_device_that_vanishes_comes_back_within_2_s_and_sys_status_shows_the_outage():
     result = faults.vanish_and_return(cycles=2, up_s=1.0, down_s=1.0)
     assert all(s <= 2.0 for s in result["back_s"]), result["back_s"]
@@ -109,6 +112,7 @@ def test_a_serial_device_that_vanishes_comes_back_within_2_s_and_sys_status_show
     assert result["log"].count(" lost: ") == 2, result["log"]
 
 
+@pytest.mark.slow
 def test_the_gateway_started_before_its_device_waits_heartbeating_then_reads_it():
     result = faults.start_before_device(absent_s=2.2)
     assert result["wait_s"] <= 2.0, result
@@ -125,6 +129,7 @@ def test_no_wait_keeps_exit_2_for_a_missing_device(tmp_path):
     assert done.stderr.splitlines()[-1].startswith("imu-gateway: error: serial port ")
 
 
+@pytest.mark.slow
 def test_a_tcp_bridge_not_up_yet_is_waited_for(tmp_path):
     server = socket.socket()
     server.bind(("127.0.0.1", 0))
@@ -154,6 +159,7 @@ def test_a_tcp_bridge_not_up_yet_is_waited_for(tmp_path):
         server.close()
 
 
+@pytest.mark.slow
 def test_kill_9_while_recording_loses_at_most_0_2_s(tmp_path):
     result = faults.kill9_while_recording(seconds=2.0)
     print(f"\nkill -9: {result}")
@@ -161,12 +167,14 @@ def test_kill_9_while_recording_loses_at_most_0_2_s(tmp_path):
     assert result["lost_s"] <= 0.2, result
 
 
+@pytest.mark.slow
 def test_rss_stays_flat_over_a_short_soak():
     result = faults.rss_soak(seconds=6.0, warmup_s=3.0)
     print(f"\nRSS: {result}")
     assert result["growth_mb"] < 5.0, result
 
 
+@pytest.mark.slow
 def test_tcp_ground_stations_one_after_another_are_answered_from_the_same_wait(tmp_path):
     """A TCP client that leaves frees its descriptor number for the next one; that one is served too."""
     from pymavlink import mavutil
@@ -197,6 +205,7 @@ def test_tcp_ground_stations_one_after_another_are_answered_from_the_same_wait(t
 
 # ---------------------------------------------------------------- wrong input says so
 
+@pytest.mark.slow
 def test_live_bytes_with_no_frames_warn_of_baud_rate_protocol_or_device(tmp_path):
     device, listener = PtyDevice(tmp_path / "ttyIMU"), Listener()
     gateway = Gateway(["--source", device.source, "--out", listener.url], tmp_path)

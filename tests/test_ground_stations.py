@@ -25,6 +25,9 @@ mavsdk = pytest.importorskip("mavsdk", reason="MAVSDK not installed (make test i
 from mavsdk.plugins.param import Param, ParamError, ParamResult  # noqa: E402
 from mavsdk.plugins.telemetry import Telemetry  # noqa: E402
 
+# real time: gateway subprocesses and their sockets
+pytestmark = pytest.mark.slow
+
 MAVPROXY = shutil.which("mavproxy.py") or str(Path(sys.executable).with_name("mavproxy.py"))
 needs_mavproxy = pytest.mark.skipif(not os.path.exists(MAVPROXY), reason="MAVProxy not installed "
                                     "(make test installs it: pip install --no-deps MAVProxy)")

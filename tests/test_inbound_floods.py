@@ -13,38 +13,40 @@ from pathlib import Path
 
 import pytest
 
+# real time: gateway subprocesses and their sockets
+pytestmark = pytest.mark.slow
+
 _spec = importlib.util.spec_from_file_location("bench_inbound", Path(__file__).parents[1] / "bench" / "inbound.py")
 assert _spec is not None and _spec.loader is not None
 inbound = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(inbound)
 
 
-# every flood once and every endpoint kind several times (the benchmark runs the full cross product)
-PAIRS = {("param-requests", "udpin"), ("64k-datagrams", "udpout"), ("param-set-burst", "udpout"),
-         ("garbage", "tcpin"), ("wrong-mavlink", "udpin"), ("idle-tcp", "tcpin")}
+# every flood once and every endpoint kind several times (the benchmark runs the full cross product);
+# each pair against its own gateway, so the pairs run side by side on the test workers (the
+# PARAM_SET burst at udpout and idle connections at tcpin have tests of their own below)
+PAIRS = [("param-requests", "udpin"), ("64k-datagrams", "udpout"), ("garbage", "tcpin"), ("wrong-mavlink", "udpin")]
 
 
-@pytest.fixture(scope="module")
-def results():
-    rows = inbound.run(1.0, list(inbound.FLOODS), list(inbound.ENDPOINTS), only=PAIRS)
-    for row in rows:
-        print(inbound.format_row(row))
-    return rows
+def flooded(flood: str, endpoint: str) -> dict:
+    (row,) = inbound.run(1.0, [flood], [endpoint])
+    print(inbound.format_row(row))
+    return row
 
 
-@pytest.mark.parametrize("flood", inbound.FLOODS)
-def test_telemetry_goes_on_under_the_flood(results, flood):
-    rows = [r for r in results if r["flood"] == flood]
-    assert rows
-    for row in rows:
-        assert row["gap_ms"] < 500, inbound.format_row(row)
+@pytest.mark.parametrize("flood,endpoint", PAIRS)
+def test_telemetry_goes_on_under_the_flood(flood, endpoint):
+    row = flooded(flood, endpoint)
+    assert row["gap_ms"] < 500, inbound.format_row(row)
 
 
-def test_no_accepted_parameter_is_lost_to_a_kill_after_a_burst(results):
-    for row in (r for r in results if r["flood"] == "param-set-burst"):
-        assert row["accepted"] > 0 and row["lost"] == [], inbound.format_row(row)
+def test_no_accepted_parameter_is_lost_to_a_kill_after_a_burst():
+    row = flooded("param-set-burst", "udpout")
+    assert row["gap_ms"] < 500, inbound.format_row(row)
+    assert row["accepted"] > 0 and row["lost"] == [], inbound.format_row(row)
 
 
-def test_a_new_ground_station_is_served_beside_idle_connections(results):
-    (row,) = [r for r in results if r["flood"] == "idle-tcp"]
+def test_a_new_ground_station_is_served_beside_idle_connections():
+    row = flooded("idle-tcp", "tcpin")
+    assert row["gap_ms"] < 500, inbound.format_row(row)
     assert row["newcomer_s"] is not None and row["newcomer_s"] < 3.0

@@ -394,6 +394,9 @@ def test_pty_serial_end_to_end_publishes_heartbeat_attitude_and_imu_at_their_rat
 
 # ================================================================ 2. replay to tlog
 
+REPLAYED_GROUP = pytest.mark.xdist_group("replayed")   # one worker replays the flight, once
+
+
 @pytest.fixture(scope="module")
 def replayed(tmp_path_factory):
     """A 20 s bench flight written to a .bin, replayed twice at --speed 0 into two tlogs."""
@@ -408,6 +411,7 @@ def replayed(tmp_path_factory):
     return block, recording, runs
 
 
+@REPLAYED_GROUP
 def test_replay_exits_0_with_a_one_line_summary(replayed):
     _, recording, runs = replayed
     for done, _ in runs:
@@ -420,6 +424,7 @@ def test_replay_exits_0_with_a_one_line_summary(replayed):
         assert re.search(r"\b0 decoder errors\b", lines[0]), lines[0]
 
 
+@REPLAYED_GROUP
 def test_replay_tlog_attitude_follows_the_flight_within_1_degree(replayed):
     block, _, runs = replayed
     msgs = read_tlog(runs[0][1])
@@ -442,6 +447,7 @@ def test_replay_tlog_attitude_follows_the_flight_within_1_degree(replayed):
         assert (m.xacc, m.yacc, m.zacc, m.xgyro, m.ygyro, m.zgyro) == tuple(block.counts[k]), k
 
 
+@REPLAYED_GROUP
 def test_replay_publishes_attitude_at_the_configured_50_hz(replayed):
     """config/gateway.yaml: ATTITUDE: 50 messages per second, so 1000 in 20 s, 20 ms apart."""
     _, _, runs = replayed
@@ -454,6 +460,7 @@ def test_replay_publishes_attitude_at_the_configured_50_hz(replayed):
     assert spacing.min() >= 19 and spacing.max() <= 22
 
 
+@REPLAYED_GROUP
 def test_two_replays_of_one_file_give_byte_identical_tlogs(replayed):
     _, _, runs = replayed
     first, second = (path.read_bytes() for _, path in runs)

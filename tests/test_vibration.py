@@ -1,10 +1,12 @@
-"""The vibration meter against scipy's own Butterworth design and filter (the reference it replaces)."""
+"""The vibration meter against scipy's own Butterworth design and filter (the reference it replaces).
+
+scipy.signal is imported inside the tests (a second of CPU for every test worker at collection otherwise).
+"""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy import signal
 
 from fusion.boards import STANDARD_GRAVITY_MS2
 from fusion.vibration import VibrationMeter, butterworth_highpass
@@ -12,12 +14,16 @@ from fusion.vibration import VibrationMeter, butterworth_highpass
 
 @pytest.mark.parametrize("rate_hz", [286.0, 510.0, 1000.0])
 def test_the_biquad_is_scipys_butterworth_high_pass(rate_hz):
+    from scipy import signal
+
     (b0, b1, b2), (a1, a2) = butterworth_highpass(5.0, rate_hz)
     b, a = signal.butter(2, 5.0, "highpass", fs=rate_hz)
     assert np.allclose([b0, b1, b2], b, rtol=1e-12) and np.allclose([1.0, a1, a2], a, rtol=1e-12)
 
 
 def test_levels_are_the_rms_of_scipys_filter_over_each_window_with_its_state_carried():
+    from scipy import signal
+
     rate_hz = 510.0
     rng = np.random.default_rng(3)
     t = np.arange(2040) / rate_hz

@@ -43,14 +43,20 @@ from tests.webtools import (
     number,
     open_browser,
     read_page,
+    sample_page,
     wait_for,
 )
 
 ARTIFACTS = Path(__file__).parent / "artifacts"
 
 
+# one Chromium for the page tests: they run on one worker (tests starting Chromium side by side
+# rendered WebGL in software several times over)
+BROWSER_GROUP = pytest.mark.xdist_group("browser")
+
+
 @pytest.fixture(scope="module")
-def browser():
+def chromium():
     reason = browser_missing()
     if reason is not None:
         if os.environ.get("IMU_GATEWAY_REQUIRE_BROWSER"):
@@ -60,6 +66,13 @@ def browser():
     driver = open_browser()
     yield driver
     close_browser(driver)
+
+
+@pytest.fixture
+def browser(chromium):
+    """The shared Chromium, left on a blank page after the test (a live page goes on drawing)."""
+    yield chromium
+    chromium.get("about:blank")
 
 
 @pytest.fixture(scope="module")
@@ -83,35 +96,35 @@ def _open_page(browser, url: str) -> dict[str, str]:
     return wait_for(lambda: _showing_data(browser), 20, "the page to show data at the link's rate")
 
 
+@pytest.mark.slow
+@BROWSER_GROUP
 def test_readouts_agree_with_the_mavlink_attitude_sent_at_the_same_moment(browser, hover):
     gateway, mav = hover
     state = _open_page(browser, gateway.url)
     assert state["estimator-name"] == "helicopter"
     assert state["connection"] == "connected"
-    for _ in range(12):
-        state = read_page(browser)
+    for state in sample_page(browser, 12, 0.25):
         t_ms = float(state["sample-time"]) * 1000
         sent = wait_for(lambda t_ms=t_ms: mav.at(t_ms), 3, f"ATTITUDE around IMU time {t_ms:.0f} ms")
         shown = [float(state[f"fused-{axis}"]) for axis in ("roll", "pitch", "yaw")]
         # the page shows 0.1°; the messages around that instant are interpolated
         assert max(angle_error_deg(a, b) for a, b in zip(shown, sent, strict=True)) <= 1.0, (state, sent)
-        time.sleep(0.25)
     # the page's own count of events over its last 5 s
     wait_for(lambda: 25 <= (number(read_page(browser)["update-rate"]) or 0) <= 50, 10,
              "an update rate of 25-50 events/s")
 
 
+@pytest.mark.slow
+@BROWSER_GROUP
 def test_the_two_models_differ_under_rotor_vibration(browser, hover):
     gateway, _ = hover
     _open_page(browser, gateway.url)
     fused, raw, models_apart = [], [], 0
-    for _ in range(40):
-        state = read_page(browser)
+    for state in sample_page(browser, 40, 0.1):
         fused.append(float(state["fused-roll"]))
         raw.append(float(state["raw-roll"]))
         drawn = [[float(v) for v in state[key].split()] for key in ("fusedModel", "rawModel")]
         models_apart += max(angle_error_deg(a, b) for a, b in zip(drawn[0][:2], drawn[1][:2], strict=True)) > 2.0
-        time.sleep(0.1)
     jumps = [mean(abs(b - a) for a, b in pairwise(x)) for x in (fused, raw)]
     # 0.5 g at 40 Hz and 0.3 g at 200 Hz throw the accelerometer's angles around; the filter holds
     assert jumps[1] > 5 * jumps[0], jumps
@@ -124,6 +137,8 @@ def test_the_two_models_differ_under_rotor_vibration(browser, hover):
     browser.save_screenshot(str(ARTIFACTS / "web-view-hover.png"))
 
 
+@pytest.mark.slow
+@BROWSER_GROUP
 def test_the_right_hand_slot_runs_another_estimator_for_this_page_only(browser, hover):
     from selenium.webdriver.support.ui import Select
 
@@ -134,11 +149,7 @@ def test_the_right_hand_slot_runs_another_estimator_for_this_page_only(browser, 
     wait_for(lambda: number(read_page(browser)["raw-roll"]) is not None, 10, "the compared estimator's roll")
     assert browser.current_url.endswith("?right=complementary")
     time.sleep(3)  # the new estimator settles
-    raw = []
-    for _ in range(20):
-        state = read_page(browser)
-        raw.append(float(state["raw-roll"]))
-        time.sleep(0.1)
+    raw = [float(state["raw-roll"]) for state in sample_page(browser, 20, 0.1)]
     # a filter, unlike the accelerometer alone, is smooth under the vibration
     assert mean(abs(b - a) for a, b in pairwise(raw)) < 2.0, raw
     # the gateway still publishes its configured estimator
@@ -149,6 +160,8 @@ def test_the_right_hand_slot_runs_another_estimator_for_this_page_only(browser, 
     assert "complementary" in gateway.log_text()
 
 
+@pytest.mark.slow
+@BROWSER_GROUP
 def test_the_page_reconnects_when_the_gateway_restarts(browser, tmp_path):
     web_port, out_port = free_port(), free_port(socket.SOCK_DGRAM)
     with Gateway(tmp_path / "first", web_port, out_port, "aggressive"):
@@ -180,6 +193,7 @@ def _count_events(url: str, seconds: float, counts: list[int]) -> None:
                 counts[0] += 1
 
 
+@pytest.mark.slow
 def test_a_stuck_page_does_not_slow_the_live_loop(tmp_path):
     web_port, out_port = free_port(), free_port(socket.SOCK_DGRAM)
     with AttitudeListener(out_port) as mav, Gateway(tmp_path, web_port, out_port, "flight"):
@@ -228,6 +242,7 @@ def _events(url: str, seconds: float) -> list[tuple[str, dict]]:
     return got
 
 
+@pytest.mark.slow
 def test_replay_web_shows_a_recording_and_nothing_on_the_page_writes(tmp_path):
     sim = FlightSimulator(SCENARIOS["flight"], _calibration(), 510.0, 0)
     recording = tmp_path / "flight.bin"
@@ -301,6 +316,7 @@ def test_a_tlog_replay_refuses_web(tmp_path, capsys):
     assert "a tlog is re-sent as it is" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_the_wheel_ships_the_page(tmp_path):
     source = tmp_path / "src"
     for name in ("gateway", "fusion", "tools", "config"):
@@ -345,6 +361,7 @@ def test_the_tap_keeps_30_s_at_30_points_a_second_with_the_vibration_the_simulat
     assert tap.points_after(tap.seq - 3) == [p for _, p in list(tap.points)[-3:]]
 
 
+@pytest.mark.slow
 def test_link_health_says_where_the_flight_is_recorded(tmp_path):
     capture = tmp_path / "flight.imucap"
     web_port = free_port()

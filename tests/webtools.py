@@ -25,7 +25,10 @@ CHROMEDRIVER = "/usr/bin/chromedriver"
 # the flags this machine's Chromium needs: no sandbox as root, no network of its own, a fresh profile
 CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                   "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                  "--enable-unsafe-swiftshader", "--window-size=1400,1000")
+                  "--enable-unsafe-swiftshader",
+                  # WebGL runs in software here: a small window and no multisampling take a third off the
+                  # CPU an open page costs (about one core); the tests check what is drawn, not its edges
+                  "--window-size=640,480", "--webgl-antialiasing-mode=none")
 
 
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
@@ -184,19 +187,38 @@ def close_browser(driver: Any) -> None:
 
 
 # the readouts and the IMU time they belong to, read in one go (the page sets them together)
-READ_PAGE_JS = """
-const ids = ['fused-roll', 'fused-pitch', 'fused-yaw', 'raw-roll', 'raw-pitch', 'raw-yaw', 'sample-time',
-             'link-rate', 'estimator-name', 'connection', 'update-rate', 'right-label'];
-const out = {};
-for (const id of ids) out[id] = document.getElementById(id).textContent;
-out.fusedModel = document.getElementById('model-fused').dataset.attitude || '';
-out.rawModel = document.getElementById('model-raw').dataset.attitude || '';
-return out;
+_READ_PAGE_FN = """
+function readPage() {
+  const ids = ['fused-roll', 'fused-pitch', 'fused-yaw', 'raw-roll', 'raw-pitch', 'raw-yaw', 'sample-time',
+               'link-rate', 'estimator-name', 'connection', 'update-rate', 'right-label'];
+  const out = {};
+  for (const id of ids) out[id] = document.getElementById(id).textContent;
+  out.fusedModel = document.getElementById('model-fused').dataset.attitude || '';
+  out.rawModel = document.getElementById('model-raw').dataset.attitude || '';
+  return out;
+}
+"""
+READ_PAGE_JS = _READ_PAGE_FN + "return readPage();"
+# ``count`` readings ``every_ms`` apart, taken by the page itself and returned in one reply
+_SAMPLE_PAGE_JS = _READ_PAGE_FN + """
+const [count, everyMs, done] = arguments;
+const got = [];
+const timer = setInterval(() => {
+  got.push(readPage());
+  if (got.length >= count) { clearInterval(timer); done(got); }
+}, everyMs);
 """
 
 
 def read_page(driver: Any) -> dict[str, str]:
     return dict(driver.execute_script(READ_PAGE_JS))
+
+
+def sample_page(driver: Any, count: int, every_s: float) -> list[dict[str, str]]:
+    """``count`` readings of the page ``every_s`` apart, timed by the page: one round trip to the
+    driver instead of one per reading (each costs tens of ms of a busy machine's CPU)."""
+    driver.set_script_timeout(count * every_s + 20)
+    return [dict(state) for state in driver.execute_async_script(_SAMPLE_PAGE_JS, count, every_s * 1000)]
 
 
 def number(text: str) -> float | None:
