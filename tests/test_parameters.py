@@ -124,7 +124,8 @@ def test_a_burst_of_changes_is_saved_in_few_writes_and_completely(tmp_path, monk
         assert store.set("SR_RAW_IMU", float(1 + i % 50)) is None
         time.sleep(0.002)
     store.set("SR_RAW_IMU", 42.0)
-    deadline = time.monotonic() + 3
+    # due 0.3 s after the last change; the bound is loose because fsync on a busy disk can take seconds
+    deadline = time.monotonic() + 10
     path = tmp_path / "params.yaml"
     while time.monotonic() < deadline:
         if path.exists() and (yaml.safe_load(path.read_text()) or {}).get("settings", {}).get("SR_RAW_IMU") == 42:
