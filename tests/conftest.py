@@ -28,10 +28,11 @@ logging.Logger.manager.loggerDict = _LoggerTable(logging.Logger.manager.loggerDi
 
 # `-n auto` (pyproject.toml) starts this many workers per core: most of the suite's time is
 # real-time tests (gateway subprocesses, paced replays) that wait on sockets and clocks, so
-# more workers than cores overlap those waits instead of queueing them (2 cores, quiet: two
-# per core 91 s, four per core 75 s).
+# more workers than cores overlap those waits; past that, each worker costs a second of CPU to
+# start and the tests slow each other down (2 cores, quiet: four per core 51-58 s, three per
+# core 55-56 s, with the CPU time 10 % lower).
 # PYTEST_XDIST_AUTO_NUM_WORKERS=N overrides it (on a machine busy with other work, fewer).
-WORKERS_PER_CORE = 4
+WORKERS_PER_CORE = 3
 
 
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
@@ -40,9 +41,13 @@ def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Real-time (``slow``) tests first, each file's order kept: the workers start on the long waits
-    at once and the quick tests fill the gaps at the end, instead of a 20 s test starting last."""
-    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+    """Real-time (``slow``) tests first, the longest (``slow(seconds=N)``) first of all, each file's
+    order kept otherwise: the workers start on the long waits at once and the quick tests fill the
+    gaps at the end, instead of a 15 s test starting last."""
+    def order(item: pytest.Item) -> tuple[bool, float]:
+        slow = item.get_closest_marker("slow")
+        return slow is None, -float(slow.kwargs.get("seconds", 0)) if slow else 0.0
+    items.sort(key=order)
 
 
 @pytest.fixture(autouse=True)

@@ -9,6 +9,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from fusion.boards import load_board
 from fusion.sim import SCENARIOS, FlightSimulator, SimBlock
 from gateway.files.capture import CaptureHeader, CaptureWriter
@@ -16,6 +18,11 @@ from gateway.links.sim import encode_block
 
 ROOT = Path(__file__).parents[1]
 START_TIMEOUT_S = 10.0   # interpreter + numpy + pymavlink import on a loaded 2-core machine
+
+# The modules that run scipy, filterpy or matplotlib in the test process run on one test worker:
+# importing that stack costs about 1.5 s of CPU in each worker that needs it, and the suite's wall
+# time on two cores is its CPU time. (Their module fixtures are made once as well.)
+SCIENCE_GROUP = pytest.mark.xdist_group("science")
 
 
 def free_udp_port() -> int:

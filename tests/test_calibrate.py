@@ -30,6 +30,9 @@ from fusion.calibration_sim import (
 )
 from gateway.files import write_raw
 from gateway.files.text import write_report_text
+from tests.support import SCIENCE_GROUP
+
+pytestmark = SCIENCE_GROUP
 
 ROOT = Path(__file__).resolve().parents[1]
 TS1_4G = load_board("ts1").calibration("4g")
@@ -169,9 +172,6 @@ def test_board_files_keep_and_check_their_calibration_log(tmp_path):
 # --- the CLI on files ------------------------------------------------------------------------
 
 
-BENCH_GROUP = pytest.mark.xdist_group("calibration-bench")   # one worker writes the recordings, once
-
-
 @pytest.fixture(scope="module")
 def bench(tmp_path_factory):
     """A session's recordings as files: rig raw and text, six poses raw, still at each range raw."""
@@ -188,7 +188,6 @@ def bench(tmp_path_factory):
     return tmp_path
 
 
-@BENCH_GROUP
 def test_cli_calibrates_a_board_and_replay_accepts_it(bench, tmp_path, capsys):
     out = str(tmp_path / "mine.yaml")
     assert run_cli("calibrate", "rig", str(bench / "pitch.bin"), "--reference-channel", "wz", "--axis", "ax",
@@ -222,7 +221,6 @@ def test_cli_calibrates_a_board_and_replay_accepts_it(bench, tmp_path, capsys):
                    "--out", f"tlog:{tmp_path / 'x.tlog'}", "-q") == 0
 
 
-@BENCH_GROUP
 def test_cli_sensitivity_writes_all_four_ranges(bench, tmp_path, capsys):
     out = str(tmp_path / "mine.yaml")
     shutil.copy(ROOT / "config" / "ts2.yaml", out)
@@ -238,7 +236,6 @@ def test_cli_sensitivity_writes_all_four_ranges(bench, tmp_path, capsys):
     assert "g along axis" in capsys.readouterr().out
 
 
-@BENCH_GROUP
 @pytest.mark.parametrize("argv, message", [
     (("rig", "pitch.bin", "--reference-channel", "wz", "--axis", "wz"), "is the reference channel"),
     (("rig", "pitch.bin", "--reference-channel", "wz", "--axis", "ax"), "pass --range"),
@@ -257,7 +254,6 @@ def test_cli_errors_say_what_to_do(bench, tmp_path, monkeypatch, capsys, argv, m
     assert not out.exists()
 
 
-@BENCH_GROUP
 def test_calibrate_reads_the_captures_run_record_writes(bench, tmp_path):
     """Captures carry their range in the header: the tumble needs no --range."""
     from gateway.files.capture import CaptureHeader

@@ -15,6 +15,9 @@ from fusion.boards import load_board
 from fusion.estimators import make_estimator
 from fusion.estimators.angular_kalman import AngleRateKalman, AngularKalmanSettings
 from fusion.estimators.helicopter import butterworth_lowpass
+from tests.support import SCIENCE_GROUP
+
+pytestmark = SCIENCE_GROUP
 
 RATE_HZ = 510.0
 DT = 1.0 / RATE_HZ

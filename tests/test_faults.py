@@ -104,7 +104,7 @@ def test_a_spike_in_one_sample_is_rejected_and_the_next_sample_accepted():
 
 # ---------------------------------------------------------------- the device comes and goes
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=7)
 def test_a_serial_device_that_vanishes_comes_back_within_2_s_and_sys_status_shows_the_outage():
     result = faults.vanish_and_return(cycles=2, up_s=1.0, down_s=1.0)
     assert all(s <= 2.0 for s in result["back_s"]), result["back_s"]
@@ -129,7 +129,7 @@ def test_no_wait_keeps_exit_2_for_a_missing_device(tmp_path):
     assert done.stderr.splitlines()[-1].startswith("imu-gateway: error: serial port ")
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=8)
 def test_a_tcp_bridge_not_up_yet_is_waited_for(tmp_path):
     server = socket.socket()
     server.bind(("127.0.0.1", 0))
@@ -167,7 +167,7 @@ def test_kill_9_while_recording_loses_at_most_0_2_s(tmp_path):
     assert result["lost_s"] <= 0.2, result
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=11)
 def test_rss_stays_flat_over_a_short_soak():
     result = faults.rss_soak(seconds=6.0, warmup_s=3.0)
     print(f"\nRSS: {result}")

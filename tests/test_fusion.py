@@ -28,7 +28,10 @@ from fusion.sim import (
     railed_flip_trial,
     scenario_trial,
 )
+from tests.support import SCIENCE_GROUP
 from tools.evaluate import replay_through_gateway
+
+pytestmark = SCIENCE_GROUP
 
 RATE_HZ = 510.0
 DT = 1.0 / RATE_HZ

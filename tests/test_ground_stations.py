@@ -236,6 +236,7 @@ class MavProxy:
 
 
 @needs_mavproxy
+@pytest.mark.slow(seconds=13)
 def test_mavproxy_counts_no_loss_sets_both_kinds_and_sees_no_fence(start, ground_station, tmp_path):
     port, sdk_port = free_udp_port(), free_udp_port()
     proxy = MavProxy([f"--master=udpin:127.0.0.1:{port}"], tmp_path / "proxy")

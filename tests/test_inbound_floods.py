@@ -40,6 +40,7 @@ def test_telemetry_goes_on_under_the_flood(flood, endpoint):
     assert row["gap_ms"] < 500, inbound.format_row(row)
 
 
+@pytest.mark.slow(seconds=7)
 def test_no_accepted_parameter_is_lost_to_a_kill_after_a_burst():
     row = flooded("param-set-burst", "udpout")
     assert row["gap_ms"] < 500, inbound.format_row(row)

@@ -350,6 +350,7 @@ def read_tlog(path: Path) -> list:
 
 # ================================================================ 1. pty serial end to end
 
+@pytest.mark.slow(seconds=9)
 def test_pty_serial_end_to_end_publishes_heartbeat_attitude_and_imu_at_their_rates(gateway, pty_serial, listener):
     block = bench_flight(6.0)
     gw = start_on_pty(gateway, pty_serial, listener)
@@ -576,6 +577,7 @@ def corrupted(frames: list[bytes]) -> tuple[list[bytes], int]:
     return out, errors
 
 
+@pytest.mark.slow(seconds=7)
 def test_corrupt_bytes_on_the_pty_are_counted_and_attitude_goes_on(gateway, pty_serial, listener):
     block = bench_flight(4.0)
     stream, injected = corrupted(frames_of(block))
@@ -603,6 +605,7 @@ def test_corrupt_bytes_on_the_pty_are_counted_and_attitude_goes_on(gateway, pty_
 
 # ================================================================ 6. frames stop
 
+@pytest.mark.slow(seconds=8)
 def test_when_frames_stop_heartbeat_goes_on_and_sensors_turn_unhealthy(gateway, pty_serial, listener):
     gw = start_on_pty(gateway, pty_serial, listener)
     feeder = pty_serial.feed(frames_of(bench_flight(2.0)))

@@ -179,6 +179,7 @@ def _rate_hz(conn: mavutil.mavfile, seconds: float) -> float:
     return (len(stamps) - 1) / (stamps[-1] - stamps[0])
 
 
+@pytest.mark.slow(seconds=8)
 def test_set_message_interval_is_per_link(start):
     slow, fast = free_udp_port(), free_udp_port()
     start("run", "--out", f"udpout:127.0.0.1:{slow}", "--out", f"udpout:127.0.0.1:{fast}")

@@ -12,7 +12,10 @@ from fusion.calibration_sim import RATE_HZ, SimRecording
 from fusion.quality import thdn
 from gateway.files import write_raw
 from gateway.files.text import write_report_text
+from tests.support import SCIENCE_GROUP
 from tests.test_calibrate import run_cli
+
+pytestmark = SCIENCE_GROUP
 
 VOLTS_PER_COUNT = 3.3 / 4096
 

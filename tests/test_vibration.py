@@ -10,6 +10,9 @@ import pytest
 
 from fusion.boards import STANDARD_GRAVITY_MS2
 from fusion.vibration import VibrationMeter, butterworth_highpass
+from tests.support import SCIENCE_GROUP
+
+pytestmark = SCIENCE_GROUP
 
 
 @pytest.mark.parametrize("rate_hz", [286.0, 510.0, 1000.0])

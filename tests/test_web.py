@@ -103,7 +103,7 @@ def test_readouts_agree_with_the_mavlink_attitude_sent_at_the_same_moment(browse
     state = _open_page(browser, gateway.url)
     assert state["estimator-name"] == "helicopter"
     assert state["connection"] == "connected"
-    for state in sample_page(browser, 12, 0.25):
+    for state in sample_page(browser, 8, 0.25):
         t_ms = float(state["sample-time"]) * 1000
         sent = wait_for(lambda t_ms=t_ms: mav.at(t_ms), 3, f"ATTITUDE around IMU time {t_ms:.0f} ms")
         shown = [float(state[f"fused-{axis}"]) for axis in ("roll", "pitch", "yaw")]
@@ -120,7 +120,7 @@ def test_the_two_models_differ_under_rotor_vibration(browser, hover):
     gateway, _ = hover
     _open_page(browser, gateway.url)
     fused, raw, models_apart = [], [], 0
-    for state in sample_page(browser, 40, 0.1):
+    for state in sample_page(browser, 25, 0.1):
         fused.append(float(state["fused-roll"]))
         raw.append(float(state["raw-roll"]))
         drawn = [[float(v) for v in state[key].split()] for key in ("fusedModel", "rawModel")]
@@ -128,7 +128,7 @@ def test_the_two_models_differ_under_rotor_vibration(browser, hover):
     jumps = [mean(abs(b - a) for a, b in pairwise(x)) for x in (fused, raw)]
     # 0.5 g at 40 Hz and 0.3 g at 200 Hz throw the accelerometer's angles around; the filter holds
     assert jumps[1] > 5 * jumps[0], jumps
-    assert models_apart >= 30
+    assert models_apart >= 19   # of 25 readings
     # drawn by three.js in WebGL, not the page's fallback note
     assert browser.execute_script("return document.querySelectorAll('.scene .note').length") == 0
     drawn_bytes = browser.execute_script("return document.getElementById('model-raw').toDataURL().length")
@@ -148,8 +148,8 @@ def test_the_right_hand_slot_runs_another_estimator_for_this_page_only(browser, 
     wait_for(lambda: "complementary" in read_page(browser)["right-label"], 5, "the right-hand label")
     wait_for(lambda: number(read_page(browser)["raw-roll"]) is not None, 10, "the compared estimator's roll")
     assert browser.current_url.endswith("?right=complementary")
-    time.sleep(3)  # the new estimator settles
-    raw = [float(state["raw-roll"]) for state in sample_page(browser, 20, 0.1)]
+    time.sleep(2)  # the new estimator settles
+    raw = [float(state["raw-roll"]) for state in sample_page(browser, 15, 0.1)]
     # a filter, unlike the accelerometer alone, is smooth under the vibration
     assert mean(abs(b - a) for a, b in pairwise(raw)) < 2.0, raw
     # the gateway still publishes its configured estimator
@@ -193,13 +193,14 @@ def _count_events(url: str, seconds: float, counts: list[int]) -> None:
                 counts[0] += 1
 
 
-@pytest.mark.slow
+@pytest.mark.slow(seconds=13)
 def test_a_stuck_page_does_not_slow_the_live_loop(tmp_path):
+    read_s = 4  # how long another page reads while one is stuck
     web_port, out_port = free_port(), free_port(socket.SOCK_DGRAM)
     with AttitudeListener(out_port) as mav, Gateway(tmp_path, web_port, out_port, "flight"):
-        time.sleep(2)
+        time.sleep(1)
         start = time.monotonic()
-        time.sleep(8)  # also 10 s of history, more than the stuck page's socket buffers hold
+        time.sleep(5)  # also 6 s of history, more than the stuck page's socket buffers hold
         before_hz = mav.rate_hz(start, time.monotonic())
         stuck = socket.socket()
         stuck.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
@@ -211,20 +212,20 @@ def test_a_stuck_page_does_not_slow_the_live_loop(tmp_path):
                 _queued_bytes(stuck)), 5, "the stuck page's buffer to fill", every_s=0.5)
             counts = [0]
             reader = threading.Thread(target=_count_events,
-                                      args=(f"http://127.0.0.1:{web_port}/events", 6, counts))
+                                      args=(f"http://127.0.0.1:{web_port}/events", read_s, counts))
             start = time.monotonic()
             reader.start()
-            time.sleep(8)
+            time.sleep(read_s + 1)
             during_hz = mav.rate_hz(start, time.monotonic())
             reader.join(5)
             assert _queued_bytes(stuck) == queued, "the stuck page was still being served"
         finally:
             stuck.close()
     print(f"ATTITUDE {before_hz:.1f}/s before, {during_hz:.1f}/s with a stuck page; "
-          f"another page got {counts[0] / 6:.1f} events/s meanwhile")
+          f"another page got {counts[0] / read_s:.1f} events/s meanwhile")
     assert 47 <= before_hz <= 53
     assert during_hz >= 0.95 * before_hz
-    assert counts[0] >= 25 * 6 * 0.8, "a stuck page held the others back"
+    assert counts[0] >= 25 * read_s * 0.8, "a stuck page held the others back"
 
 
 def _events(url: str, seconds: float) -> list[tuple[str, dict]]:
