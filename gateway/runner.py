@@ -48,6 +48,10 @@ _FIRST_FRAMES_BYTES = 4096  # ... or in this many bytes is not this IMU's protoc
 _FD_SETSIZE = 1024
 _DEFER_MIN_SAMPLES = 3
 _DEFER_MARGIN_S = 0.001
+# ... plus how late such timed waits have woken lately (a busy machine wakes the loop late; the
+# margin grows with it, then shrinks back at this rate per wake)
+_WAKE_LATE_DECAY = 0.98
+_MAX_WAKE_LATE_S = 0.004
 _MAX_DEFER_S = 0.05
 _FLOOR_RISE = 0.001         # the earliest-arrival estimate gives way this fast (s per s) to a slower link
 
@@ -103,6 +107,7 @@ class LiveLoop:
         self.warned_no_frames = False
         self.was_connected = link.connected
         self.defer_until = 0.0
+        self.wake_late_s = 0.0                 # how late the deferred waits woke lately
         self.lateness_floor_s = float("inf")   # least (arrival - IMU time) of a frame lately
         self._floor_at = 0.0
 
@@ -172,6 +177,8 @@ class LiveLoop:
                     wait_s = min(defer_s, next_timer - time.monotonic())
                     peers_ready = wait_peers(wait_s if wait_s > 0 else 0.0)
                     data = b""
+                    if not peers_ready:
+                        self._woke(time.monotonic() - self.defer_until)
                 else:
                     wait_s = next_timer - time.monotonic()
                     events = select(_MAX_WAIT_S if wait_s > _MAX_WAIT_S else wait_s if wait_s > 0 else 0)
@@ -211,6 +218,12 @@ class LiveLoop:
             return bool(select.select(self._peer_socks, (), (), timeout_s)[0])
         return bool(self.peer_selector.select(timeout_s))
 
+    def _woke(self, late_s: float) -> None:
+        """A deferred wait ended ``late_s`` after it was due: the next margin allows for that."""
+        late_s = min(late_s, _MAX_WAKE_LATE_S)
+        decayed = self.wake_late_s * _WAKE_LATE_DECAY
+        self.wake_late_s = late_s if late_s > decayed else decayed
+
     def _plan_wake(self, now: float) -> None:
         """When to watch the link again: just before the earliest arrival of the next frame with a message due.
 
@@ -227,7 +240,7 @@ class LiveLoop:
             return
         # the due frame is ceil(ahead) samples after the newest
         due_in_s = (math.ceil(ahead) if ahead < 1e9 else 1e9) * clock.period_s
-        wake = self.start + clock.t_s + due_in_s + floor_s - _DEFER_MARGIN_S
+        wake = self.start + clock.t_s + due_in_s + floor_s - _DEFER_MARGIN_S - self.wake_late_s
         self.defer_until = min(wake, now + _MAX_DEFER_S)
 
     def _peers_busy(self) -> bool:
