@@ -220,9 +220,7 @@ class LiveLoop:
 
     def _woke(self, late_s: float) -> None:
         """A deferred wait ended ``late_s`` after it was due: the next margin allows for that."""
-        late_s = min(late_s, _MAX_WAKE_LATE_S)
-        decayed = self.wake_late_s * _WAKE_LATE_DECAY
-        self.wake_late_s = late_s if late_s > decayed else decayed
+        self.wake_late_s = max(min(late_s, _MAX_WAKE_LATE_S), self.wake_late_s * _WAKE_LATE_DECAY)
 
     def _plan_wake(self, now: float) -> None:
         """When to watch the link again: just before the earliest arrival of the next frame with a message due.
