@@ -36,6 +36,9 @@ _IDLE_AFTER_S = 1.0         # no frame for this long: the link is unhealthy
 _STATUS_EVERY_S = 5.0       # how often a live gateway logs its counters
 _HOUSEKEEPING_EVERY_S = 0.1  # outputs polled without a ready socket: tlog flush, TCP backlog, expiry
 _BUSY_REPOLL_S = 0.005       # a service with work left over from its poll budget is polled again this soon
+# A timer due within this long runs at a wake the frames make, rather than with a wake of its own
+# (~100 µs of CPU each on this kind of machine; housekeeping alone was 10 wakes a second)
+_TIMER_SLACK_S = 0.02
 _FIRST_FRAMES_S = 2.0       # live input that gives no frame this long after its first byte ...
 _FIRST_FRAMES_BYTES = 4096  # ... or in this many bytes is not this IMU's protocol
 # Frames on which no message is due may wait in the kernel and go through in one batch, hot in the
@@ -202,7 +205,7 @@ class LiveLoop:
                     ahead_s = start + clock.t_s - time.monotonic()
                     if ahead_s > 0:
                         stop.wait(ahead_s)
-                if now >= next_timer:
+                if now >= next_timer - _TIMER_SLACK_S:
                     next_timer = self._timers(now)
                 if link.at_end:
                     pipeline.feed_frames(pipeline.decoder.flush())
@@ -275,9 +278,9 @@ class LiveLoop:
                         self.bytes_before_frames, now - self.first_byte_s)
 
     def _timers(self, now: float) -> float:
-        """Run what is due; returns when the next one is."""
+        """Run what is due within the slack; returns when the next one is due at the latest."""
         link, publisher, clock = self.link, self.pipeline.publisher, self.pipeline.clock
-        if now >= self.next_idle:
+        if now >= self.next_idle - _TIMER_SLACK_S:
             quiet_s = now - self.last_frame
             if quiet_s > _IDLE_AFTER_S or not link.connected:
                 self.next_idle = now + 1.0
@@ -288,11 +291,11 @@ class LiveLoop:
                     publisher.on_idle(clock.t_s + quiet_s)
             else:
                 self.next_idle = self.last_frame + _IDLE_AFTER_S + 1e-3
-        if now >= self.next_housekeeping:
+        if now >= self.next_housekeeping - _TIMER_SLACK_S:
             poll_all(self.peers)
             self._sync_peer_sockets()
             self.next_housekeeping = now + (_BUSY_REPOLL_S if self._peers_busy() else _HOUSEKEEPING_EVERY_S)
-        if now >= self.next_log:
+        if now >= self.next_log - _TIMER_SLACK_S:
             self.next_log = now + _STATUS_EVERY_S
             log.info("%s", "; ".join([summary(self.pipeline.decoder.stats, clock.t_s)]
                                      + [peer.describe() for peer in self.peers]))
