@@ -31,12 +31,14 @@ from fusion.saturation import ACCEL_MASK, GYRO_MASK, RailDetector
 from fusion.vibration import VibrationMeter
 from gateway.framing import DecoderStats
 from gateway.mavlink.endpoints import Endpoint
+from gateway.mavlink.packets import PacketFormat
 
 DEFAULT_RATES_HZ = {"HEARTBEAT": 1.0, "SYS_STATUS": 1.0, "SYSTEM_TIME": 1.0, "ATTITUDE": 50.0,
                     "ATTITUDE_QUATERNION": 0.0, "RAW_IMU": 10.0, "SCALED_IMU": 10.0, "HIGHRES_IMU": 10.0,
                     "VIBRATION": 2.0}
 PUBLISHED = tuple(DEFAULT_RATES_HZ)
 MESSAGE_IDS = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in PUBLISHED}
+FORMATS = {name: PacketFormat(name) for name in PUBLISHED}
 
 _GYRO, _ACCEL = mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO, mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
 _SENSORS = _GYRO | _ACCEL
@@ -110,7 +112,7 @@ class Publisher:
         self.epoch_us = epoch_us
         self.sample_rate_hz = sample_rate_hz
         self.defaults_hz = {**DEFAULT_RATES_HZ, **rates_hz}
-        # builds messages (its *_encode methods); packing is per link, in each LinkRates' packer
+        # builds the other messages (STATUSTEXT, replies); packing is per link, in each LinkRates' packer
         self.mav = self._packer()
         self.links = [LinkRates(e, self.defaults_hz, sample_rate_hz, self._packer()) for e in endpoints]
         self._link_of = {id(link.endpoint): link for link in self.links}
@@ -131,9 +133,10 @@ class Publisher:
         self._attitude = Attitude(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         self._last_frames = 0
         self._last_dropped = 0
-        self._builders: dict[str, Callable[[], mavlink.MAVLink_message | None]] = {
+        # each message's field values from the latest sample, in its *_encode order (None: nothing to say)
+        self._fields: dict[str, Callable[[], tuple | None]] = {
             "HEARTBEAT": self._heartbeat, "SYS_STATUS": self._sys_status, "SYSTEM_TIME": self._system_time,
-            "ATTITUDE": self._attitude_msg, "ATTITUDE_QUATERNION": self._attitude_quaternion,
+            "ATTITUDE": self._attitude_fields, "ATTITUDE_QUATERNION": self._attitude_quaternion,
             "RAW_IMU": self._raw_imu, "SCALED_IMU": self._scaled_imu, "HIGHRES_IMU": self._highres_imu,
             "VIBRATION": self._vibration,
         }
@@ -188,9 +191,12 @@ class Publisher:
             link.set(name, None, self._index + 1)
         self._next_due = min(self._next_due, self._index + 1)
 
-    def _pack(self, msg: mavlink.MAVLink_message, endpoint: Endpoint) -> bytes:
+    def _packer_of(self, endpoint: Endpoint) -> mavlink.MAVLink:
         link = self._link_of.get(id(endpoint))
-        packer = link.mav if link is not None else self.mav
+        return link.mav if link is not None else self.mav
+
+    def _pack(self, msg: mavlink.MAVLink_message, endpoint: Endpoint) -> bytes:
+        packer = self._packer_of(endpoint)
         packet = msg.pack(packer)
         packer.seq = (packer.seq + 1) & 0xFF     # MAVLink.send() would; pack() alone does not
         return packet
@@ -202,6 +208,15 @@ class Publisher:
             endpoint.send(self._pack(msg, endpoint), time_us)
         self.packets_sent += 1
 
+    def _send_fields(self, name: str, values: tuple, endpoints: Sequence[Endpoint]) -> None:
+        """A published message from its field values (the telemetry path: gateway/mavlink/packets.py)."""
+        packet_format, time_us = FORMATS[name], self.time_us
+        for endpoint in endpoints:
+            packer = self._packer_of(endpoint)
+            endpoint.send(packet_format.pack(values, packer), time_us)
+            packer.seq = (packer.seq + 1) & 0xFF
+        self.packets_sent += 1
+
     def send_to(self, msg: mavlink.MAVLink_message, endpoint: Endpoint, client: Hashable) -> None:
         """A reply for the one client of ``endpoint`` that asked (on udpin/tcpin; the target elsewhere)."""
         endpoint.send_to(self._pack(msg, endpoint), self.time_us, client)
@@ -209,7 +224,8 @@ class Publisher:
 
     def build(self, name: str) -> mavlink.MAVLink_message | None:
         """The message ``name`` from the latest sample (None where there is nothing to say)."""
-        return self._builders[name]()
+        values = self._fields[name]()
+        return FORMATS[name].message(values) if values is not None else None
 
     def on_sample(self, t_s: float, counts: Sequence[int] | None, sample: Sequence[float],
                   attitude: Attitude) -> None:
@@ -234,9 +250,9 @@ class Publisher:
                     at = link.next_index[name] = max(at + link.every[name], index + 0.5)
                 next_due = min(next_due, at)
             if due:
-                msg = self._builders[name]()
-                if msg is not None:
-                    self.send(msg, due)
+                values = self._fields[name]()
+                if values is not None:
+                    self._send_fields(name, values, due)
         self._next_due = next_due
         if self.rails is not None and self.rail_episodes() != self._announced_episodes:
             self._announce_rails()
@@ -265,13 +281,15 @@ class Publisher:
         for name in ("HEARTBEAT", "SYS_STATUS", "SYSTEM_TIME"):
             due = [link.endpoint for link in self.links if link.every[name]]
             if due:
-                self.send(self._builders[name](), due)
+                values = self._fields[name]()
+                if values is not None:
+                    self._send_fields(name, values, due)
 
-    def _heartbeat(self) -> mavlink.MAVLink_message:
+    def _heartbeat(self) -> tuple:
         ident = self.identity
         state = mavlink.MAV_STATE_ACTIVE if self.healthy else mavlink.MAV_STATE_CRITICAL
         # base_mode 0: no custom mode, nothing armable; a ground station shows "Mode(0x00000000)"
-        return self.mav.heartbeat_encode(ident.mav_type, ident.autopilot, 0, 0, state)
+        return ident.mav_type, ident.autopilot, 0, 0, state
 
     def railed_since_status(self) -> int:
         """The SYS_STATUS sensor bits railed at some frame since the last SYS_STATUS."""
@@ -283,53 +301,49 @@ class Publisher:
         self._status_clips = clips
         return railed
 
-    def _sys_status(self) -> mavlink.MAVLink_message:
+    def _sys_status(self) -> tuple:
         s = self.stats
         frames, dropped = s.frames - self._last_frames, s.dropped - self._last_dropped
         self._last_frames, self._last_dropped = s.frames, s.dropped
         drop_rate_cpct = int(10000 * dropped / (frames + dropped)) if frames + dropped else 0
         railed = self.railed_since_status()
         failing = railed if self.healthy else _SENSORS
-        return self.mav.sys_status_encode(
-            _SENSORS, _SENSORS, _ALL_SUBSYSTEMS & ~failing,
-            0, _UNKNOWN_VOLTAGE_MV, -1, -1,        # load, battery unknown
-            drop_rate_cpct, min(s.errors, 65535),
-            min(s.truncated, 65535), min(s.bad_escape, 65535),
-            min(s.bad_length, 65535), min(s.variant_mismatch + s.bad_text, 65535))
+        return (_SENSORS, _SENSORS, _ALL_SUBSYSTEMS & ~failing,
+                0, _UNKNOWN_VOLTAGE_MV, -1, -1,        # load, battery unknown
+                drop_rate_cpct, min(s.errors, 65535),
+                min(s.truncated, 65535), min(s.bad_escape, 65535),
+                min(s.bad_length, 65535), min(s.variant_mismatch + s.bad_text, 65535))
 
-    def _system_time(self) -> mavlink.MAVLink_message:
-        return self.mav.system_time_encode(self.time_us, self.time_boot_ms)
+    def _system_time(self) -> tuple:
+        return self.time_us, self.time_boot_ms
 
-    def _attitude_msg(self) -> mavlink.MAVLink_message:
-        return self.mav.attitude_encode(self.time_boot_ms, *self._attitude)
+    def _attitude_fields(self) -> tuple:
+        return (self.time_boot_ms, *self._attitude)
 
-    def _attitude_quaternion(self) -> mavlink.MAVLink_message:
+    def _attitude_quaternion(self) -> tuple:
         a = self._attitude
         w, x, y, z = quaternion_from_euler(a.roll_rad, a.pitch_rad, a.yaw_rad)
-        return self.mav.attitude_quaternion_encode(self.time_boot_ms, w, x, y, z, a.rollspeed_rads,
-                                                   a.pitchspeed_rads, a.yawspeed_rads)
+        return self.time_boot_ms, w, x, y, z, a.rollspeed_rads, a.pitchspeed_rads, a.yawspeed_rads
 
-    def _raw_imu(self) -> mavlink.MAVLink_message | None:
+    def _raw_imu(self) -> tuple | None:
         if self._counts is None:
             return None
         ax, ay, az, wx, wy, wz = self._counts
-        return self.mav.raw_imu_encode(int(self._t_s * 1e6), ax, ay, az, wx, wy, wz, 0, 0, 0)
+        return int(self._t_s * 1e6), ax, ay, az, wx, wy, wz, 0, 0, 0
 
-    def _scaled_imu(self) -> mavlink.MAVLink_message:
+    def _scaled_imu(self) -> tuple:
         ax, ay, az, wx, wy, wz = self._sample
         mrad = 1000.0 * _RAD
-        return self.mav.scaled_imu_encode(
-            self.time_boot_ms, _int16(ax * 1000), _int16(ay * 1000), _int16(az * 1000),
-            _int16(wx * mrad), _int16(wy * mrad), _int16(wz * mrad), 0, 0, 0)
+        return (self.time_boot_ms, _int16(ax * 1000), _int16(ay * 1000), _int16(az * 1000),
+                _int16(wx * mrad), _int16(wy * mrad), _int16(wz * mrad), 0, 0, 0)
 
-    def _highres_imu(self) -> mavlink.MAVLink_message:
+    def _highres_imu(self) -> tuple:
         ax, ay, az, wx, wy, wz = self._sample
         g = STANDARD_GRAVITY_MS2
-        return self.mav.highres_imu_encode(
-            int(self._t_s * 1e6), ax * g, ay * g, az * g, wx * _RAD, wy * _RAD, wz * _RAD,
-            0, 0, 0, 0, 0, 0, 0, _HIGHRES_ACCEL_GYRO_FIELDS)
+        return (int(self._t_s * 1e6), ax * g, ay * g, az * g, wx * _RAD, wy * _RAD, wz * _RAD,
+                0, 0, 0, 0, 0, 0, 0, _HIGHRES_ACCEL_GYRO_FIELDS)
 
-    def _vibration(self) -> mavlink.MAVLink_message:
+    def _vibration(self) -> tuple:
         x, y, z = self.vibration.levels_ms2()
         clips = self.clip_counts()
-        return self.mav.vibration_encode(int(self._t_s * 1e6), x, y, z, *clips[:3])
+        return (int(self._t_s * 1e6), x, y, z, *clips[:3])
