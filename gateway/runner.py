@@ -180,8 +180,9 @@ class LiveLoop:
                     wait_s = min(defer_s, next_timer - time.monotonic())
                     peers_ready = wait_peers(wait_s if wait_s > 0 else 0.0)
                     data = b""
-                    if not peers_ready:
-                        self._woke(time.monotonic() - self.defer_until)
+                    if not peers_ready and (late_s := time.monotonic() - self.defer_until) >= 0:
+                        self._woke(late_s)
+                        data = read(0)      # the wait was for these bytes: no second wait to learn they are there
                 else:
                     wait_s = next_timer - time.monotonic()
                     events = select(_MAX_WAIT_S if wait_s > _MAX_WAIT_S else wait_s if wait_s > 0 else 0)
