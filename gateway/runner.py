@@ -281,7 +281,8 @@ class LiveLoop:
     def _timers(self, now: float) -> float:
         """Run what is due within the slack; returns when the next one is due at the latest."""
         link, publisher, clock = self.link, self.pipeline.publisher, self.pipeline.clock
-        if now >= self.next_idle - _TIMER_SLACK_S:
+        soon = now + _TIMER_SLACK_S
+        if soon >= self.next_idle:
             quiet_s = now - self.last_frame
             if quiet_s > _IDLE_AFTER_S or not link.connected:
                 self.next_idle = now + 1.0
@@ -292,11 +293,11 @@ class LiveLoop:
                     publisher.on_idle(clock.t_s + quiet_s)
             else:
                 self.next_idle = self.last_frame + _IDLE_AFTER_S + 1e-3
-        if now >= self.next_housekeeping - _TIMER_SLACK_S:
+        if soon >= self.next_housekeeping:
             poll_all(self.peers)
             self._sync_peer_sockets()
             self.next_housekeeping = now + (_BUSY_REPOLL_S if self._peers_busy() else _HOUSEKEEPING_EVERY_S)
-        if now >= self.next_log - _TIMER_SLACK_S:
+        if soon >= self.next_log:
             self.next_log = now + _STATUS_EVERY_S
             log.info("%s", "; ".join([summary(self.pipeline.decoder.stats, clock.t_s)]
                                      + [peer.describe() for peer in self.peers]))
