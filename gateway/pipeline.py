@@ -59,12 +59,23 @@ class Pipeline:
         return self.feed_frames(self.decoder.feed(data), arrival_s)
 
     def feed_frames(self, frames: Sequence[RawFrame | ValueFrame], arrival_s: float | None = None) -> int:
-        """Decoded frames → samples out: the byte path's tail, and the way in for recordings of samples."""
+        """Decoded frames → samples out: the byte path's tail, and the way in for recordings of samples.
+
+        Frames read together waited in the link's buffer: the newest arrived at ``arrival_s``, each
+        older one a sample period before the next. Stamped so, a reader that stalled (a busy machine,
+        a deferred read) and then reads the backlog at once neither moves the time stamps nor looks
+        like an outage to the clock.
+        """
         stamp, estimate, plausible = self.clock.stamp, self.estimator.update, self.screen.accept
         publish = self.publisher.on_sample if self.publisher is not None else None
         taps = self.taps
         sample: Sequence[float]
+        period_s = self.clock.nominal_period_s
+        if arrival_s is not None:
+            arrival_s -= len(frames) * period_s
         for frame in frames:
+            if arrival_s is not None:
+                arrival_s += period_s
             if isinstance(frame, RawFrame):
                 counts, counter = frame.counts, frame.counter
                 if not plausible(counts):   # damaged on the link: dropped, its time step kept

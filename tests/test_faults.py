@@ -87,6 +87,25 @@ def test_a_real_outage_keeps_its_length_in_time_live():
     assert pipeline.decoder.stats.bad_counter == 0
 
 
+def test_a_backlog_read_after_the_gateway_stalled_is_neither_an_outage_nor_a_time_shift():
+    """The gateway is descheduled for 0.8 s (longer than a counter wrap) while frames queue in the
+    kernel, then reads the backlog in one chunk: no sample is inserted and the stamps stay on time."""
+    from fusion.boards import load_board
+    from gateway.config import load_config
+    from gateway.pipeline import build_pipeline
+    pipeline = build_pipeline(load_config(None, {}), load_board("ts2").calibration("4g"), None, track_arrivals=True)
+    _, frames = flight_frames(6.0)
+    stall_from, stall_to = 1000, 1000 + int(0.8 * RATE_HZ)
+    reads = [(k, k + 1) for k in range(stall_from)] + [(stall_from, stall_to)]
+    reads += [(k, k + 1) for k in range(stall_to, len(frames))]
+    stamps = []
+    for first, end in reads:
+        pipeline.feed(b"".join(frames[first:end]), end / RATE_HZ)   # the newest frame arrives when it is sent
+        stamps.append((end - 1, pipeline.clock.t_s))
+    assert pipeline.clock.index == len(frames) - 1           # the 408 queued frames were not taken for lost ones
+    assert all(abs(t_s - k / RATE_HZ) < 0.005 for k, t_s in stamps[-1000:])
+
+
 def test_a_spike_in_one_sample_is_rejected_and_the_next_sample_accepted():
     from fusion.boards import load_board
     from gateway.config import load_config

@@ -247,7 +247,7 @@ class _FrameLink:
         pass
 
 
-def test_recording_gathers_reads_into_chunks_of_50_ms_stamped_at_their_first_read(tmp_path):
+def test_recording_gathers_reads_into_chunks_of_50_ms_stamped_at_their_newest_read(tmp_path):
     link = _FrameLink(200, 0.002)
     path = tmp_path / "f.imucap"
     recording = RecordingLink(link, CaptureWriter(str(path), HEADER))
@@ -263,8 +263,10 @@ def test_recording_gathers_reads_into_chunks_of_50_ms_stamped_at_their_first_rea
     assert b"".join(data for _, data in chunks) == b"".join(link.given)
     assert 2 <= len(chunks) <= elapsed_s / capture.COALESCE_S + 2
     arrivals = [t for t, _ in chunks]
-    assert all(b - a >= capture.COALESCE_S for a, b in itertools.pairwise(arrivals))
-    assert arrivals[0] <= read_at[0] + 0.005
+    assert all(a < b for a, b in itertools.pairwise(arrivals))
+    # a chunk is stamped when its newest frame arrived, as the live pipeline takes a read
+    assert abs(arrivals[-1] - read_at[-1]) <= 0.005
+    assert arrivals[0] - read_at[0] >= capture.COALESCE_S - 0.01
     raw_bytes = sum(map(len, link.given))
     assert path.stat().st_size - len(HEADER.encode()) < 1.2 * raw_bytes
 
@@ -273,9 +275,13 @@ def test_a_quiet_link_still_gets_its_last_bytes_written_within_100_ms(tmp_path):
     link = _FrameLink(3, 0.005)
     path = tmp_path / "f.imucap"
     recording = RecordingLink(link, CaptureWriter(str(path), HEADER))
+    while len(link.given) < link.frames:
+        recording.read(0.02)
     deadline = time.monotonic() + 0.1
-    while time.monotonic() < deadline:
-        recording.read(0.02)       # the link goes quiet after three frames
+    while True:                    # the link is quiet now: reads return nothing
+        recording.read(0.02)
+        if time.monotonic() >= deadline:    # a read ended 100 ms after the last frame (however busy the machine)
+            break
     # not closed yet: what a SIGKILL now would leave
     assert b"".join(data for _, data in iter_capture_chunks(str(path))) == b"".join(link.given)
     recording.close()

@@ -12,7 +12,7 @@ Layout (all integers little-endian)::
                  payload   `length` bytes exactly as the link delivered them
 
 A live recording gathers the link's reads for up to ``COALESCE_S`` (50 ms)
-into one chunk stamped with the arrival of its first read: one chunk per
+into one chunk stamped with the arrival of its last read: one chunk per
 read would cost a 16-byte header per 12-byte frame and a ``write`` per
 frame. Each chunk goes to the operating system in one ``write`` at the
 first read 50 ms after its first, data or not (the live loop reads at
@@ -153,10 +153,11 @@ class RecordingLink:
 
     Arrival times are taken right after each read, on the monotonic clock,
     from when recording started. Reads are gathered for ``COALESCE_S`` into
-    one chunk stamped with its first read's arrival; the chunk is written at
-    the first read after that, empty or not, so a quiet link holds no bytes
+    one chunk stamped with its last read's arrival, the arrival of its newest
+    frame, as the live pipeline takes a read; the chunk is written at the
+    first read after that, empty or not, so a quiet link holds no bytes
     back for longer than one read timeout more. A replay then plays a
-    chunk's later frames at most 50 ms early, well inside the jitter the
+    chunk's earlier frames at most 50 ms late, well inside the jitter the
     sample clock's tracker already averages out and far below the 0.5 s at
     which it takes a gap for an outage.
     """
@@ -166,7 +167,8 @@ class RecordingLink:
         self.name = link.name
         self._start = time.monotonic()
         self._pending: list[bytes] = []
-        self._pending_arrival_s = 0.0
+        self._first_arrival_s = 0.0          # of the chunk being gathered: when it is due to be written
+        self._pending_arrival_s = 0.0        # of its newest read: the chunk's stamp
 
     @property
     def realtime(self) -> bool:
@@ -190,11 +192,12 @@ class RecordingLink:
     def read(self, timeout_s: float) -> bytes:
         data = self.link.read(timeout_s)
         arrival_s = time.monotonic() - self._start
-        if self._pending and arrival_s - self._pending_arrival_s >= COALESCE_S:
+        if self._pending and arrival_s - self._first_arrival_s >= COALESCE_S:
             self._flush()
         if data:
             if not self._pending:
-                self._pending_arrival_s = arrival_s
+                self._first_arrival_s = arrival_s
+            self._pending_arrival_s = arrival_s
             self._pending.append(data)
         return data
 
