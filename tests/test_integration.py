@@ -369,9 +369,12 @@ def test_pty_serial_end_to_end_publishes_heartbeat_attitude_and_imu_at_their_rat
     assert t1 - t0 >= 4.0
     att = listener.of("ATTITUDE", t0, t1)
     att_imu_hz = rate_from_stamps([m.time_boot_ms / 1e3 for m in att])
-    att_arrival_hz = len(att) / (t1 - t0)
     assert 45 <= att_imu_hz <= 55, att_imu_hz
-    assert 45 <= att_arrival_hz <= 55, att_arrival_hz
+    # live, not batched: each ATTITUDE arrives soon after its frame was written (the median, so a
+    # moment in which this two-core machine runs another process first does not decide it)
+    lag_s = np.median([rx.t - feeder.t_start - rx.msg.time_boot_ms / 1e3 for rx in listener.received
+                       if rx.msg.get_type() == "ATTITUDE" and t0 <= rx.t < t1])
+    assert lag_s < 0.05, lag_s
     for mtype, stamp in (("RAW_IMU", lambda m: m.time_usec / 1e6),
                          ("SCALED_IMU", lambda m: m.time_boot_ms / 1e3),
                          ("HIGHRES_IMU", lambda m: m.time_usec / 1e6)):
@@ -387,7 +390,7 @@ def test_pty_serial_end_to_end_publishes_heartbeat_attitude_and_imu_at_their_rat
     # the live clock is steered by arrival times, so the best offset is
     # searched within -0.2..+1 s and then required to be within 0.1 s.
     offset, roll, pitch = attitude_rms_deg(listener.of("ATTITUDE"), block, range(-102, RATE_HZ + 1))
-    print(f"\npty live: ATTITUDE {att_imu_hz:.2f} Hz (IMU time), {att_arrival_hz:.2f} Hz (arrival); "
+    print(f"\npty live: ATTITUDE {att_imu_hz:.2f} Hz (IMU time), median lag {1e3 * lag_s:.1f} ms; "
           f"vs truth after 1 s: roll {roll:.2f}°, pitch {pitch:.2f}° RMS at offset {offset} samples")
     assert roll < 3.0 and pitch < 3.0
     assert abs(offset) <= 0.1 * RATE_HZ, f"time_boot_ms is {offset / RATE_HZ:.2f} s off the first frame"
@@ -587,8 +590,12 @@ def test_corrupt_bytes_on_the_pty_are_counted_and_attitude_goes_on(gateway, pty_
     # the gateway goes idle 1 s after the last frame; its idle SYS_STATUS has the final counts
     idle = listener.wait_for("SYS_STATUS", 3.0, lambda m: m.onboard_control_sensors_health & SENSORS == 0)
 
-    att_hz = len(listener.of("ATTITUDE", feeder.t_start + 1.0, feeder.t_end)) / (feeder.t_end - feeder.t_start - 1.0)
-    assert att_hz >= 45, att_hz
+    # no ATTITUDE lost to the damage: counted on IMU time, from 1 s to the flight's end (arrival times
+    # would count how promptly this busy machine ran the gateway, not what the corruption cost)
+    flight_ms = 1000 * len(block.t_s) / RATE_HZ
+    att_ms = [m.time_boot_ms for m in listener.of("ATTITUDE") if 1000 <= m.time_boot_ms < flight_ms]
+    att_hz = len(att_ms) / (flight_ms / 1000 - 1.0)
+    assert att_hz >= 48, att_hz
     _, roll, pitch = attitude_rms_deg(listener.of("ATTITUDE"), block, range(-102, RATE_HZ + 1))
     assert roll < 3.0 and pitch < 3.0, (roll, pitch)
 

@@ -312,8 +312,8 @@ def test_signing_refuses_unsigned_and_badly_signed_writes(start, tmp_path):
 def test_signing_keeps_unsigned_udpin_listeners_out_by_default(start, tmp_path, monkeypatch):
     key = bytes(range(32))
     port = free_udp_port()
-    start("run", "--out", f"udpin:127.0.0.1:{port}", "--signing-key", _key_file(tmp_path, key))
-    time.sleep(1.0)
+    gw = start("run", "--out", f"udpin:127.0.0.1:{port}", "--signing-key", _key_file(tmp_path, key))
+    gw.wait_for_log(f"-> udpin:127.0.0.1:{port}")      # its socket is open: what is sent from now on arrives
     # MAVLink 2 from the first packet: this client hears nothing it could switch versions on, and a
     # MAVLink 1 packet cannot be signed (pymavlink would append a signature the gateway cannot read)
     monkeypatch.setenv("MAVLINK20", "1")
@@ -324,7 +324,7 @@ def test_signing_keeps_unsigned_udpin_listeners_out_by_default(start, tmp_path, 
         assert silent.recv_match(type="HEARTBEAT", blocking=True, timeout=0.3) is None
     _signed(silent, key)
     silent.mav.heartbeat_send(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-    assert wait(silent, "HEARTBEAT", timeout_s=3)._signed
+    assert wait(silent, "HEARTBEAT", timeout_s=5)._signed
 
 
 def test_bad_signing_key_file_is_a_clear_error(tmp_path):

@@ -223,8 +223,10 @@ def test_a_stuck_page_does_not_slow_the_live_loop(tmp_path):
             stuck.close()
     print(f"ATTITUDE {before_hz:.1f}/s before, {during_hz:.1f}/s with a stuck page; "
           f"another page got {counts[0] / read_s:.1f} events/s meanwhile")
-    assert 47 <= before_hz <= 53
-    assert during_hz >= 0.95 * before_hz
+    # more than 50/s before is a gateway catching up on a slow start (this machine has two cores
+    # for the whole suite): the stuck page is judged against the rate ATTITUDE is configured at
+    assert before_hz >= 47
+    assert during_hz >= 0.95 * min(before_hz, 50.0)
     assert counts[0] >= 25 * read_s * 0.8, "a stuck page held the others back"
 
 
