@@ -132,8 +132,9 @@ def test_mavsdk_reads_every_parameter_sets_float_and_integer_and_hears_a_refusal
     everything = params.get_all_params()
     ints = {p.name: p.value for p in everything.int_params}
     floats = {p.name: p.value for p in everything.float_params}
-    assert ints == {"MNT_AXES": 123, "MNT_SIGNS": 0}                # byte-wise integers read as integers
-    assert floats["CAL_AX_BIAS"] == pytest.approx(1.83, abs=1e-6)      # REAL32
+    assert ints == {}                                   # every value REAL32 holding its number, integers too
+    assert (floats["MNT_AXES"], floats["MNT_SIGNS"]) == (123.0, 0.0)
+    assert floats["CAL_AX_BIAS"] == pytest.approx(1.83, abs=1e-6)
     announced = re.search(r"(\d+) MAVLink parameters", gw.stderr())
     assert announced and len(ints) + len(floats) == int(announced.group(1)), "MAVSDK missed parameters"
 
@@ -142,10 +143,10 @@ def test_mavsdk_reads_every_parameter_sets_float_and_integer_and_hears_a_refusal
     params.set_param_float("CAL_AZ_BIAS", 1.9)
     timings["float"] = time.monotonic() - t0
     t0 = time.monotonic()
-    params.set_param_int("MNT_AXES", 213)
+    params.set_param_float("MNT_AXES", 213)
     timings["integer"] = time.monotonic() - t0
     assert params.get_param_float("CAL_AZ_BIAS") == pytest.approx(1.9)
-    assert params.get_param_int("MNT_AXES") == 213
+    assert params.get_param_float("MNT_AXES") == 213.0
     t0 = time.monotonic()
     with pytest.raises(ParamError) as refused:
         params.set_param_float("CAL_AX_BIAS", 7.5)
@@ -155,14 +156,12 @@ def test_mavsdk_reads_every_parameter_sets_float_and_integer_and_hears_a_refusal
     assert timings["refused"] < 1.0                 # answered, not timed out (MAVSDK waits seconds for that)
     assert params.get_param_float("CAL_AX_BIAS") == pytest.approx(1.83)
 
-    # a second client's view of the integer is the same number (pymavlink, decoding byte-wise)
+    # a second client's view of the integer is the same number, with nothing to decode
     check.wait_heartbeat(timeout=5)
     check.mav.param_request_read_send(1, 1, b"MNT_AXES", -1)
     reply = check.recv_match(type="PARAM_VALUE", blocking=True, timeout=3,
                              condition="PARAM_VALUE.param_id=='MNT_AXES'")
-    assert reply is not None
-    import struct
-    assert struct.unpack("<i", struct.pack("<f", reply.param_value))[0] == 213
+    assert reply is not None and reply.param_value == 213.0
     # the same refusal retried: answered every time, logged once
     for _ in range(5):
         check.mav.param_set_send(1, 1, b"CAL_AX_BIAS", 9.0, 9)
@@ -237,13 +236,13 @@ class MavProxy:
 
 @needs_mavproxy
 @pytest.mark.slow(seconds=13)
-def test_mavproxy_counts_no_loss_sets_both_kinds_and_sees_no_fence(start, ground_station, tmp_path):
+def test_mavproxy_counts_no_loss_sets_and_shows_both_kinds_and_sees_no_fence(start, ground_station, tmp_path):
     port, sdk_port = free_udp_port(), free_udp_port()
     proxy = MavProxy([f"--master=udpin:127.0.0.1:{port}"], tmp_path / "proxy")
     sdk = ground_station(sdk_port)
     try:
         proxy.wait_for(r"Waiting for heartbeat", 15)
-        start("run", "--out", f"udpout:127.0.0.1:{port}", "--out", f"udpout:127.0.0.1:{sdk_port}")
+        gw = start("run", "--out", f"udpout:127.0.0.1:{port}", "--out", f"udpout:127.0.0.1:{sdk_port}")
         proxy.wait_for(r"Received \d+ parameters", 25)
         time.sleep(5.0)
         proxy.command("link")
@@ -254,15 +253,23 @@ def test_mavproxy_counts_no_loss_sets_both_kinds_and_sees_no_fence(start, ground
         proxy.command("param set CAL_AZ_BIAS 1.9")
         system = sdk.first_autopilot(10.0)
         params = Param(system)
-        until(lambda: params.get_param_int("MNT_AXES") == 213, 5, "MAVProxy's integer set not seen by MAVSDK")
+        until(lambda: params.get_param_float("MNT_AXES") == 213, 5, "MAVProxy's integer set not seen by MAVSDK")
         assert params.get_param_float("CAL_AZ_BIAS") == pytest.approx(1.9)
         proxy.command("param show CAL_AZ_BIAS")
         assert float(proxy.wait_for(r"CAL_AZ_BIAS\s+([-\d.]+)", 5).group(1)) == pytest.approx(1.9)
-        # MAVProxy decodes byte-wise integers only for PX4: for a generic autopilot it shows the raw float
         proxy.command("param show MNT_AXES")
-        print("MAVProxy shows " + proxy.wait_for(r"MNT_AXES\s+\S+", 5).group(0))
-        time.sleep(3.5)    # MAVProxy's set retries run out (3 tries, 1 s apart)
+        assert float(proxy.wait_for(r"MNT_AXES\s+([-\d.e+]+)", 5).group(1)) == 213
+        # a set MAVProxy thinks failed it says so and sends again, 1 s apart: wait those out, then
+        # MAVSDK's integer set is seen by MAVProxy too
+        time.sleep(2.5)
+        params.set_param_float("MNT_AXES", 312)
+        proxy.command("param fetch MNT_AXES")
+        proxy.command("param show MNT_AXES")
+        proxy.wait_for(r"MNT_AXES\s+312\b", 5)
         print("\n".join(line for line in proxy.lines if "MNT_AXES" in line))
+        assert not any("Failed" in line for line in proxy.lines), "\n".join(proxy.lines)
+        # MAVProxy retries silently: the gateway saw each set once
+        assert gw.stderr().count("parameter MNT_AXES set to 213") == 1, gw.stderr()
         assert not any("fence breach" in line for line in proxy.lines), "\n".join(proxy.lines)
         assert not any("is INT32" in line for line in proxy.lines)
     finally:

@@ -95,7 +95,8 @@ def test_param_list_read_and_set_apply_persist_and_survive_a_restart(start, tmp_
     assert {"CAL_AX_BIAS", "CAL_AX_K", "CAL_WZ_BIAS", "MNT_AXES", "SR_ATTITUDE"} <= names
     assert all(len(n) <= 16 for n in names)
     assert params["CAL_AX_BIAS"].param_value == pytest.approx(1.83)        # TS2 4g, Table 6.6
-    assert params["MNT_AXES"].param_type == mavlink2.MAV_PARAM_TYPE_INT32
+    # every value REAL32 holding its number, integers too (clients disagree on how to decode an INT32)
+    assert (params["MNT_AXES"].param_type, params["MNT_AXES"].param_value) == (mavlink2.MAV_PARAM_TYPE_REAL32, 123)
 
     conn.mav.param_request_read_send(1, 1, b"CAL_WY_K", -1)
     assert wait(conn, "PARAM_VALUE").param_value == pytest.approx(1304.4, rel=1e-6)

@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import struct
 from pathlib import Path
 
 import pytest
 import yaml
+from pymavlink.dialects.v20 import common as mavlink
 
 from fusion.boards import load_board
 from fusion.estimators import ESTIMATORS
 from gateway.config import load_config
 from gateway.errors import UserError
+from gateway.mavlink.parameters import from_wire, to_wire
 from gateway.mavlink.service import build_service
 from gateway.pipeline import build_pipeline
 
@@ -48,6 +51,20 @@ def test_calibration_parameters_replace_the_pipelines_calibration(tmp_path):
     assert store.set("MNT_AXES", 213) is None          # swap x and y
     swapped = pipeline.calibration.apply([2048] * 6)
     assert swapped[0] == pytest.approx(after[1]) and swapped[3] == pytest.approx(after[4])
+
+
+@pytest.mark.parametrize("wire_type, wire_value", [
+    (mavlink.MAV_PARAM_TYPE_REAL32, 213.0),                                        # MAVProxy, MAVSDK now
+    (mavlink.MAV_PARAM_TYPE_INT32, struct.unpack("<f", struct.pack("<i", 213))[0]),  # byte-wise (MAVSDK, QGC)
+    (mavlink.MAV_PARAM_TYPE_INT32, 213.0),                                         # C-cast (pymavlink)
+])
+def test_an_integer_is_taken_in_every_form_a_client_sends_and_goes_out_as_real32(tmp_path, wire_type, wire_value):
+    _, store = table(tmp_path)
+    _, param = store.find("MNT_AXES")
+    assert from_wire(param, wire_type, wire_value) == 213.0
+    assert to_wire(213.0) == (213.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    _, real = store.find("CAL_AX_BIAS")
+    assert from_wire(real, mavlink.MAV_PARAM_TYPE_INT32, 1.0) == "a REAL32 parameter takes REAL32"
 
 
 @pytest.mark.parametrize("name, value, reason", [

@@ -30,7 +30,7 @@ def show_params(args: argparse.Namespace) -> int:
         value = param.get()
         shown = f"{int(value)}" if param.kind == INT32 else f"{value:.6g}"
         flags = " (read-only)" if param.apply is None else " *" if param.name in store.overridden else ""
-        print(f"{param.name:<16} {'INT32' if param.kind == INT32 else 'REAL32':<6} {shown:>12} "
+        print(f"{param.name:<16} {'whole' if param.kind == INT32 else 'real':<5} {shown:>12} "
               f"{param.unit:<8} {param.doc}{flags}")
     print("* set by a ground station (from the overrides file)")
     return 0

@@ -19,9 +19,10 @@ from gateway.mavlink.responder import Request, Responder
 
 log = logging.getLogger("imu-gateway")
 
-# what AUTOPILOT_VERSION advertises: integers in parameters are byte-wise (see parameters.to_wire)
+# what AUTOPILOT_VERSION advertises: parameters are REAL32 holding their numbers (see parameters.to_wire),
+# which a client that casts reads right
 CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
+                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
 
 # REQUEST_DATA_STREAM's stream ids → the messages ArduPilot puts in them
 DATA_STREAMS = {

@@ -1,6 +1,6 @@
 """The parameter protocol: PARAM_REQUEST_LIST, PARAM_REQUEST_READ and PARAM_SET over a ParamStore.
 
-Integers travel byte-wise (see ``parameters.to_wire``). A list request is
+Every value travels as REAL32 holding its number (see ``parameters.to_wire``). A list request is
 streamed a few values per poll, not answered in one go, so a client that asks
 again and again cannot stall the telemetry. A refused PARAM_SET is answered at
 once with PARAM_ERROR (what MAVSDK and current ground stations wait for) and
@@ -41,8 +41,8 @@ class ParamProtocol:
 
     def value(self, index: int) -> mavlink.MAVLink_message:
         param = self.store.params[index]
-        return self.responder.mav.param_value_encode(param.name.encode(), to_wire(param.kind, param.get()),
-                                                     param.kind, len(self.store), index)
+        return self.responder.mav.param_value_encode(param.name.encode(), *to_wire(param.get()),
+                                                     len(self.store), index)
 
     def broadcast(self, name: str) -> None:
         """Every ground station sees a changed value (as the protocol asks)."""

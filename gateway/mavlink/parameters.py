@@ -63,12 +63,16 @@ class Refusal(str):
         return refusal
 
 
-def to_wire(param_kind: int, value: float) -> float:
-    """PARAM_VALUE's float field for ``value``: integers byte-wise (their int32 bits), as QGroundControl
-    and MAVSDK read a generic autopilot's parameters (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)."""
-    if param_kind == INT32:
-        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
-    return float(value)
+def to_wire(value: float) -> tuple[float, int]:
+    """PARAM_VALUE's (param_value, param_type) for ``value``: every parameter REAL32 holding its number.
+
+    An integer typed INT32 would have to be encoded byte-wise or C-cast, and clients disagree which:
+    MAVProxy casts for every autopilot but PX4, MAVSDK casts only for ArduPilot, QGroundControl goes
+    by AUTOPILOT_VERSION's capability bits. A REAL32 is read the same by all of them, and every value
+    of this table is exact in a float (whole numbers here are far below 2**24). Which parameters are
+    whole numbers is said by the parameter metadata (decimal places 0) and enforced on PARAM_SET.
+    """
+    return float(value), REAL32
 
 
 _BYTEWISE = {mavlink.MAV_PARAM_TYPE_UINT8: "<Bxxx", mavlink.MAV_PARAM_TYPE_INT8: "<bxxx",
@@ -77,12 +81,14 @@ _BYTEWISE = {mavlink.MAV_PARAM_TYPE_UINT8: "<Bxxx", mavlink.MAV_PARAM_TYPE_INT8:
 
 
 def from_wire(param: Param, wire_type: int, wire_value: float) -> float | Refusal:
-    """The value a PARAM_SET means. An integer type on the wire is byte-wise; REAL32 (or 0) for an INT32
-    parameter is the number itself, as ArduPilot takes it, so MAVProxy's plain ``param set`` works.
+    """The value a PARAM_SET means, in whichever form a client sends it.
 
-    A client that types the value INT32 but sends the number itself (C-cast, as pymavlink's plain
-    ``param_set_send`` does) is understood too when only that reading is a valid value: a byte-wise
-    integer of this table's size is a denormal float, never a whole number like 4.0.
+    REAL32 (or 0) is the number itself: MAVProxy's ``param set``, MAVSDK's set of a REAL32, ArduPilot's
+    rule. An integer type is what a client that once read this parameter as INT32 sends (older
+    gateways said INT32): byte-wise (MAVSDK, QGroundControl for a generic autopilot) or C-cast
+    (pymavlink's plain ``param_set_send``). The byte-wise reading is taken unless only the C-cast one
+    is a valid value: a byte-wise integer of this table's size is a denormal float, never a whole
+    number like 4.0.
     """
     if wire_type in _BYTEWISE:
         if param.kind != INT32:
@@ -102,7 +108,7 @@ class Param:
     """One parameter: how to read it, how to apply it, and what it means."""
 
     name: str
-    kind: int                      # REAL32 or INT32
+    kind: int                      # INT32: a whole number (sent as REAL32 all the same, see to_wire)
     unit: str
     doc: str
     get: Callable[[], float]
