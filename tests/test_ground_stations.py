@@ -235,7 +235,7 @@ class MavProxy:
 
 
 @needs_mavproxy
-@pytest.mark.slow(seconds=13)
+@pytest.mark.slow(seconds=17)
 def test_mavproxy_counts_no_loss_sets_and_shows_both_kinds_and_sees_no_fence(start, ground_station, tmp_path):
     port, sdk_port = free_udp_port(), free_udp_port()
     proxy = MavProxy([f"--master=udpin:127.0.0.1:{port}"], tmp_path / "proxy")
@@ -272,6 +272,12 @@ def test_mavproxy_counts_no_loss_sets_and_shows_both_kinds_and_sees_no_fence(sta
         assert gw.stderr().count("parameter MNT_AXES set to 213") == 1, gw.stderr()
         assert not any("fence breach" in line for line in proxy.lines), "\n".join(proxy.lines)
         assert not any("is INT32" in line for line in proxy.lines)
+        # MAVProxy's default stream rate (REQUEST_DATA_STREAM, all streams at 4 Hz, every 15 s from its
+        # start to the vehicles it has detected) cuts its link's ATTITUDE: said, with the link and the rates
+        gw.wait_for_log("REQUEST_DATA_STREAM", 20)
+        said = [line for line in gw.stderr().splitlines() if "REQUEST_DATA_STREAM" in line]
+        print("\n".join(said))
+        assert len(said) == 1 and f"udpout:127.0.0.1:{port}" in said[0] and "ATTITUDE 50 → 4 Hz" in said[0]
     finally:
         proxy.close()
 
@@ -311,4 +317,31 @@ def test_three_gateways_behind_mavproxy_are_three_vehicles_to_two_ground_station
         assert heard >= {1, 2, 3}
     finally:
         gcs.close()
+        proxy.close()
+
+
+@needs_mavproxy
+@pytest.mark.slow(seconds=12)
+def test_mavproxy_started_with_streamrate_minus_1_keeps_50_hz_attitude(start, tmp_path):
+    """The README's advice: MAVProxy asks no stream rates, so its link keeps the gateway's 50 Hz."""
+    port, out_port = free_udp_port(), free_udp_port()
+    behind = mavutil.mavlink_connection(f"udpin:127.0.0.1:{out_port}", dialect="common")
+    proxy = MavProxy([f"--master=udpin:127.0.0.1:{port}", f"--out=udpout:127.0.0.1:{out_port}",
+                      "--streamrate=-1"], tmp_path / "proxy")
+    try:
+        proxy.wait_for(r"Waiting for heartbeat", 15)
+        gw = start("run", "--out", f"udpout:127.0.0.1:{port}")
+        proxy.wait_for(r"Received \d+ parameters", 25)
+        stamps = []
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline:
+            msg = behind.recv_match(type="ATTITUDE", blocking=True, timeout=0.2)
+            if msg is not None:
+                stamps.append(msg.time_boot_ms / 1000)
+        rate_hz = (len(stamps) - 1) / (stamps[-1] - stamps[0])
+        print(f"\nATTITUDE through MAVProxy --streamrate=-1: {rate_hz:.1f} Hz")
+        assert rate_hz == pytest.approx(50, rel=0.1)
+        assert "changes this link's rates" not in gw.stderr()
+    finally:
+        behind.close()
         proxy.close()

@@ -183,7 +183,7 @@ def _rate_hz(conn: mavutil.mavfile, seconds: float) -> float:
 @pytest.mark.slow(seconds=8)
 def test_set_message_interval_is_per_link(start):
     slow, fast = free_udp_port(), free_udp_port()
-    start("run", "--out", f"udpout:127.0.0.1:{slow}", "--out", f"udpout:127.0.0.1:{fast}")
+    gw = start("run", "--out", f"udpout:127.0.0.1:{slow}", "--out", f"udpout:127.0.0.1:{fast}")
     slow_conn, fast_conn = connect(slow), connect(fast)
     ack = command(slow_conn, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE, 100_000)
     assert ack.result == mavlink2.MAV_RESULT_ACCEPTED
@@ -193,6 +193,8 @@ def test_set_message_interval_is_per_link(start):
           f"{fast_hz:.2f} Hz on the other")
     assert slow_hz == pytest.approx(10, rel=0.05)
     assert fast_hz == pytest.approx(50, rel=0.05)
+    gw.wait_for_log(f"udpout:127.0.0.1:{slow}: SET_MESSAGE_INTERVAL from 255:190 changes this link's rates: "
+                    "ATTITUDE 50 → 10 Hz")
     assert command(slow_conn, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE,
                    -1).result == mavlink2.MAV_RESULT_ACCEPTED
     time.sleep(0.3)
@@ -201,6 +203,21 @@ def test_set_message_interval_is_per_link(start):
     assert command(slow_conn, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE,
                    0).result == mavlink2.MAV_RESULT_ACCEPTED
     assert _rate_hz(slow_conn, 1.5) == pytest.approx(50, rel=0.05)
+
+
+def test_a_stream_rate_request_is_said_once_with_the_link_and_the_rates_before_and_after(start):
+    port = free_udp_port()
+    gw = start("run", "--out", f"udpout:127.0.0.1:{port}")
+    conn = connect(port)
+    for _ in range(3):      # MAVProxy sends its request again every 15 s
+        conn.mav.request_data_stream_send(1, 1, mavlink2.MAV_DATA_STREAM_ALL, 4, 1)
+    conn.mav.request_data_stream_send(1, 1, mavlink2.MAV_DATA_STREAM_EXTRA1, 20, 1)
+    gw.wait_for_log("ATTITUDE 4 → 20 Hz")
+    said = [line for line in gw.stderr().splitlines() if "REQUEST_DATA_STREAM" in line]
+    assert len(said) == 2, said
+    assert said[0].endswith(f"udpout:127.0.0.1:{port}: REQUEST_DATA_STREAM from 255:190 changes this link's rates: "
+                            "RAW_IMU 10 → 4 Hz, SCALED_IMU 10 → 4 Hz, HIGHRES_IMU 10 → 4 Hz, SYS_STATUS 1 → 4 Hz, "
+                            "SYSTEM_TIME 1 → 4 Hz, ATTITUDE 50 → 4 Hz, VIBRATION 2 → 4 Hz")
 
 
 def test_gyro_preflight_calibration_finds_the_true_bias(start, tmp_path):

@@ -101,21 +101,36 @@ class CommandProtocol:
             self._ack(request, mavlink.MAV_RESULT_DENIED)
             return
         hz = None if interval_us == 0 else 0.0 if interval_us == -1 else min(1e6 / interval_us, self.sample_rate_hz)
-        self.publisher.set_rate(request.endpoint, name, hz)
-        log.info("%s: %s at %s", request.endpoint.url, name, "its default rate" if hz is None else f"{hz:g} Hz")
+        self._set_rates(request, {name: hz})
         self._ack(request, mavlink.MAV_RESULT_ACCEPTED)
 
     def request_data_stream(self, request: Request) -> None:
         msg = request.msg
         names = (PUBLISHED_STREAMS if msg.req_stream_id == mavlink.MAV_DATA_STREAM_ALL
                  else DATA_STREAMS.get(msg.req_stream_id, ()))
+        rates: dict[str, float | None] = {}
         for name in names:
             if msg.start_stop == 0:
-                self.publisher.set_rate(request.endpoint, name, 0.0)
+                rates[name] = 0.0
             elif msg.req_message_rate > 0:
                 # a stream request starts the attitude quaternion only when asked by name
                 if name != "ATTITUDE_QUATERNION" or self.publisher.defaults_hz[name] > 0:
-                    self.publisher.set_rate(request.endpoint, name, float(msg.req_message_rate))
+                    rates[name] = float(msg.req_message_rate)
+        self._set_rates(request, rates)
+
+    def _set_rates(self, request: Request, rates: dict[str, float | None]) -> None:
+        """Apply a ground station's rates to its link; one log line says what changed (nothing when a
+        request repeats, as MAVProxy's every few seconds)."""
+        link = self.publisher.link_for(request.endpoint)
+        before = dict(link.rates_hz)
+        for name, hz in rates.items():
+            self.publisher.set_rate(request.endpoint, name, hz)
+        changed = [f"{name} {before[name]:g} → {link.rates_hz[name]:g} Hz" for name in rates
+                   if link.rates_hz[name] != before[name]]
+        if changed:
+            log.info("%s: %s from %d:%d changes this link's rates: %s", request.endpoint.url,
+                     request.msg.get_type() if request.msg.get_type() == "REQUEST_DATA_STREAM"
+                     else "SET_MESSAGE_INTERVAL", *request.sender, ", ".join(changed))
 
     def _request_message(self, request: Request, msg_id: int | None) -> None:
         reply: mavlink.MAVLink_message | None
