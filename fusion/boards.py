@@ -63,6 +63,9 @@ class Board:
     calibration_log: tuple[dict, ...] = ()
     # the gyros' rated full scale (°/s); None where the board file does not say
     gyro_range_dps: float | None = None
+    # (roll, pitch) of the mounted board in the vehicle, deg, taken out after the mounting so that a
+    # level vehicle reads level (a ground station's "level horizon", the MNT_TRIM_* parameters)
+    level_trim_deg: tuple[float, float] = (0.0, 0.0)
 
     def calibration(self, accel_range: str) -> "Calibration":
         if accel_range not in self.accel:
@@ -80,6 +83,19 @@ class Board:
         for body_axis, (board_axis, sign) in enumerate(self.mounting):
             m[body_axis, board_axis] = sign
         return m
+
+    @property
+    def trim_matrix(self) -> np.ndarray:
+        """3×3 rotation: vehicle = T @ (mounted board); the identity without a level trim."""
+        roll, pitch = np.radians(self.level_trim_deg)
+        sr, cr, sp, cp = np.sin(roll), np.cos(roll), np.sin(pitch), np.cos(pitch)
+        # the body-to-level rotation of an attitude (roll, pitch, yaw 0): the trimmed board reads level
+        return np.array([[cp, sr * sp, cr * sp], [0.0, cr, -sr], [-sp, sr * cp, cr * cp]])
+
+    @property
+    def body_matrix(self) -> np.ndarray:
+        """body = T @ M @ board: the mounting, then the level trim."""
+        return self.trim_matrix @ self.mounting_matrix
 
 
 class Calibration:
@@ -108,6 +124,12 @@ class Calibration:
         self._src = tuple(src)
         self._scale = tuple(float(s) for s in scale)
         self._offset = tuple(float(o) for o in offset)
+        # a level trim turns each sample by a fixed rotation after the mounting: nine more
+        # multiply-adds a group, paid only by a trimmed board
+        self._trim: tuple[float, ...] | None = None
+        if board.level_trim_deg != (0.0, 0.0):
+            self._trim = tuple(float(v) for v in board.trim_matrix.ravel())
+            self.apply = self._apply_trimmed  # type: ignore[method-assign]
 
     def apply(self, counts: Sequence[int]) -> tuple[float, float, float, float, float, float]:
         """Counts (ax..wz, board order) → (ax, ay, az in g; wx, wy, wz in °/s), body FRD."""
@@ -119,19 +141,30 @@ class Calibration:
             counts[s3] * k3 - o3, counts[s4] * k4 - o4, counts[s5] * k5 - o5,
         )
 
+    def _apply_trimmed(self, counts: Sequence[int]) -> tuple[float, float, float, float, float, float]:
+        return self._turn(Calibration.apply(self, counts))
+
+    def _turn(self, sample: Sequence[float]) -> tuple[float, float, float, float, float, float]:
+        """The level trim's rotation on a mounted sample (both groups)."""
+        assert self._trim is not None
+        t0, t1, t2, t3, t4, t5, t6, t7, t8 = self._trim
+        ax, ay, az, wx, wy, wz = sample
+        return (t0 * ax + t1 * ay + t2 * az, t3 * ax + t4 * ay + t5 * az, t6 * ax + t7 * ay + t8 * az,
+                t0 * wx + t1 * wy + t2 * wz, t3 * wx + t4 * wy + t5 * wz, t6 * wx + t7 * wy + t8 * wz)
+
     def apply_values(self, values: Sequence[float]) -> tuple[float, ...]:
         """Protocol-2 values, calibrated on board (g, °/s, board axes) → body FRD."""
         out = []
         for group in (0, 3):
             for board_axis, sign in self.board.mounting:
                 out.append(sign * values[group + board_axis])
-        return tuple(out)
+        return self._turn(out) if self._trim is not None else tuple(out)
 
     def apply_reference(self, counts: np.ndarray) -> np.ndarray:
         """The same as :meth:`apply` in matrix form, for N×6 arrays of counts."""
         volts = np.asarray(counts, dtype=float) * self.volts_per_count
         board_units = self.k * (volts - self.bias_v)
-        m = self.board.mounting_matrix
+        m = self.board.body_matrix
         return np.hstack([board_units[..., :3] @ m.T, board_units[..., 3:] @ m.T])
 
     def counts_from_body(self, accel_g: np.ndarray, rate_dps: np.ndarray) -> np.ndarray:
@@ -140,7 +173,7 @@ class Calibration:
         Rounds to the nearest count and clips to the ADC's range, as the real
         converter does.
         """
-        m = self.board.mounting_matrix
+        m = self.board.body_matrix
         board_units = np.hstack([np.asarray(accel_g) @ m, np.asarray(rate_dps) @ m])
         volts = board_units / self.k + self.bias_v
         full_scale = (1 << self.board.adc_bits) - 1

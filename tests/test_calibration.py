@@ -45,6 +45,24 @@ def test_level_board_at_rest_reads_minus_one_g_on_z():
     assert max(abs(wx), abs(wy), abs(wz)) < 1.1
 
 
+def test_a_level_trim_makes_the_tilted_board_read_level_on_the_fast_path_and_the_reference():
+    import dataclasses
+    import math
+
+    from fusion.frames import accel_tilt_rad
+    board = load_board("ts2")
+    roll, pitch = math.radians(4.0), math.radians(-2.5)
+    tilted_g = np.array([[math.sin(pitch), -math.sin(roll) * math.cos(pitch), -math.cos(roll) * math.cos(pitch)]])
+    counts = board.calibration("4g").counts_from_body(tilted_g, np.zeros((1, 3)))
+    assert np.degrees(accel_tilt_rad(*board.calibration("4g").apply(counts[0])[:3])) == pytest.approx(
+        (4.0, -2.5), abs=0.3)
+    trimmed = dataclasses.replace(board, level_trim_deg=(4.0, -2.5)).calibration("4g")
+    sample = trimmed.apply(counts[0].tolist())
+    assert np.degrees(accel_tilt_rad(*sample[:3])) == pytest.approx((0.0, 0.0), abs=0.3)
+    many = np.random.default_rng(2).integers(0, 4096, (50, 6))
+    np.testing.assert_allclose([trimmed.apply(c) for c in many.tolist()], trimmed.apply_reference(many), atol=1e-12)
+
+
 def test_fast_path_matches_matrix_reference_with_mounting(tmp_path):
     text = ROOT.joinpath("config", "ts1.yaml").read_text().replace(
         "mounting: {x: +x, y: +y, z: +z}", "mounting: {x: -y, y: +x, z: -z}")

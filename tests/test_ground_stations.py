@@ -206,10 +206,11 @@ class MavProxy:
         self.proc.stdin.write(text + "\n")
         self.proc.stdin.flush()
 
-    def wait_for(self, pattern: str, timeout_s: float) -> re.Match:
+    def wait_for(self, pattern: str, timeout_s: float, since: int = 0) -> re.Match:
+        """The first line from line ``since`` on that matches."""
         deadline = time.monotonic() + timeout_s
         regex = re.compile(pattern)
-        checked = 0
+        checked = since
         while True:
             for line in self.lines[checked:]:
                 found = regex.search(line)
@@ -344,4 +345,263 @@ def test_mavproxy_started_with_streamrate_minus_1_keeps_50_hz_attitude(start, tm
         assert "changes this link's rates" not in gw.stderr()
     finally:
         behind.close()
+        proxy.close()
+
+
+# ---------------------------------------------------------------- calibrating from the ground station
+
+class PoseFeeder(threading.Thread):
+    """A simulated board on a pseudo-terminal: protocol-1 frames at 510 Hz from a true calibration that
+    is not the gateway's, in a pose (body specific force, g) the test changes while it runs; with
+    ``moving`` it rocks (±20°/s about every axis, ±0.2 g)."""
+
+    RATE_HZ = 510.0
+
+    def __init__(self, truth, accel_g=(0.0, 0.0, -1.0)) -> None:
+        super().__init__(daemon=True)
+        import tty
+
+        import numpy as np
+        self.np = np
+        self.truth = truth
+        self.accel_g = accel_g
+        self.moving = False
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)
+        os.set_blocking(self.master, False)
+        self.source = f"{os.ttyname(self.slave)},115200"
+        self.rng = np.random.default_rng(19)
+        self._halt = threading.Event()
+        self.start()
+
+    def _frames(self, n: int, t_s: float) -> bytes:
+        from fusion.calibration_sim import ACCEL_NOISE_G, GYRO_NOISE_DPS
+        from gateway.framing import encode_protocol1
+        np = self.np
+        accel = np.tile(self.accel_g, (n, 1)) + self.rng.normal(0.0, ACCEL_NOISE_G, (n, 3))
+        rates = self.rng.normal(0.0, GYRO_NOISE_DPS, (n, 3))
+        if self.moving:
+            wobble = np.sin(2 * np.pi * 1.5 * (t_s + np.arange(n) / self.RATE_HZ))[:, None]
+            accel, rates = accel + 0.2 * wobble, rates + 20.0 * wobble
+        counts = self.truth.counts_from_body(accel, rates)
+        return b"".join(encode_protocol1(c) for c in counts.tolist())
+
+    def run(self) -> None:
+        start = time.monotonic()
+        sent = 0
+        pending = b""
+        while not self._halt.is_set():
+            due = int((time.monotonic() - start) * self.RATE_HZ)
+            if due > sent:
+                pending += self._frames(due - sent, sent / self.RATE_HZ)
+                sent = due
+            if pending:
+                try:
+                    pending = pending[os.write(self.master, pending):]
+                except (BlockingIOError, OSError):
+                    pass
+            if len(pending) > 64_000:      # nobody reads: drop, as a UART would
+                pending = b""
+            self._halt.wait(0.01)
+
+    def close(self) -> None:
+        self._halt.set()
+        self.join(2.0)
+        os.close(self.master)
+        os.close(self.slave)
+
+
+def true_board():
+    """TS2 at 4 g with the accelerometer off its table (what the calibration must find)."""
+    import dataclasses
+
+    from fusion.boards import AxisCalibration, load_board
+    board = load_board("ts2")
+    shipped = board.accel["4g"]
+    accel = tuple(AxisCalibration(a.bias_v + db, a.k * sk) for a, db, sk in
+                  zip(shipped, (0.030, -0.020, 0.025), (1.03, 0.97, 1.02), strict=True))
+    return board, dataclasses.replace(board, accel={**board.accel, "4g": accel})
+
+
+@pytest.fixture
+def pose_feeder():
+    made = []
+
+    def make(truth, accel_g=(0.0, 0.0, -1.0)) -> PoseFeeder:
+        made.append(PoseFeeder(truth, accel_g))
+        return made[-1]
+
+    yield make
+    for feeder in made:
+        feeder.close()
+
+
+POSE_G = {"level": (0.0, 0.0, -1.0), "on its LEFT side": (0.0, 1.0, 0.0), "on its RIGHT side": (0.0, -1.0, 0.0),
+          "nose DOWN": (-1.0, 0.0, 0.0), "nose UP": (1.0, 0.0, 0.0), "on its BACK": (0.0, 0.0, 1.0)}
+
+
+def saved_params(path: Path, timeout_s: float = 5.0) -> dict:
+    import yaml
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.exists():
+            data = yaml.safe_load(path.read_text()) or {}
+            values = {}
+            for group in (data.get("calibration") or {}).values():
+                values.update(group)
+            return values
+        time.sleep(0.05)
+    raise AssertionError(f"{path} not written within {timeout_s} s")
+
+
+@needs_mavproxy
+@pytest.mark.slow(seconds=30)
+def test_mavproxy_accelcal_finds_the_simulated_boards_bias_and_sensitivity(start, pose_feeder, tmp_path):
+    import numpy as np
+    shipped, truth = true_board()
+    feeder = pose_feeder(truth.calibration("4g"))
+    port = free_udp_port()
+    proxy = MavProxy([f"--master=udpin:127.0.0.1:{port}", "--streamrate=-1"], tmp_path / "proxy")
+    try:
+        proxy.wait_for(r"Waiting for heartbeat", 15)
+        gw = start("run", "--source", feeder.source, "--out", f"udpout:127.0.0.1:{port}")
+        proxy.wait_for(r"Received \d+ parameters", 25)
+        t0 = time.monotonic()
+        since = len(proxy.lines)
+        proxy.command("accelcal")
+        for _ in range(6):
+            asked = proxy.wait_for(r"Place vehicle (.+) and press any key", 10, since)
+            since = len(proxy.lines)         # the line that matched is the last one read
+            feeder.accel_g = POSE_G[asked.group(1)]
+            time.sleep(0.3)                  # the user places it, then presses Enter
+            proxy.command("")
+        proxy.wait_for(r"Calibration successful", 10, since)
+        print(f"\nMAVProxy accelcal: six positions in {time.monotonic() - t0:.1f} s")
+        values = saved_params(tmp_path / "params.yaml")
+        cal = truth.calibration("4g")
+        fitted_bias = np.array([values[f"CAL_A{a}_BIAS"] for a in "XYZ"])
+        fitted_k = np.array([values[f"CAL_A{a}_K"] for a in "XYZ"])
+        for i, a in enumerate("XYZ"):
+            print(f"CAL_A{a}: bias {fitted_bias[i]:.4f} V (truth {cal.bias_v[i]:.4f}, shipped "
+                  f"{shipped.accel['4g'][i].bias_v:.4f}), k {fitted_k[i]:.4f} g/V (truth {cal.k[i]:.4f}, "
+                  f"shipped {shipped.accel['4g'][i].k:.4f})")
+        # calibrate static's tolerances (tests/test_calibrate.py)
+        np.testing.assert_allclose(fitted_bias, cal.bias_v[:3], atol=0.005)
+        np.testing.assert_allclose(fitted_k, cal.k[:3], rtol=0.01)
+        assert "accelerometer calibration done" in gw.stderr()
+    finally:
+        proxy.close()
+
+
+def _answer(conn, position: int, form: str) -> None:
+    from gateway.mavlink.accel_calibration import MAV_CMD_ACCELCAL_VEHICLE_POS
+    if form == "ack":
+        conn.mav.command_ack_send(position, 1)
+    else:
+        conn.mav.command_long_send(1, 1, MAV_CMD_ACCELCAL_VEHICLE_POS, 0, position, 0, 0, 0, 0, 0, 0)
+
+
+def _statustext(conn, pattern: str, timeout_s: float = 10.0) -> str:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        msg = conn.recv_match(type="STATUSTEXT", blocking=True, timeout=0.2)
+        if msg is not None and re.search(pattern, msg.text):
+            return msg.text
+    raise AssertionError(f"no STATUSTEXT {pattern!r} within {timeout_s} s")
+
+
+def _final_ack(conn, timeout_s: float = 10.0):
+    from pymavlink.dialects.v20 import common as mavlink2
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        msg = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
+        if msg is not None and msg.command == mavlink2.MAV_CMD_PREFLIGHT_CALIBRATION and \
+                msg.result != mavlink2.MAV_RESULT_IN_PROGRESS:
+            return msg
+    raise AssertionError(f"no final COMMAND_ACK within {timeout_s} s")
+
+
+@pytest.mark.parametrize("case", ["wrong pose", "moving", "cancel"])
+def test_accel_calibration_that_goes_wrong_says_why_fails_and_changes_nothing(start, pose_feeder, tmp_path, case):
+    """The second position is answered with the board in the wrong pose, rocking, or the ground station
+    cancels: a STATUSTEXT says why, the command fails, no parameter changes or persists."""
+    from pymavlink.dialects.v20 import common as mavlink2
+    _, truth = true_board()
+    feeder = pose_feeder(truth.calibration("4g"))
+    port = free_udp_port()
+    gw = start("run", "--source", feeder.source, "--out", f"udpout:127.0.0.1:{port}")
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="common", source_system=255,
+                                      source_component=190)
+    assert conn.wait_heartbeat(timeout=10)
+    conn.mav.param_request_read_send(1, 1, b"CAL_AX_BIAS", -1)
+    before = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=3).param_value
+    conn.mav.command_long_send(1, 1, mavlink2.MAV_CMD_PREFLIGHT_CALIBRATION, 0, 0, 0, 0, 0, 1, 0, 0)
+    _statustext(conn, "Place vehicle level")
+    _answer(conn, 1, "ack")                                    # MAVProxy's form
+    _statustext(conn, "Place vehicle on its LEFT side")
+    if case == "cancel":
+        conn.mav.command_long_send(1, 1, mavlink2.MAV_CMD_PREFLIGHT_CALIBRATION, 0, 0, 0, 0, 0, 0, 0, 0)
+        why = "cancelled"
+    else:
+        if case == "moving":
+            feeder.accel_g, feeder.moving = POSE_G["on its LEFT side"], True
+            why = "board moved"
+        else:
+            why = "not on its LEFT side"                        # still level
+        time.sleep(0.3)
+        _answer(conn, 2, "command")                             # MAV_CMD_ACCELCAL_VEHICLE_POS
+    text = _statustext(conn, why)
+    print(f"\n{case}: {text}")
+    _statustext(conn, "Calibration FAILED", 2.0)
+    assert _final_ack(conn).result == mavlink2.MAV_RESULT_FAILED
+    conn.mav.param_request_read_send(1, 1, b"CAL_AX_BIAS", -1)
+    assert conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=3).param_value == before
+    time.sleep(1.2)                       # a change would be saved within 1 s
+    assert not (tmp_path / "params.yaml").exists()
+    assert "Calibration FAILED" in gw.stderr()
+    conn.close()
+
+
+@needs_mavproxy
+@pytest.mark.slow(seconds=20)
+def test_mavproxy_ahrstrim_levels_a_tilted_board_and_is_refused_while_it_moves(start, pose_feeder, tmp_path):
+    import math
+    roll, pitch = math.radians(4.0), math.radians(-3.0)
+    tilted = (math.sin(pitch), -math.sin(roll) * math.cos(pitch), -math.cos(roll) * math.cos(pitch))
+    feeder = pose_feeder(true_board()[0].calibration("4g"), tilted)
+    port, check_port = free_udp_port(), free_udp_port()
+    check = mavutil.mavlink_connection(f"udpin:127.0.0.1:{check_port}", dialect="common")
+    proxy = MavProxy([f"--master=udpin:127.0.0.1:{port}", "--streamrate=-1"], tmp_path / "proxy")
+
+    def attitude_deg() -> tuple[float, float]:
+        msg = None
+        while (latest := check.recv_match(type="ATTITUDE", blocking=msg is None, timeout=1)) is not None:
+            msg = latest
+        assert msg is not None
+        return math.degrees(msg.roll), math.degrees(msg.pitch)
+
+    try:
+        proxy.wait_for(r"Waiting for heartbeat", 15)
+        start("run", "--source", feeder.source, "--out", f"udpout:127.0.0.1:{port}",
+              "--out", f"udpout:127.0.0.1:{check_port}")
+        proxy.wait_for(r"Received \d+ parameters", 25)
+        until(lambda: abs(attitude_deg()[0] - 4.0) < 0.5, 10, "the tilted board never read its tilt")
+        feeder.moving = True
+        time.sleep(0.3)
+        since = len(proxy.lines)
+        proxy.command("ahrstrim")
+        proxy.wait_for(r"level refused: board moved", 10, since)
+        feeder.moving = False
+        time.sleep(0.5)
+        since = len(proxy.lines)
+        proxy.command("ahrstrim")
+        done = proxy.wait_for(r"Trim OK: roll ([-\d.]+) pitch ([-\d.]+)", 10, since)
+        assert (float(done.group(1)), float(done.group(2))) == pytest.approx((4.0, -3.0), abs=0.3)
+        levelled = until(lambda: (lambda a: a if max(map(abs, a)) < 0.25 else None)(attitude_deg()), 15,
+                         "the board did not read level after ahrstrim")
+        print(f"\nahrstrim: {done.group(0)}; ATTITUDE now roll {levelled[0]:+.2f} pitch {levelled[1]:+.2f} deg")
+        values = saved_params(tmp_path / "params.yaml")
+        assert (values["MNT_TRIM_ROLL"], values["MNT_TRIM_PITCH"]) == pytest.approx((4.0, -3.0), abs=0.3)
+    finally:
+        check.close()
         proxy.close()

@@ -13,6 +13,12 @@ import struct
 from pymavlink.dialects.v20 import common as mavlink
 
 from gateway import __version__
+from gateway.mavlink.accel_calibration import (
+    ACCELCAL_VEHICLE_POS_FAILED,
+    MAV_CMD_ACCELCAL_VEHICLE_POS,
+    AccelCalibration,
+    LevelCalibration,
+)
 from gateway.mavlink.gyro_calibration import GyroCalibration
 from gateway.mavlink.publisher import MESSAGE_IDS, Publisher
 from gateway.mavlink.responder import Request, Responder
@@ -58,13 +64,13 @@ class CommandProtocol:
     """COMMAND_LONG/COMMAND_INT and REQUEST_DATA_STREAM."""
 
     def __init__(self, publisher: Publisher, responder: Responder, gyro: GyroCalibration,
-                 sample_rate_hz: float) -> None:
+                 level: LevelCalibration, accel: AccelCalibration, sample_rate_hz: float) -> None:
         self.publisher = publisher
         self.responder = responder
-        self.gyro = gyro
+        self.gyro, self.level, self.accel = gyro, level, accel
         self.sample_rate_hz = sample_rate_hz
         self.handlers = {"COMMAND_LONG": self.command, "COMMAND_INT": self.command,
-                         "REQUEST_DATA_STREAM": self.request_data_stream}
+                         "REQUEST_DATA_STREAM": self.request_data_stream, "COMMAND_ACK": self.command_ack}
 
     def _ack(self, request: Request, result: int) -> None:
         self.responder.reply(request, self.responder.mav.command_ack_encode(
@@ -83,6 +89,14 @@ class CommandProtocol:
             self._request_message(request, ProtocolVersionMessage.id)
         elif cmd == mavlink.MAV_CMD_PREFLIGHT_CALIBRATION:
             self._preflight_calibration(request)
+        elif cmd == MAV_CMD_ACCELCAL_VEHICLE_POS:
+            # a newer ground station's answer to "Place vehicle …"; FAILED (16777216) cancels
+            running = self.accel.running
+            if msg.param1 == ACCELCAL_VEHICLE_POS_FAILED:
+                self.accel.cancel()
+            elif msg.param1 in range(1, 7):
+                self.accel.answer(int(msg.param1))
+            self._ack(request, mavlink.MAV_RESULT_ACCEPTED if running else mavlink.MAV_RESULT_DENIED)
         else:
             self._ack(request, mavlink.MAV_RESULT_UNSUPPORTED)
 
@@ -160,12 +174,33 @@ class CommandProtocol:
             others = (msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
         else:
             others = (msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z)
-        if msg.param1 != 1 or any(others):
+        accel_kind = others[3]            # param5: 1 accelerometer, 2 level horizon
+        if msg.param1 == 0 and not any(others):
+            # all zero: stop what runs (QGroundControl's cancel)
+            self._ack(request, mavlink.MAV_RESULT_ACCEPTED if self.accel.running else mavlink.MAV_RESULT_DENIED)
+            self.accel.cancel()
+            return
+        if not ((msg.param1 == 1 and not any(others)) or
+                (msg.param1 == 0 and accel_kind in (1, 2) and not any(others[:3] + others[4:]))):
             self._ack(request, mavlink.MAV_RESULT_UNSUPPORTED)
             self.responder.statustext(request, mavlink.MAV_SEVERITY_INFO,
-                                      "this IMU calibrates its gyro only (param1=1)")
+                                      "this IMU calibrates gyro (param1=1), accel (param5=1), level (param5=2)")
             return
-        self.gyro.start(request, lambda result: self._ack(request, result))
+        if self.gyro.running or self.level.running or self.accel.running:
+            self._ack(request, mavlink.MAV_RESULT_TEMPORARILY_REJECTED)
+            self.responder.statustext(request, mavlink.MAV_SEVERITY_WARNING, "a calibration is running")
+            return
+        if msg.param1 == 1:
+            self.gyro.start(request, lambda result: self._ack(request, result))
+            return
+        self._ack(request, mavlink.MAV_RESULT_IN_PROGRESS)
+        (self.accel if accel_kind == 1 else self.level).start(request)
+
+    def command_ack(self, request: Request) -> None:
+        """MAVProxy's answer to "Place vehicle …": COMMAND_ACK with command = the position, result 1."""
+        msg = request.msg
+        if self.accel.running and msg.result == 1 and 1 <= msg.command <= 6:
+            self.accel.answer(msg.command)
 
 
 class QuietProtocols:

@@ -58,6 +58,10 @@ class GyroCalibration:
         self.broadcast_param = broadcast_param
         self._run: _Run | None = None
 
+    @property
+    def running(self) -> bool:
+        return self._run is not None
+
     def start(self, request: Request, ack: Callable[[int], None]) -> None:
         """Begin collecting; ``ack`` sends the command's first COMMAND_ACK (IN_PROGRESS, or busy)."""
         if self._run is not None:

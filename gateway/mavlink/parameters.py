@@ -34,6 +34,10 @@ log = logging.getLogger("imu-gateway")
 REAL32, INT32 = mavlink.MAV_PARAM_TYPE_REAL32, mavlink.MAV_PARAM_TYPE_INT32
 MAX_NAME = 16
 
+# a level trim corrects a board mounted a little off level, as ArduPilot's AHRS_TRIM (±10°); more is a
+# mounting to fix with MNT_AXES/MNT_SIGNS
+MAX_TRIM_DEG = 10.0
+
 # mounting as two integers a ground station can set one at a time: each value
 # of either is a valid mounting, so no intermediate state is ever refused
 MOUNT_PERMUTATIONS = (123, 132, 213, 231, 312, 321)
@@ -172,6 +176,25 @@ class ParamStore:
             return Refusal(f"{name}: {exc}")
         self.overridden.add(name)
         if persist and self._saver is not None:
+            self._saver.changed()
+        return None
+
+    def set_all(self, values: dict[str, float]) -> Refusal | None:
+        """Apply several values as one change: all of them, or (refused, or failing) none."""
+        before = {}
+        overridden = set(self.overridden)
+        for name, value in values.items():
+            found = self.find(name)
+            if found is not None:
+                before[name] = found[1].get()
+            refused = self.set(name, value, persist=False)
+            if refused is not None:
+                for done, old in before.items():
+                    if done != name:
+                        self.set(done, old, persist=False)
+                self.overridden = overridden
+                return refused
+        if self._saver is not None:
             self._saver.changed()
         return None
 
@@ -409,7 +432,21 @@ class CalibrationParams:
                          "swaps x and y", self._get_axes, self._set_axes, 123, 321, group="board"))
         out.append(Param("MNT_SIGNS", INT32, "", "bit 0, 1, 2 set: body x, y, z negated", self._get_signs,
                          self._set_signs, 0, 7, group="board"))
+        out += [self._trim_param(i, angle) for i, angle in enumerate(("ROLL", "PITCH"))]
         return out
+
+    def _trim_param(self, index: int, angle: str) -> Param:
+        def get() -> float:
+            return self.calibration.board.level_trim_deg[index]
+
+        def apply(value_deg: float) -> None:
+            trim = list(self.calibration.board.level_trim_deg)
+            trim[index] = float(value_deg)
+            self._rebuild(level_trim_deg=(trim[0], trim[1]))
+
+        return Param(f"MNT_TRIM_{angle}", REAL32, "deg", f"{angle.lower()} of the board in the vehicle, taken "
+                     "out so a level vehicle reads level (set by the ground station's level horizon)",
+                     get, apply, -MAX_TRIM_DEG, MAX_TRIM_DEG, group="board")
 
     def _get_axes(self) -> float:
         a = [board_axis + 1 for board_axis, _ in self.calibration.board.mounting]

@@ -4,7 +4,8 @@ Every message a ground station sends reaches ``MavlinkService.poll``, which
 takes it apart (one pymavlink parser per client), lets the router decide
 whether it is taken and where it is forwarded (``routing``), and hands it to
 the protocol that answers it: parameters (``param_protocol``), commands and
-message rates (``commands``), the gyro calibration (``gyro_calibration``),
+message rates (``commands``), the gyro calibration (``gyro_calibration``), the
+accelerometer's level horizon and six-position calibration (``accel_calibration``),
 MAVFTP (``ftp``). Handlers answer through a ``Responder``: to the client that
 asked, or to every link where the protocol says broadcast.
 
@@ -28,6 +29,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from fusion.boards import Calibration
 from gateway.errors import UserError
+from gateway.mavlink.accel_calibration import AccelCalibration, LevelCalibration
 from gateway.mavlink.commands import CommandProtocol, QuietProtocols
 from gateway.mavlink.endpoints import Endpoint
 from gateway.mavlink.ftp import FtpProtocol
@@ -84,8 +86,13 @@ class MavlinkService:
         self.param_protocol = ParamProtocol(params, self.responder)
         self.gyro = GyroCalibration(pipeline, calibration, params, self.responder, sample_rate_hz,
                                     self.param_protocol.broadcast)
+        self.level = LevelCalibration(pipeline, calibration, params, self.responder, sample_rate_hz,
+                                      self.param_protocol.broadcast)
+        self.accel = AccelCalibration(pipeline, calibration, params, self.responder, sample_rate_hz,
+                                      self.param_protocol.broadcast)
+        commands = CommandProtocol(publisher, self.responder, self.gyro, self.level, self.accel, sample_rate_hz)
         self._handlers: dict[str, Callable[[Request], None]] = {}
-        for protocol in (self.param_protocol, CommandProtocol(publisher, self.responder, self.gyro, sample_rate_hz),
+        for protocol in (self.param_protocol, commands,
                          QuietProtocols(publisher, self.responder), FtpProtocol(self.responder)):
             self._handlers.update(protocol.handlers)
         self._parsers: OrderedDict[tuple[int, Hashable], tuple[Endpoint, Hashable, mavlink.MAVLink]] = OrderedDict()
@@ -136,6 +143,8 @@ class MavlinkService:
             self._handle(Request(endpoint, client, msg))
         self.param_protocol.pump(max(0, REPLIES_PER_POLL - self.responder.sent))
         self.gyro.poll()
+        self.level.poll()
+        self.accel.poll()
         return taken
 
     def _buffer(self, endpoint: Endpoint, client: Hashable, data: bytes) -> None:
