@@ -605,3 +605,46 @@ def test_mavproxy_ahrstrim_levels_a_tilted_board_and_is_refused_while_it_moves(s
     finally:
         check.close()
         proxy.close()
+
+
+def test_an_accel_calibration_left_unanswered_times_out_and_changes_nothing(tmp_path, monkeypatch):
+    """The gateway in this process (so its 60 s wait can be made short), on a real UDP link."""
+    import numpy as np
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    from gateway import config
+    from gateway.framing import encode_protocol1
+    from gateway.mavlink import accel_calibration
+    from gateway.mavlink.endpoints import open_endpoint
+    from gateway.mavlink.service import build_service
+    from gateway.pipeline import build_pipeline
+    monkeypatch.setattr(accel_calibration, "ANSWER_TIMEOUT_S", 0.5)
+    shipped, _ = true_board()
+    port = free_udp_port()
+    endpoint = open_endpoint(f"udpout:127.0.0.1:{port}")
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="common", source_system=255,
+                                      source_component=190)
+    pipeline = build_pipeline(config.load_config(None, {}), shipped.calibration("4g"), [endpoint])
+    service = build_service(pipeline, [endpoint], str(tmp_path / "params.yaml"))
+    level = shipped.calibration("4g").counts_from_body(np.array([[0.0, 0.0, -1.0]]), np.zeros((1, 3)))[0]
+    frame = encode_protocol1(level.tolist())
+    try:
+        pipeline.feed(frame * 10)     # the link heartbeats; the ground station answers to it
+        assert conn.wait_heartbeat(timeout=5)
+        conn.mav.command_long_send(1, 1, mavlink2.MAV_CMD_PREFLIGHT_CALIBRATION, 0, 0, 0, 0, 0, 1, 0, 0)
+        texts: list[str] = []
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline and "Calibration FAILED" not in texts:
+            pipeline.feed(frame * 10)
+            service.poll()
+            while (msg := conn.recv_match(type="STATUSTEXT", blocking=False)) is not None:
+                texts.append(msg.text)
+            time.sleep(0.02)
+        assert texts[0] == "Place vehicle level and press any key."
+        assert texts[-2:] == ["no answer in 0.5 s", "Calibration FAILED"]
+        assert service.params.find("CAL_AX_BIAS")[1].get() == shipped.accel["4g"][0].bias_v
+        service.close()
+        assert not (tmp_path / "params.yaml").exists()
+    finally:
+        conn.close()
+        endpoint.close()
