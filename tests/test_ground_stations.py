@@ -648,3 +648,34 @@ def test_an_accel_calibration_left_unanswered_times_out_and_changes_nothing(tmp_
     finally:
         conn.close()
         endpoint.close()
+
+
+def test_mavsdk_component_metadata_downloads_both_files_and_finds_every_parameter(start, ground_station):
+    """MAVSDK's ComponentMetadata plugin: COMPONENT_METADATA, then its MAVFTP client reads the general
+    metadata and the parameter metadata it points to, and parses them."""
+    import json
+
+    from mavsdk.plugins.component_metadata import ComponentMetadata, ComponentMetadataError, MetadataType
+    port = free_udp_port()
+    sdk = ground_station(port)
+    start("run", "--out", f"udpout:127.0.0.1:{port}")
+    system = sdk.first_autopilot(10.0)
+    names = {p.name for p in Param(system).get_all_params().float_params}
+    metadata = ComponentMetadata(system)
+    t0 = time.monotonic()
+    metadata.request_component(1)
+
+    def parameter_metadata():
+        try:
+            return metadata.get_metadata(1, MetadataType.PARAMETER)
+        except ComponentMetadataError:
+            return None
+
+    data = until(parameter_metadata, 10, "MAVSDK got no parameter metadata")
+    elapsed_s = time.monotonic() - t0
+    document = json.loads(data.json_metadata)
+    print(f"\nMAVSDK ComponentMetadata: parameter metadata ({len(data.json_metadata)} B) "
+          f"{elapsed_s * 1000:.0f} ms after the request")
+    described = {p["name"]: p for p in document["parameters"]}
+    assert set(described) == names and len(names) > 30
+    assert described["MNT_AXES"]["values"][2] == {"value": 213, "description": "body x, y, z = board y, x, z"}

@@ -11,6 +11,7 @@ import os
 import re
 import shutil
 import socket
+import struct
 import subprocess
 import sys
 import time
@@ -577,3 +578,79 @@ def test_undecodable_datagrams_are_counted_and_never_forwarded(start):
     tcp.close()
     assert gw.terminate() == 0
     assert re.search(r"MAVLink in: .* [1-9]\d* unknown", gw.stderr())
+
+
+def _metadata_files():
+    """The gateway's two metadata files as this table makes them (the same board, config and estimator)."""
+    from gateway.config import load_config
+    from gateway.mavlink.service import build_service
+    from gateway.pipeline import build_pipeline
+    pipeline = build_pipeline(load_config(None, {}), load_board("ts2").calibration("4g"), [])
+    return build_service(pipeline, [], None).metadata
+
+
+def test_component_metadata_points_to_files_mavftp_serves_byte_for_byte_and_both_validate(start, tmp_path):
+    import json
+    import zlib
+
+    import jsonschema
+    from pymavlink import mavftp
+    from pymavlink.generator import mavcrc
+
+    port = free_udp_port()
+    start("run", "--out", f"udpout:127.0.0.1:{port}")
+    conn = connect(port)
+    # COMPONENT_METADATA (397): pymavlink 2.4.50 cannot decode it, so its frame is checked here by hand
+    assert command(conn, mavlink2.MAV_CMD_REQUEST_MESSAGE, 397).result == mavlink2.MAV_RESULT_ACCEPTED
+    reply = wait(conn, "UNKNOWN_397")
+    packet = bytes(reply.get_msgbuf())
+    crc = mavcrc.x25crc(packet[1:-2])
+    crc.accumulate([182])                                   # COMPONENT_METADATA's CRC extra
+    assert crc.crc == int.from_bytes(packet[-2:], "little"), "COMPONENT_METADATA framed with a wrong CRC"
+    payload = packet[10:10 + packet[1]].ljust(108, b"\0")    # MAVLink 2: 10 header bytes, then the payload
+    _time_boot_ms, file_crc = struct.unpack_from("<II", payload)
+    uri = payload[8:].split(b"\0")[0].decode()
+    assert uri == "mftp:///imu-gateway/general.json"
+
+    ftp = mavftp.MAVFTP(conn, 1, 1)
+    t0 = time.monotonic()
+    general = ftp.read("/imu-gateway/general.json", 1 << 20)
+    expected = _metadata_files()
+    assert general == expected.general and zlib.crc32(general) == file_crc
+    entry = json.loads(general)["metadataTypes"][0]
+    parameters = ftp.read(entry["uri"].removeprefix("mftp://"), 1 << 20)
+    print(f"\nMAVFTP (pymavlink): general.json {len(general)} B and parameters.json {len(parameters)} B "
+          f"in {time.monotonic() - t0:.2f} s")
+    assert parameters == expected.parameters and zlib.crc32(parameters) == entry["fileCrc"]
+
+    schemas = ROOT / "tests" / "data" / "component_metadata"
+    jsonschema.validate(json.loads(general), json.loads((schemas / "general.schema.json").read_text()))
+    # parameter.schema.json asks version >= 2, but QGroundControl reads parameter metadata of version 1
+    # only (CompInfoParam::setJson), as PX4 writes it: the file says 1 and is checked against the rest
+    parameter_schema = json.loads((schemas / "parameter.schema.json").read_text())
+    assert parameter_schema["properties"]["version"] == {
+        "description": "Version number for the format of this file.", "type": "integer", "minimum": 2}
+    del parameter_schema["properties"]["version"]["minimum"]
+    document = json.loads(parameters)
+    jsonschema.validate(document, parameter_schema)
+    assert document["version"] == 1
+    table = all_params(conn)
+    described = {p["name"]: p for p in document["parameters"]}
+    assert set(described) == set(table)
+    axes = described["MNT_AXES"]
+    assert [v["value"] for v in axes["values"]] == [123, 132, 213, 231, 312, 321]
+    assert (axes["decimalPlaces"], axes["increment"], axes["group"]) == (0, 1, "mounting")
+    assert [b["index"] for b in described["MNT_SIGNS"]["bitmask"]] == [0, 1, 2]
+    bias = described["CAL_AX_BIAS"]
+    assert (bias["units"], bias["default"], bias["min"], bias["group"]) == ("V", pytest.approx(1.83), 0.0,
+                                                                             "calibration")
+    assert described["CAL_AX_K"]["units"] == "gn/V"         # the schema's known unit "g" is grams
+    assert {p["group"] for p in document["parameters"]} == {"calibration", "mounting", "estimator", "streams"}
+
+    # read-only: nothing can be written there, and every other path is still refused
+    for opcode, path in ((6, b"/imu-gateway/general.json"), (8, b"/imu-gateway/parameters.json"),
+                         (4, b"@PARAM/param.pck")):
+        data = list(path) + [0] * (239 - len(path))
+        conn.mav.file_transfer_protocol_send(0, 1, 1, [9, 0, 0, opcode, len(path), 0, 0, 0, 0, 0, 0, 0] + data)
+        nak = wait(conn, "FILE_TRANSFER_PROTOCOL", where=lambda m, op=opcode: m.payload[5] == op)
+        assert (nak.payload[3], nak.payload[12]) == (129, 10)

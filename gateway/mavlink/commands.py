@@ -19,6 +19,7 @@ from gateway.mavlink.accel_calibration import (
     AccelCalibration,
     LevelCalibration,
 )
+from gateway.mavlink.component_metadata import GENERAL_PATH, ComponentMetadata, ComponentMetadataMessage, uri
 from gateway.mavlink.gyro_calibration import GyroCalibration
 from gateway.mavlink.publisher import MESSAGE_IDS, Publisher
 from gateway.mavlink.responder import Request, Responder
@@ -64,8 +65,10 @@ class CommandProtocol:
     """COMMAND_LONG/COMMAND_INT and REQUEST_DATA_STREAM."""
 
     def __init__(self, publisher: Publisher, responder: Responder, gyro: GyroCalibration,
-                 level: LevelCalibration, accel: AccelCalibration, sample_rate_hz: float) -> None:
+                 level: LevelCalibration, accel: AccelCalibration, sample_rate_hz: float,
+                 metadata: ComponentMetadata) -> None:
         self.publisher = publisher
+        self.metadata = metadata
         self.responder = responder
         self.gyro, self.level, self.accel = gyro, level, accel
         self.sample_rate_hz = sample_rate_hz
@@ -152,6 +155,9 @@ class CommandProtocol:
             reply = self.autopilot_version()
         elif msg_id == ProtocolVersionMessage.id:
             reply = ProtocolVersionMessage()
+        elif msg_id == ComponentMetadataMessage.id:
+            reply = ComponentMetadataMessage(self.publisher.time_boot_ms, self.metadata.general_crc,
+                                             uri(GENERAL_PATH))
         else:
             name = self._message_name(msg_id)
             reply = self.publisher.build(name) if name else None

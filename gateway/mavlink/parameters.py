@@ -122,6 +122,9 @@ class Param:
     # where an override persists: "settings" for all boards, "board" per board file (gyro,
     # mounting), "range" per board file and accelerometer range
     group: str = "settings"
+    # what a ground station shows for a whole-number parameter: its named values, its named bits
+    values: tuple[tuple[int, str], ...] = ()
+    bits: tuple[tuple[int, str], ...] = ()
 
     def __post_init__(self) -> None:
         if len(self.name) > MAX_NAME:
@@ -138,6 +141,8 @@ class ParamStore:
         if len(self.index) != len(params):
             raise ValueError("duplicate parameter names")
         self.path = path
+        # each value before any override: the board file's, the config's, the estimator's (metadata)
+        self.defaults = {p.name: p.get() for p in params}
         self.calibration_keys = {"board": board_key, "range": range_key}
         # only what a ground station set (or the file held) is written back, so a later edit of
         # the board file is not silently undone by a stale copy of every value
@@ -429,9 +434,12 @@ class CalibrationParams:
         out.append(Param("CAL_ACC_RANGE_G", REAL32, "g", "accelerometer g-select range in use (--accel-range)",
                          lambda: float(self.calibration.accel_range.rstrip("g")), None))
         out.append(Param("MNT_AXES", INT32, "", "body x, y, z from board axes, digit per axis: 123 as is, 213 "
-                         "swaps x and y", self._get_axes, self._set_axes, 123, 321, group="board"))
-        out.append(Param("MNT_SIGNS", INT32, "", "bit 0, 1, 2 set: body x, y, z negated", self._get_signs,
-                         self._set_signs, 0, 7, group="board"))
+                         "swaps x and y", self._get_axes, self._set_axes, 123, 321, group="board",
+                         values=tuple((p, "body x, y, z = board " + ", ".join(AXES[int(d) - 1] for d in str(p)))
+                                      for p in MOUNT_PERMUTATIONS)))
+        out.append(Param("MNT_SIGNS", INT32, "", "body axes negated: bit 0, 1, 2 for x, y, z", self._get_signs,
+                         self._set_signs, 0, 7, group="board",
+                         bits=tuple((i, f"body {axis} negated") for i, axis in enumerate(AXES))))
         out += [self._trim_param(i, angle) for i, angle in enumerate(("ROLL", "PITCH"))]
         return out
 

@@ -6,8 +6,9 @@ whether it is taken and where it is forwarded (``routing``), and hands it to
 the protocol that answers it: parameters (``param_protocol``), commands and
 message rates (``commands``), the gyro calibration (``gyro_calibration``), the
 accelerometer's level horizon and six-position calibration (``accel_calibration``),
-MAVFTP (``ftp``). Handlers answer through a ``Responder``: to the client that
-asked, or to every link where the protocol says broadcast.
+MAVFTP (``ftp``) with the component metadata (``component_metadata``). Handlers
+answer through a ``Responder``: to the client that asked, or to every link
+where the protocol says broadcast.
 
 Each poll has a budget: at most :data:`MESSAGES_PER_POLL` messages taken and
 :data:`REPLIES_PER_POLL` replies built, clients served in turn; what is left
@@ -31,6 +32,7 @@ from fusion.boards import Calibration
 from gateway.errors import UserError
 from gateway.mavlink.accel_calibration import AccelCalibration, LevelCalibration
 from gateway.mavlink.commands import CommandProtocol, QuietProtocols
+from gateway.mavlink.component_metadata import ComponentMetadata
 from gateway.mavlink.endpoints import Endpoint
 from gateway.mavlink.ftp import FtpProtocol
 from gateway.mavlink.gyro_calibration import GyroCalibration, Tappable
@@ -90,10 +92,12 @@ class MavlinkService:
                                       self.param_protocol.broadcast)
         self.accel = AccelCalibration(pipeline, calibration, params, self.responder, sample_rate_hz,
                                       self.param_protocol.broadcast)
-        commands = CommandProtocol(publisher, self.responder, self.gyro, self.level, self.accel, sample_rate_hz)
+        self.metadata = ComponentMetadata(params, calibration().board.name)
+        self.ftp = FtpProtocol(self.responder, self.metadata.files)
+        commands = CommandProtocol(publisher, self.responder, self.gyro, self.level, self.accel, sample_rate_hz,
+                                   self.metadata)
         self._handlers: dict[str, Callable[[Request], None]] = {}
-        for protocol in (self.param_protocol, commands,
-                         QuietProtocols(publisher, self.responder), FtpProtocol(self.responder)):
+        for protocol in (self.param_protocol, commands, QuietProtocols(publisher, self.responder), self.ftp):
             self._handlers.update(protocol.handlers)
         self._parsers: OrderedDict[tuple[int, Hashable], tuple[Endpoint, Hashable, mavlink.MAVLink]] = OrderedDict()
         self._ready: deque[tuple[int, Hashable]] = deque()   # clients with bytes waiting, in turn
@@ -109,7 +113,7 @@ class MavlinkService:
     @property
     def busy(self) -> bool:
         """Work left over from the last poll (buffered messages, parameter lists being sent): poll again soon."""
-        return bool(self._ready) or self.param_protocol.streaming
+        return bool(self._ready) or self.param_protocol.streaming or self.ftp.streaming
 
     def close(self) -> None:
         """Save pending parameter changes."""
@@ -142,6 +146,7 @@ class MavlinkService:
             taken.append(msg)
             self._handle(Request(endpoint, client, msg))
         self.param_protocol.pump(max(0, REPLIES_PER_POLL - self.responder.sent))
+        self.ftp.pump(max(0, REPLIES_PER_POLL - self.responder.sent))
         self.gyro.poll()
         self.level.poll()
         self.accel.poll()
