@@ -122,9 +122,15 @@ class _Exchange:
 
     name = ""
 
-    def __init__(self, responder: Responder) -> None:
+    def __init__(self, pipeline: Tappable, calibration: Callable[[], Calibration], store: ParamStore,
+                 responder: Responder, sample_rate_hz: float, broadcast_param: Callable[[str], None]) -> None:
+        """``broadcast_param`` sends a changed parameter's PARAM_VALUE to every link."""
+        self.pipeline, self.calibration, self.store = pipeline, calibration, store
         self.responder = responder
+        self.sample_rate_hz = sample_rate_hz
+        self.broadcast_param = broadcast_param
         self.request: Request | None = None
+        self.window: StillWindow | None = None
 
     @property
     def running(self) -> bool:
@@ -156,14 +162,6 @@ class LevelCalibration(_Exchange):
     """Level horizon: the mounting trim that makes the still board's present attitude level."""
 
     name = "level horizon"
-
-    def __init__(self, pipeline: Tappable, calibration: Callable[[], Calibration], store: ParamStore,
-                 responder: Responder, sample_rate_hz: float, broadcast_param: Callable[[str], None]) -> None:
-        super().__init__(responder)
-        self.pipeline, self.calibration, self.store = pipeline, calibration, store
-        self.sample_rate_hz = sample_rate_hz
-        self.broadcast_param = broadcast_param
-        self.window: StillWindow | None = None
 
     def start(self, request: Request) -> None:
         self.request = request
@@ -205,16 +203,9 @@ class AccelCalibration(_Exchange):
 
     name = "accelerometer calibration"
 
-    def __init__(self, pipeline: Tappable, calibration: Callable[[], Calibration], store: ParamStore,
-                 responder: Responder, sample_rate_hz: float, broadcast_param: Callable[[str], None]) -> None:
-        super().__init__(responder)
-        self.pipeline, self.calibration, self.store = pipeline, calibration, store
-        self.sample_rate_hz = sample_rate_hz
-        self.broadcast_param = broadcast_param
-        self.position = 0                      # the position asked for (1–6), 0 before the first
-        self.answer_deadline_s = math.inf
-        self.window: StillWindow | None = None
-        self.volts: list = []                  # per position done: N×6 volts, board channels
+    position = 0                     # the position asked for (1–6), 0 before the first
+    answer_deadline_s = math.inf
+    volts: list = []                 # per position done: N×6 volts, board channels (a new list per run)
 
     def start(self, request: Request) -> None:
         self.request, self.position, self.volts = request, 0, []
