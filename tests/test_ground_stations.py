@@ -196,9 +196,11 @@ class MavProxy:
 
     def __init__(self, args: list[str], home: Path) -> None:
         home.mkdir(exist_ok=True)
+        # unbuffered: each console line reaches the pipe when printed, not when a block fills
         self.proc = subprocess.Popen([sys.executable, MAVPROXY, *args, "--nodtr", "--state-basedir", str(home)],
                                      cwd=home, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, text=True, bufsize=1)
+                                     stderr=subprocess.STDOUT, text=True, bufsize=1,
+                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
         self.lines: list[str] = []
 
     def command(self, text: str) -> None:
@@ -455,8 +457,8 @@ def saved_params(path: Path, timeout_s: float = 5.0) -> dict:
 
 
 @needs_mavproxy
-@pytest.mark.slow(seconds=30)
-def test_mavproxy_accelcal_finds_the_simulated_boards_bias_and_sensitivity(start, pose_feeder, tmp_path):
+@pytest.mark.slow(seconds=35)
+def test_mavproxy_accelcal_refuses_a_wrong_pose_then_finds_the_simulated_bias_and_k(start, pose_feeder, tmp_path):
     import numpy as np
     shipped, truth = true_board()
     feeder = pose_feeder(truth.calibration("4g"))
@@ -466,6 +468,16 @@ def test_mavproxy_accelcal_finds_the_simulated_boards_bias_and_sensitivity(start
         proxy.wait_for(r"Waiting for heartbeat", 15)
         gw = start("run", "--source", feeder.source, "--out", f"udpout:127.0.0.1:{port}")
         proxy.wait_for(r"Received \d+ parameters", 25)
+        # first the wrong pose: asked level, the board lies on its back
+        feeder.accel_g = POSE_G["on its BACK"]
+        since = len(proxy.lines)
+        proxy.command("accelcal")
+        proxy.wait_for(r"Place vehicle level and press any key", 10, since)
+        time.sleep(0.3)
+        proxy.command("")
+        print("\n" + proxy.wait_for(r"not level: .*", 10, since).group(0))
+        proxy.wait_for(r"Calibration FAILED", 5, since)
+        assert not (tmp_path / "params.yaml").exists()
         t0 = time.monotonic()
         since = len(proxy.lines)
         proxy.command("accelcal")
