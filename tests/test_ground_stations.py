@@ -522,17 +522,6 @@ def _statustext(conn, pattern: str, timeout_s: float = 10.0) -> str:
     raise AssertionError(f"no STATUSTEXT {pattern!r} within {timeout_s} s")
 
 
-def _final_ack(conn, timeout_s: float = 10.0):
-    from pymavlink.dialects.v20 import common as mavlink2
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        msg = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
-        if msg is not None and msg.command == mavlink2.MAV_CMD_PREFLIGHT_CALIBRATION and \
-                msg.result != mavlink2.MAV_RESULT_IN_PROGRESS:
-            return msg
-    raise AssertionError(f"no final COMMAND_ACK within {timeout_s} s")
-
-
 @pytest.mark.parametrize("case", ["wrong pose", "moving", "cancel"])
 def test_accel_calibration_that_goes_wrong_says_why_fails_and_changes_nothing(start, pose_feeder, tmp_path, case):
     """The second position is answered with the board in the wrong pose, rocking, or the ground station
@@ -562,10 +551,18 @@ def test_accel_calibration_that_goes_wrong_says_why_fails_and_changes_nothing(st
             why = "not on its LEFT side"                        # still level
         time.sleep(0.3)
         _answer(conn, 2, "command")                             # MAV_CMD_ACCELCAL_VEHICLE_POS
-    text = _statustext(conn, why)
-    print(f"\n{case}: {text}")
-    _statustext(conn, "Calibration FAILED", 2.0)
-    assert _final_ack(conn).result == mavlink2.MAV_RESULT_FAILED
+    texts, final = [], None
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and (final is None or "Calibration FAILED" not in texts):
+        msg = conn.recv_match(type=["STATUSTEXT", "COMMAND_ACK"], blocking=True, timeout=0.2)
+        if msg is not None and msg.get_type() == "STATUSTEXT":
+            texts.append(msg.text)
+        elif msg is not None and msg.command == mavlink2.MAV_CMD_PREFLIGHT_CALIBRATION and \
+                msg.result != mavlink2.MAV_RESULT_IN_PROGRESS:
+            final = msg.result
+    print(f"\n{case}: {texts}")
+    assert final == mavlink2.MAV_RESULT_FAILED
+    assert any(why in text for text in texts) and texts[-1] == "Calibration FAILED"
     conn.mav.param_request_read_send(1, 1, b"CAL_AX_BIAS", -1)
     assert conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=3).param_value == before
     time.sleep(1.2)                       # a change would be saved within 1 s

@@ -26,14 +26,14 @@ from __future__ import annotations
 import logging
 import math
 import time
-from typing import Callable, Sequence
+from typing import Sequence
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from fusion.boards import AXES, Calibration
-from gateway.mavlink.gyro_calibration import ACCEL_STILL_STD_G, GYRO_STILL_STD_DPS, Tappable
-from gateway.mavlink.parameters import MAX_TRIM_DEG, ParamStore
-from gateway.mavlink.responder import Request, Responder
+from fusion.boards import AXES
+from gateway.mavlink.gyro_calibration import Exchange, StillWindow, mean_accel_g, motion
+from gateway.mavlink.parameters import MAX_TRIM_DEG
+from gateway.mavlink.responder import Request
 
 log = logging.getLogger("imu-gateway")
 
@@ -44,7 +44,6 @@ ACCELCAL_VEHICLE_POS_FAILED = 16777216
 LEVEL_SAMPLES_S = 1.0
 POSITION_SAMPLES_S = 1.5
 ANSWER_TIMEOUT_S = 60.0
-_FRAMES_GRACE_S = 5.0          # beyond the collection time, before "no frames"
 # how far from the asked position a pose may be: ArduPilot asks within 20° but the level one
 POSITION_TOLERANCE_DEG = 30.0
 
@@ -60,105 +59,7 @@ POSITIONS = {
 }
 
 
-class StillWindow:
-    """Samples from the pipeline's tap until ``seconds`` of them are in, then ``done(counts, samples)``
-    once; ``failed(text)`` when protocol 2 gives no counts or the frames do not come."""
-
-    def __init__(self, pipeline: Tappable, sample_rate_hz: float, seconds: float,
-                 done: Callable[[list[Sequence[int]], list[Sequence[float]]], None],
-                 failed: Callable[[str], None]) -> None:
-        self.pipeline = pipeline
-        self.needed = int(seconds * sample_rate_hz)
-        self.deadline_s = time.monotonic() + seconds + _FRAMES_GRACE_S
-        self.done, self.failed = done, failed
-        self.counts: list[Sequence[int]] = []
-        self.samples: list[Sequence[float]] = []
-        pipeline.add_tap(self._collect)
-
-    def _collect(self, _t_s: float, counts: Sequence[int] | None, sample: Sequence[float], _attitude) -> None:
-        if len(self.counts) >= self.needed:
-            return     # handed over on an earlier frame of the same chunk
-        if counts is None:
-            self.stop()
-            self.failed("needs protocol 1 (raw counts)")
-            return
-        self.counts.append(counts)
-        self.samples.append(sample)
-        if len(self.counts) >= self.needed:
-            self.stop()
-            self.done(self.counts, self.samples)
-
-    def poll(self) -> None:
-        if time.monotonic() > self.deadline_s:
-            self.stop()
-            self.failed("no frames from the IMU")
-
-    def stop(self) -> None:
-        self.pipeline.remove_tap(self._collect)
-        self.deadline_s = math.inf
-
-
-def motion(samples: list[Sequence[float]]) -> str | None:
-    """Why these samples are not of a still board (the gyro calibration's limits), or None."""
-    import numpy as np  # only here: calibrations are rare, the service per-frame free
-
-    values = np.asarray(samples, dtype=float)
-    accel_std = float(np.std(values[:, :3], axis=0).max())
-    rate_std = float(np.std(values[:, 3:], axis=0).max())
-    if rate_std > GYRO_STILL_STD_DPS or accel_std > ACCEL_STILL_STD_G:
-        return f"board moved ({rate_std:.1f} deg/s, {accel_std:.2f} g std)"
-    return None
-
-
-def mean_accel_g(samples: list[Sequence[float]]) -> tuple[float, float, float]:
-    import numpy as np
-
-    x, y, z = np.mean(np.asarray(samples, dtype=float)[:, :3], axis=0)
-    return float(x), float(y), float(z)
-
-
-class _Exchange:
-    """What both calibrations share: one at a time, the asker, the final COMMAND_ACK and STATUSTEXT."""
-
-    name = ""
-
-    def __init__(self, pipeline: Tappable, calibration: Callable[[], Calibration], store: ParamStore,
-                 responder: Responder, sample_rate_hz: float, broadcast_param: Callable[[str], None]) -> None:
-        """``broadcast_param`` sends a changed parameter's PARAM_VALUE to every link."""
-        self.pipeline, self.calibration, self.store = pipeline, calibration, store
-        self.responder = responder
-        self.sample_rate_hz = sample_rate_hz
-        self.broadcast_param = broadcast_param
-        self.request: Request | None = None
-        self.window: StillWindow | None = None
-
-    @property
-    def running(self) -> bool:
-        return self.request is not None
-
-    def say(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
-        """STATUSTEXT to the asker, in lines of at most 50 characters (what one holds), broken at spaces."""
-        line = ""
-        for word in text.split(" "):
-            if line and len(line) + 1 + len(word) > 50:
-                self.responder.statustext(self.request, severity, line)
-                line = word
-            else:
-                line = f"{line} {word}" if line else word
-        self.responder.statustext(self.request, severity, line)
-
-    def finish(self, text: str, ok: bool) -> None:
-        request = self.request
-        assert request is not None
-        (log.info if ok else log.warning)("%s %s: %s", self.name, "done" if ok else "failed", text)
-        self.say(text, mavlink.MAV_SEVERITY_INFO if ok else mavlink.MAV_SEVERITY_WARNING)
-        self.responder.reply(request, self.responder.mav.command_ack_encode(
-            mavlink.MAV_CMD_PREFLIGHT_CALIBRATION, mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_FAILED,
-            0, 0, *request.sender))
-        self.request = None
-
-
-class LevelCalibration(_Exchange):
+class LevelCalibration(Exchange):
     """Level horizon: the mounting trim that makes the still board's present attitude level."""
 
     name = "level horizon"
@@ -169,10 +70,6 @@ class LevelCalibration(_Exchange):
                                   lambda why: self.finish(f"level failed: {why}", False))
         self.say(f"level horizon: hold still {LEVEL_SAMPLES_S:g} s")
         log.info("level horizon requested on %s", request.endpoint.url)
-
-    def poll(self) -> None:
-        if self.window is not None and self.running:
-            self.window.poll()
 
     def _level(self, _counts: list[Sequence[int]], samples: list[Sequence[float]]) -> None:
         import numpy as np
@@ -198,7 +95,7 @@ class LevelCalibration(_Exchange):
         self.finish(f"Trim OK: roll {roll:.2f} pitch {pitch:.2f} deg", True)
 
 
-class AccelCalibration(_Exchange):
+class AccelCalibration(Exchange):
     """The six-position accelerometer calibration, driven by the ground station's answers."""
 
     name = "accelerometer calibration"

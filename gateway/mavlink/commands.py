@@ -196,11 +196,8 @@ class CommandProtocol:
             self._ack(request, mavlink.MAV_RESULT_TEMPORARILY_REJECTED)
             self.responder.statustext(request, mavlink.MAV_SEVERITY_WARNING, "a calibration is running")
             return
-        if msg.param1 == 1:
-            self.gyro.start(request, lambda result: self._ack(request, result))
-            return
         self._ack(request, mavlink.MAV_RESULT_IN_PROGRESS)
-        (self.accel if accel_kind == 1 else self.level).start(request)
+        (self.gyro if msg.param1 == 1 else self.accel if accel_kind == 1 else self.level).start(request)
 
     def command_ack(self, request: Request) -> None:
         """MAVProxy's answer to "Place vehicle …": COMMAND_ACK with command = the position, result 1."""

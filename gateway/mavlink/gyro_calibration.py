@@ -1,14 +1,15 @@
-"""MAV_CMD_PREFLIGHT_CALIBRATION (gyro): hold still, average the gyro, store the biases as parameters.
+"""MAV_CMD_PREFLIGHT_CALIBRATION (gyro): hold still, average the gyro, store the biases as parameters;
+and what every calibration from the ground station shares (``accel_calibration`` has the others).
 
 The samples come from a tap on the pipeline (``add_tap``/``remove_tap``), so
-the calibration costs nothing per frame except while it runs.
+a calibration costs nothing per frame except while it collects.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import time
-from dataclasses import dataclass, field
 from typing import Callable, Protocol, Sequence
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -33,96 +34,135 @@ class Tappable(Protocol):
     def remove_tap(self, tap: Callable) -> None: ...
 
 
-@dataclass
-class _Run:
-    """Samples of a still board, collected from the pipeline's tap."""
+class StillWindow:
+    """Samples from the pipeline's tap until ``seconds`` of them are in, then ``done(counts, samples)``
+    once; ``failed(text)`` when protocol 2 gives no counts or the frames do not come."""
 
-    request: Request
-    needed: int
-    deadline_s: float      # monotonic time by which the frames must have come
-    gyro_counts: list[Sequence[int]] = field(default_factory=list)
-    rates_dps: list[Sequence[float]] = field(default_factory=list)
-    accel_g: list[Sequence[float]] = field(default_factory=list)
+    def __init__(self, pipeline: Tappable, sample_rate_hz: float, seconds: float,
+                 done: Callable[[list[Sequence[int]], list[Sequence[float]]], None],
+                 failed: Callable[[str], None]) -> None:
+        self.pipeline = pipeline
+        self.needed = int(seconds * sample_rate_hz)
+        self.deadline_s = time.monotonic() + seconds + _CALIBRATION_GRACE_S
+        self.done, self.failed = done, failed
+        self.counts: list[Sequence[int]] = []
+        self.samples: list[Sequence[float]] = []
+        pipeline.add_tap(self._collect)
+
+    def _collect(self, _t_s: float, counts: Sequence[int] | None, sample: Sequence[float], _attitude) -> None:
+        if len(self.counts) >= self.needed:
+            return     # handed over on an earlier frame of the same chunk
+        if counts is None:
+            self.stop()
+            self.failed("needs protocol 1 (raw counts)")
+            return
+        self.counts.append(counts)
+        self.samples.append(sample)
+        if len(self.counts) >= self.needed:
+            self.stop()
+            self.done(self.counts, self.samples)
+
+    def poll(self) -> None:
+        if time.monotonic() > self.deadline_s:
+            self.stop()
+            self.failed("no frames from the IMU")
+
+    def stop(self) -> None:
+        self.pipeline.remove_tap(self._collect)
+        self.deadline_s = math.inf
 
 
-class GyroCalibration:
-    """One gyro calibration at a time; the biases go through the parameter store (and persist)."""
+def motion(samples: list[Sequence[float]]) -> str | None:
+    """Why these samples are not of a still board (the gyro calibration's limits), or None."""
+    import numpy as np  # only here: calibrations are rare, the service per-frame free
+
+    values = np.asarray(samples, dtype=float)
+    accel_std = float(np.std(values[:, :3], axis=0).max())
+    rate_std = float(np.std(values[:, 3:], axis=0).max())
+    if rate_std > GYRO_STILL_STD_DPS or accel_std > ACCEL_STILL_STD_G:
+        return f"board moved ({rate_std:.1f} deg/s, {accel_std:.2f} g std)"
+    return None
+
+
+def mean_accel_g(samples: list[Sequence[float]]) -> tuple[float, float, float]:
+    import numpy as np
+
+    x, y, z = np.mean(np.asarray(samples, dtype=float)[:, :3], axis=0)
+    return float(x), float(y), float(z)
+
+
+class Exchange:
+    """What the calibrations share: one at a time, the asker, the final COMMAND_ACK and STATUSTEXT."""
+
+    name = ""
 
     def __init__(self, pipeline: Tappable, calibration: Callable[[], Calibration], store: ParamStore,
                  responder: Responder, sample_rate_hz: float, broadcast_param: Callable[[str], None]) -> None:
-        self.pipeline = pipeline
-        self.calibration = calibration
-        self.store = store
+        """``broadcast_param`` sends a changed parameter's PARAM_VALUE to every link."""
+        self.pipeline, self.calibration, self.store = pipeline, calibration, store
         self.responder = responder
         self.sample_rate_hz = sample_rate_hz
         self.broadcast_param = broadcast_param
-        self._run: _Run | None = None
+        self.request: Request | None = None
+        self.window: StillWindow | None = None
 
     @property
     def running(self) -> bool:
-        return self._run is not None
-
-    def start(self, request: Request, ack: Callable[[int], None]) -> None:
-        """Begin collecting; ``ack`` sends the command's first COMMAND_ACK (IN_PROGRESS, or busy)."""
-        if self._run is not None:
-            ack(mavlink.MAV_RESULT_TEMPORARILY_REJECTED)
-            return
-        self._run = _Run(request, int(GYRO_CALIBRATION_S * self.sample_rate_hz),
-                         time.monotonic() + GYRO_CALIBRATION_S + _CALIBRATION_GRACE_S)
-        self.pipeline.add_tap(self._collect)
-        ack(mavlink.MAV_RESULT_IN_PROGRESS)
-        self.responder.statustext(request, mavlink.MAV_SEVERITY_INFO,
-                                  f"gyro calibration: hold still {GYRO_CALIBRATION_S:g} s")
-        log.info("gyro calibration requested on %s: collecting %.0f s", request.endpoint.url, GYRO_CALIBRATION_S)
+        return self.request is not None
 
     def poll(self) -> None:
-        if self._run is not None and time.monotonic() > self._run.deadline_s:
-            self._finish("gyro calibration failed: no frames from the IMU", mavlink.MAV_RESULT_FAILED)
+        """Fail a collection whose frames do not come."""
+        if self.window is not None and self.running:
+            self.window.poll()
 
-    def _collect(self, t_s: float, counts: Sequence[int] | None, sample: Sequence[float], _attitude) -> None:
-        run = self._run
-        if run is None:
-            return   # finished on an earlier frame of the same chunk
-        if counts is None:
-            self._finish("gyro calibration needs protocol 1 (raw counts)", mavlink.MAV_RESULT_FAILED)
+    def say(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
+        """STATUSTEXT to the asker, in lines of at most 50 characters (what one holds), broken at spaces."""
+        line = ""
+        for word in text.split(" "):
+            if line and len(line) + 1 + len(word) > 50:
+                self.responder.statustext(self.request, severity, line)
+                line = word
+            else:
+                line = f"{line} {word}" if line else word
+        self.responder.statustext(self.request, severity, line)
+
+    def finish(self, text: str, ok: bool) -> None:
+        request = self.request
+        assert request is not None
+        (log.info if ok else log.warning)("%s %s: %s", self.name, "done" if ok else "failed", text)
+        self.responder.reply(request, self.responder.mav.command_ack_encode(
+            mavlink.MAV_CMD_PREFLIGHT_CALIBRATION, mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_FAILED,
+            0, 0, *request.sender))
+        self.say(text, mavlink.MAV_SEVERITY_INFO if ok else mavlink.MAV_SEVERITY_WARNING)
+        self.request = None
+
+
+
+class GyroCalibration(Exchange):
+    """One gyro calibration at a time; the biases go through the parameter store (and persist)."""
+
+    name = "gyro calibration"
+
+    def start(self, request: Request) -> None:
+        self.request = request
+        self.window = StillWindow(self.pipeline, self.sample_rate_hz, GYRO_CALIBRATION_S, self._compute,
+                                  lambda why: self.finish(f"gyro calibration failed: {why}", False))
+        self.say(f"gyro calibration: hold still {GYRO_CALIBRATION_S:g} s")
+        log.info("gyro calibration requested on %s: collecting %.0f s", request.endpoint.url, GYRO_CALIBRATION_S)
+
+    def _compute(self, counts: list[Sequence[int]], samples: list[Sequence[float]]) -> None:
+        import numpy as np
+
+        moved = motion(samples)
+        if moved:
+            self.finish(f"gyro cal refused: {moved}", False)
             return
-        run.gyro_counts.append(counts[3:])
-        run.rates_dps.append(sample[3:])
-        run.accel_g.append(sample[:3])
-        if len(run.gyro_counts) >= run.needed:
-            self._compute()
-
-    def _compute(self) -> None:
-        import numpy as np  # only here: the calibration is rare, the service per-frame free
-
-        run = self._run
-        assert run is not None
-        rate_std = np.std(np.asarray(run.rates_dps), axis=0).max()
-        accel_std = np.std(np.asarray(run.accel_g), axis=0).max()
-        if rate_std > GYRO_STILL_STD_DPS or accel_std > ACCEL_STILL_STD_G:
-            self._finish(f"gyro cal refused: board moved ({rate_std:.1f} deg/s, {accel_std:.2f} g std)",
-                         mavlink.MAV_RESULT_FAILED)
+        volts = np.mean(np.asarray(counts, dtype=float)[:, 3:], axis=0) * self.calibration().volts_per_count
+        names = [f"CAL_W{axis}_BIAS" for axis in "XYZ"]
+        refused = self.store.set_all({name: float(v) for name, v in zip(names, volts, strict=True)})
+        if refused:
+            self.finish(f"gyro calibration failed: {refused}", False)
             return
-        volts = np.mean(np.asarray(run.gyro_counts, dtype=float), axis=0) * self.calibration().volts_per_count
-        for axis, bias_v in zip("XYZ", volts, strict=True):
-            refused = self.store.set(f"CAL_W{axis}_BIAS", float(bias_v))
-            if refused:
-                self._finish(f"gyro calibration failed: {refused}", mavlink.MAV_RESULT_FAILED)
-                return
-        for axis in "XYZ":
-            self.broadcast_param(f"CAL_W{axis}_BIAS")
-        text = "gyro bias " + " ".join(f"{v:.4f}" for v in volts) + " V"
-        log.info("gyro calibration done: %s", text)
-        self._finish(text, mavlink.MAV_RESULT_ACCEPTED)
-
-    def _finish(self, text: str, result: int) -> None:
-        run = self._run
-        assert run is not None
-        self._run = None
-        self.pipeline.remove_tap(self._collect)
-        if result != mavlink.MAV_RESULT_ACCEPTED:
-            log.warning("%s", text)
-        self.responder.reply(run.request, self.responder.mav.command_ack_encode(
-            mavlink.MAV_CMD_PREFLIGHT_CALIBRATION, result, 0, 0, *run.request.sender))
-        self.responder.statustext(run.request, mavlink.MAV_SEVERITY_INFO if result == mavlink.MAV_RESULT_ACCEPTED
-                                  else mavlink.MAV_SEVERITY_WARNING, text)
+        for name in names:
+            self.broadcast_param(name)
+        self.finish("gyro bias " + " ".join(f"{v:.4f}" for v in volts) + " V", True)
