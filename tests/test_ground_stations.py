@@ -599,7 +599,7 @@ def test_mavproxy_ahrstrim_levels_a_tilted_board_and_is_refused_while_it_moves(s
         time.sleep(0.3)
         since = len(proxy.lines)
         proxy.command("ahrstrim")
-        proxy.wait_for(r"level refused: board moved", 10, since)
+        proxy.wait_for(r"level horizon refused: board moved", 10, since)
         feeder.moving = False
         time.sleep(0.5)
         since = len(proxy.lines)

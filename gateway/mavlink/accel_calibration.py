@@ -65,30 +65,23 @@ class LevelCalibration(Exchange):
     name = "level horizon"
 
     def start(self, request: Request) -> None:
-        self.request = request
-        self.window = StillWindow(self.pipeline, self.sample_rate_hz, LEVEL_SAMPLES_S, self._level,
-                                  lambda why: self.finish(f"level failed: {why}", False))
-        self.say(f"level horizon: hold still {LEVEL_SAMPLES_S:g} s")
-        log.info("level horizon requested on %s", request.endpoint.url)
+        self.hold_still(request, LEVEL_SAMPLES_S, self._level)
 
     def _level(self, _counts: list[Sequence[int]], samples: list[Sequence[float]]) -> None:
         import numpy as np
 
         from fusion.frames import accel_tilt_rad
-        moved = motion(samples)
-        if moved:
-            self.finish(f"level refused: {moved}", False)
-            return
+
         # the samples are trimmed by the present trim: undo it, the new one replaces it
         untrimmed = self.calibration().board.trim_matrix.T @ np.array(mean_accel_g(samples))
         roll, pitch = (math.degrees(a) for a in accel_tilt_rad(*untrimmed))
         if max(abs(roll), abs(pitch)) > MAX_TRIM_DEG:
-            self.finish(f"level refused: tilted roll {roll:.1f} pitch {pitch:.1f} deg (over "
+            self.finish(f"level horizon refused: tilted roll {roll:.1f} pitch {pitch:.1f} deg (over "
                         f"{MAX_TRIM_DEG:g}): set MNT_AXES/SIGNS or place it level", False)
             return
         refused = self.store.set_all({"MNT_TRIM_ROLL": roll, "MNT_TRIM_PITCH": pitch})
         if refused:
-            self.finish(f"level failed: {refused}", False)
+            self.finish(f"level horizon failed: {refused}", False)
             return
         for name in ("MNT_TRIM_ROLL", "MNT_TRIM_PITCH"):
             self.broadcast_param(name)

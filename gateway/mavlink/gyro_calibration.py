@@ -110,6 +110,23 @@ class Exchange:
     def running(self) -> bool:
         return self.request is not None
 
+    def hold_still(self, request: Request, seconds: float,
+                   done: Callable[[list[Sequence[int]], list[Sequence[float]]], None]) -> None:
+        """Start: ask the user to hold the board still, collect ``seconds`` of samples, then ``done``
+        with them if the board was still (refused with the reason if not)."""
+        def collected(counts: list[Sequence[int]], samples: list[Sequence[float]]) -> None:
+            moved = motion(samples)
+            if moved:
+                self.finish(f"{self.name} refused: {moved}", False)
+            else:
+                done(counts, samples)
+
+        self.request = request
+        self.window = StillWindow(self.pipeline, self.sample_rate_hz, seconds, collected,
+                                  lambda why: self.finish(f"{self.name} failed: {why}", False))
+        self.say(f"{self.name}: hold still {seconds:g} s")
+        log.info("%s requested on %s: collecting %g s", self.name, request.endpoint.url, seconds)
+
     def poll(self) -> None:
         """Fail a collection whose frames do not come."""
         if self.window is not None and self.running:
@@ -144,19 +161,11 @@ class GyroCalibration(Exchange):
     name = "gyro calibration"
 
     def start(self, request: Request) -> None:
-        self.request = request
-        self.window = StillWindow(self.pipeline, self.sample_rate_hz, GYRO_CALIBRATION_S, self._compute,
-                                  lambda why: self.finish(f"gyro calibration failed: {why}", False))
-        self.say(f"gyro calibration: hold still {GYRO_CALIBRATION_S:g} s")
-        log.info("gyro calibration requested on %s: collecting %.0f s", request.endpoint.url, GYRO_CALIBRATION_S)
+        self.hold_still(request, GYRO_CALIBRATION_S, self._compute)
 
-    def _compute(self, counts: list[Sequence[int]], samples: list[Sequence[float]]) -> None:
+    def _compute(self, counts: list[Sequence[int]], _samples: list[Sequence[float]]) -> None:
         import numpy as np
 
-        moved = motion(samples)
-        if moved:
-            self.finish(f"gyro cal refused: {moved}", False)
-            return
         volts = np.mean(np.asarray(counts, dtype=float)[:, 3:], axis=0) * self.calibration().volts_per_count
         names = [f"CAL_W{axis}_BIAS" for axis in "XYZ"]
         refused = self.store.set_all({name: float(v) for name, v in zip(names, volts, strict=True)})
