@@ -190,7 +190,7 @@ class CommandProtocol:
                 (msg.param1 == 0 and accel_kind in (1, 2) and not any(others[:3] + others[4:]))):
             self._ack(request, mavlink.MAV_RESULT_UNSUPPORTED)
             self.responder.statustext(request, mavlink.MAV_SEVERITY_INFO,
-                                      "this IMU calibrates gyro (param1=1), accel (param5=1), level (param5=2)")
+                                      "supported: gyro p1=1, accel p5=1, level p5=2")
             return
         if self.gyro.running or self.level.running or self.accel.running:
             self._ack(request, mavlink.MAV_RESULT_TEMPORARILY_REJECTED)
