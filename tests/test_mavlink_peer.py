@@ -11,6 +11,7 @@ import os
 import re
 import shutil
 import socket
+import struct
 import subprocess
 import sys
 import time
@@ -95,7 +96,8 @@ def test_param_list_read_and_set_apply_persist_and_survive_a_restart(start, tmp_
     assert {"CAL_AX_BIAS", "CAL_AX_K", "CAL_WZ_BIAS", "MNT_AXES", "SR_ATTITUDE"} <= names
     assert all(len(n) <= 16 for n in names)
     assert params["CAL_AX_BIAS"].param_value == pytest.approx(1.83)        # TS2 4g, Table 6.6
-    assert params["MNT_AXES"].param_type == mavlink2.MAV_PARAM_TYPE_INT32
+    # every value REAL32 holding its number, integers too (clients disagree on how to decode an INT32)
+    assert (params["MNT_AXES"].param_type, params["MNT_AXES"].param_value) == (mavlink2.MAV_PARAM_TYPE_REAL32, 123)
 
     conn.mav.param_request_read_send(1, 1, b"CAL_WY_K", -1)
     assert wait(conn, "PARAM_VALUE").param_value == pytest.approx(1304.4, rel=1e-6)
@@ -182,7 +184,7 @@ def _rate_hz(conn: mavutil.mavfile, seconds: float) -> float:
 @pytest.mark.slow(seconds=8)
 def test_set_message_interval_is_per_link(start):
     slow, fast = free_udp_port(), free_udp_port()
-    start("run", "--out", f"udpout:127.0.0.1:{slow}", "--out", f"udpout:127.0.0.1:{fast}")
+    gw = start("run", "--out", f"udpout:127.0.0.1:{slow}", "--out", f"udpout:127.0.0.1:{fast}")
     slow_conn, fast_conn = connect(slow), connect(fast)
     ack = command(slow_conn, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE, 100_000)
     assert ack.result == mavlink2.MAV_RESULT_ACCEPTED
@@ -192,6 +194,8 @@ def test_set_message_interval_is_per_link(start):
           f"{fast_hz:.2f} Hz on the other")
     assert slow_hz == pytest.approx(10, rel=0.05)
     assert fast_hz == pytest.approx(50, rel=0.05)
+    gw.wait_for_log(f"udpout:127.0.0.1:{slow}: SET_MESSAGE_INTERVAL from 255:190 changes this link's rates: "
+                    "ATTITUDE 50 → 10 Hz")
     assert command(slow_conn, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE,
                    -1).result == mavlink2.MAV_RESULT_ACCEPTED
     time.sleep(0.3)
@@ -200,6 +204,21 @@ def test_set_message_interval_is_per_link(start):
     assert command(slow_conn, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE,
                    0).result == mavlink2.MAV_RESULT_ACCEPTED
     assert _rate_hz(slow_conn, 1.5) == pytest.approx(50, rel=0.05)
+
+
+def test_a_stream_rate_request_is_said_once_with_the_link_and_the_rates_before_and_after(start):
+    port = free_udp_port()
+    gw = start("run", "--out", f"udpout:127.0.0.1:{port}")
+    conn = connect(port)
+    for _ in range(3):      # MAVProxy sends its request again every 15 s
+        conn.mav.request_data_stream_send(1, 1, mavlink2.MAV_DATA_STREAM_ALL, 4, 1)
+    conn.mav.request_data_stream_send(1, 1, mavlink2.MAV_DATA_STREAM_EXTRA1, 20, 1)
+    gw.wait_for_log("ATTITUDE 4 → 20 Hz")
+    said = [line for line in gw.stderr().splitlines() if "REQUEST_DATA_STREAM" in line]
+    assert len(said) == 2, said
+    assert said[0].endswith(f"udpout:127.0.0.1:{port}: REQUEST_DATA_STREAM from 255:190 changes this link's rates: "
+                            "RAW_IMU 10 → 4 Hz, SCALED_IMU 10 → 4 Hz, HIGHRES_IMU 10 → 4 Hz, SYS_STATUS 1 → 4 Hz, "
+                            "SYSTEM_TIME 1 → 4 Hz, ATTITUDE 50 → 4 Hz, VIBRATION 2 → 4 Hz")
 
 
 def test_gyro_preflight_calibration_finds_the_true_bias(start, tmp_path):
@@ -559,3 +578,79 @@ def test_undecodable_datagrams_are_counted_and_never_forwarded(start):
     tcp.close()
     assert gw.terminate() == 0
     assert re.search(r"MAVLink in: .* [1-9]\d* unknown", gw.stderr())
+
+
+def _metadata_files():
+    """The gateway's two metadata files as this table makes them (the same board, config and estimator)."""
+    from gateway.config import load_config
+    from gateway.mavlink.service import build_service
+    from gateway.pipeline import build_pipeline
+    pipeline = build_pipeline(load_config(None, {}), load_board("ts2").calibration("4g"), [])
+    return build_service(pipeline, [], None).metadata
+
+
+def test_component_metadata_points_to_files_mavftp_serves_byte_for_byte_and_both_validate(start, tmp_path):
+    import json
+    import zlib
+
+    import jsonschema
+    from pymavlink import mavftp
+    from pymavlink.generator import mavcrc
+
+    port = free_udp_port()
+    start("run", "--out", f"udpout:127.0.0.1:{port}")
+    conn = connect(port)
+    # COMPONENT_METADATA (397): pymavlink 2.4.50 cannot decode it, so its frame is checked here by hand
+    assert command(conn, mavlink2.MAV_CMD_REQUEST_MESSAGE, 397).result == mavlink2.MAV_RESULT_ACCEPTED
+    reply = wait(conn, "UNKNOWN_397")
+    packet = bytes(reply.get_msgbuf())
+    crc = mavcrc.x25crc(packet[1:-2])
+    crc.accumulate([182])                                   # COMPONENT_METADATA's CRC extra
+    assert crc.crc == int.from_bytes(packet[-2:], "little"), "COMPONENT_METADATA framed with a wrong CRC"
+    payload = packet[10:10 + packet[1]].ljust(108, b"\0")    # MAVLink 2: 10 header bytes, then the payload
+    _time_boot_ms, file_crc = struct.unpack_from("<II", payload)
+    uri = payload[8:].split(b"\0")[0].decode()
+    assert uri == "mftp:///imu-gateway/general.json"
+
+    ftp = mavftp.MAVFTP(conn, 1, 1)
+    t0 = time.monotonic()
+    general = ftp.read("/imu-gateway/general.json", 1 << 20)
+    expected = _metadata_files()
+    assert general == expected.general and zlib.crc32(general) == file_crc
+    entry = json.loads(general)["metadataTypes"][0]
+    parameters = ftp.read(entry["uri"].removeprefix("mftp://"), 1 << 20)
+    print(f"\nMAVFTP (pymavlink): general.json {len(general)} B and parameters.json {len(parameters)} B "
+          f"in {time.monotonic() - t0:.2f} s")
+    assert parameters == expected.parameters and zlib.crc32(parameters) == entry["fileCrc"]
+
+    schemas = ROOT / "tests" / "data" / "component_metadata"
+    jsonschema.validate(json.loads(general), json.loads((schemas / "general.schema.json").read_text()))
+    # parameter.schema.json asks version >= 2, but QGroundControl reads parameter metadata of version 1
+    # only (CompInfoParam::setJson), as PX4 writes it: the file says 1 and is checked against the rest
+    parameter_schema = json.loads((schemas / "parameter.schema.json").read_text())
+    assert parameter_schema["properties"]["version"] == {
+        "description": "Version number for the format of this file.", "type": "integer", "minimum": 2}
+    del parameter_schema["properties"]["version"]["minimum"]
+    document = json.loads(parameters)
+    jsonschema.validate(document, parameter_schema)
+    assert document["version"] == 1
+    table = all_params(conn)
+    described = {p["name"]: p for p in document["parameters"]}
+    assert set(described) == set(table)
+    axes = described["MNT_AXES"]
+    assert [v["value"] for v in axes["values"]] == [123, 132, 213, 231, 312, 321]
+    assert (axes["decimalPlaces"], axes["increment"], axes["group"]) == (0, 1, "mounting")
+    assert [b["index"] for b in described["MNT_SIGNS"]["bitmask"]] == [0, 1, 2]
+    bias = described["CAL_AX_BIAS"]
+    assert (bias["units"], bias["default"], bias["min"], bias["group"]) == ("V", pytest.approx(1.83), 0.0,
+                                                                             "calibration")
+    assert described["CAL_AX_K"]["units"] == "gn/V"         # the schema's known unit "g" is grams
+    assert {p["group"] for p in document["parameters"]} == {"calibration", "mounting", "estimator", "streams"}
+
+    # read-only: nothing can be written there, and every other path is still refused
+    for opcode, path in ((6, b"/imu-gateway/general.json"), (8, b"/imu-gateway/parameters.json"),
+                         (4, b"@PARAM/param.pck")):
+        data = list(path) + [0] * (239 - len(path))
+        conn.mav.file_transfer_protocol_send(0, 1, 1, [9, 0, 0, opcode, len(path), 0, 0, 0, 0, 0, 0, 0] + data)
+        nak = wait(conn, "FILE_TRANSFER_PROTOCOL", where=lambda m, op=opcode: m.payload[5] == op)
+        assert (nak.payload[3], nak.payload[12]) == (129, 10)

@@ -13,15 +13,23 @@ import struct
 from pymavlink.dialects.v20 import common as mavlink
 
 from gateway import __version__
+from gateway.mavlink.accel_calibration import (
+    ACCELCAL_VEHICLE_POS_FAILED,
+    MAV_CMD_ACCELCAL_VEHICLE_POS,
+    AccelCalibration,
+    LevelCalibration,
+)
+from gateway.mavlink.component_metadata import GENERAL_PATH, ComponentMetadata, ComponentMetadataMessage, uri
 from gateway.mavlink.gyro_calibration import GyroCalibration
 from gateway.mavlink.publisher import MESSAGE_IDS, Publisher
 from gateway.mavlink.responder import Request, Responder
 
 log = logging.getLogger("imu-gateway")
 
-# what AUTOPILOT_VERSION advertises: integers in parameters are byte-wise (see parameters.to_wire)
+# what AUTOPILOT_VERSION advertises: parameters are REAL32 holding their numbers (see parameters.to_wire),
+# which a client that casts reads right
 CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
+                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
 
 # REQUEST_DATA_STREAM's stream ids → the messages ArduPilot puts in them
 DATA_STREAMS = {
@@ -57,13 +65,15 @@ class CommandProtocol:
     """COMMAND_LONG/COMMAND_INT and REQUEST_DATA_STREAM."""
 
     def __init__(self, publisher: Publisher, responder: Responder, gyro: GyroCalibration,
-                 sample_rate_hz: float) -> None:
+                 level: LevelCalibration, accel: AccelCalibration, sample_rate_hz: float,
+                 metadata: ComponentMetadata) -> None:
         self.publisher = publisher
+        self.metadata = metadata
         self.responder = responder
-        self.gyro = gyro
+        self.gyro, self.level, self.accel = gyro, level, accel
         self.sample_rate_hz = sample_rate_hz
         self.handlers = {"COMMAND_LONG": self.command, "COMMAND_INT": self.command,
-                         "REQUEST_DATA_STREAM": self.request_data_stream}
+                         "REQUEST_DATA_STREAM": self.request_data_stream, "COMMAND_ACK": self.command_ack}
 
     def _ack(self, request: Request, result: int) -> None:
         self.responder.reply(request, self.responder.mav.command_ack_encode(
@@ -82,6 +92,14 @@ class CommandProtocol:
             self._request_message(request, ProtocolVersionMessage.id)
         elif cmd == mavlink.MAV_CMD_PREFLIGHT_CALIBRATION:
             self._preflight_calibration(request)
+        elif cmd == MAV_CMD_ACCELCAL_VEHICLE_POS:
+            # a newer ground station's answer to "Place vehicle …"; FAILED (16777216) cancels
+            running = self.accel.running
+            if msg.param1 == ACCELCAL_VEHICLE_POS_FAILED:
+                self.accel.cancel()
+            elif msg.param1 in range(1, 7):
+                self.accel.answer(int(msg.param1))
+            self._ack(request, mavlink.MAV_RESULT_ACCEPTED if running else mavlink.MAV_RESULT_DENIED)
         else:
             self._ack(request, mavlink.MAV_RESULT_UNSUPPORTED)
 
@@ -100,21 +118,36 @@ class CommandProtocol:
             self._ack(request, mavlink.MAV_RESULT_DENIED)
             return
         hz = None if interval_us == 0 else 0.0 if interval_us == -1 else min(1e6 / interval_us, self.sample_rate_hz)
-        self.publisher.set_rate(request.endpoint, name, hz)
-        log.info("%s: %s at %s", request.endpoint.url, name, "its default rate" if hz is None else f"{hz:g} Hz")
+        self._set_rates(request, {name: hz})
         self._ack(request, mavlink.MAV_RESULT_ACCEPTED)
 
     def request_data_stream(self, request: Request) -> None:
         msg = request.msg
         names = (PUBLISHED_STREAMS if msg.req_stream_id == mavlink.MAV_DATA_STREAM_ALL
                  else DATA_STREAMS.get(msg.req_stream_id, ()))
+        rates: dict[str, float | None] = {}
         for name in names:
             if msg.start_stop == 0:
-                self.publisher.set_rate(request.endpoint, name, 0.0)
+                rates[name] = 0.0
             elif msg.req_message_rate > 0:
                 # a stream request starts the attitude quaternion only when asked by name
                 if name != "ATTITUDE_QUATERNION" or self.publisher.defaults_hz[name] > 0:
-                    self.publisher.set_rate(request.endpoint, name, float(msg.req_message_rate))
+                    rates[name] = float(msg.req_message_rate)
+        self._set_rates(request, rates)
+
+    def _set_rates(self, request: Request, rates: dict[str, float | None]) -> None:
+        """Apply a ground station's rates to its link; one log line says what changed (nothing when a
+        request repeats, as MAVProxy's every few seconds)."""
+        link = self.publisher.link_for(request.endpoint)
+        before = dict(link.rates_hz)
+        for name, hz in rates.items():
+            self.publisher.set_rate(request.endpoint, name, hz)
+        changed = [f"{name} {before[name]:g} → {link.rates_hz[name]:g} Hz" for name in rates
+                   if link.rates_hz[name] != before[name]]
+        if changed:
+            log.info("%s: %s from %d:%d changes this link's rates: %s", request.endpoint.url,
+                     request.msg.get_type() if request.msg.get_type() == "REQUEST_DATA_STREAM"
+                     else "SET_MESSAGE_INTERVAL", *request.sender, ", ".join(changed))
 
     def _request_message(self, request: Request, msg_id: int | None) -> None:
         reply: mavlink.MAVLink_message | None
@@ -122,6 +155,9 @@ class CommandProtocol:
             reply = self.autopilot_version()
         elif msg_id == ProtocolVersionMessage.id:
             reply = ProtocolVersionMessage()
+        elif msg_id == ComponentMetadataMessage.id:
+            reply = ComponentMetadataMessage(self.publisher.time_boot_ms, self.metadata.general_crc,
+                                             uri(GENERAL_PATH))
         else:
             name = self._message_name(msg_id)
             reply = self.publisher.build(name) if name else None
@@ -144,12 +180,30 @@ class CommandProtocol:
             others = (msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
         else:
             others = (msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z)
-        if msg.param1 != 1 or any(others):
+        accel_kind = others[3]            # param5: 1 accelerometer, 2 level horizon
+        if msg.param1 == 0 and not any(others):
+            # all zero: stop what runs (QGroundControl's cancel)
+            self._ack(request, mavlink.MAV_RESULT_ACCEPTED if self.accel.running else mavlink.MAV_RESULT_DENIED)
+            self.accel.cancel()
+            return
+        if not ((msg.param1 == 1 and not any(others)) or
+                (msg.param1 == 0 and accel_kind in (1, 2) and not any(others[:3] + others[4:]))):
             self._ack(request, mavlink.MAV_RESULT_UNSUPPORTED)
             self.responder.statustext(request, mavlink.MAV_SEVERITY_INFO,
-                                      "this IMU calibrates its gyro only (param1=1)")
+                                      "supported: gyro p1=1, accel p5=1, level p5=2")
             return
-        self.gyro.start(request, lambda result: self._ack(request, result))
+        if self.gyro.running or self.level.running or self.accel.running:
+            self._ack(request, mavlink.MAV_RESULT_TEMPORARILY_REJECTED)
+            self.responder.statustext(request, mavlink.MAV_SEVERITY_WARNING, "a calibration is running")
+            return
+        self._ack(request, mavlink.MAV_RESULT_IN_PROGRESS)
+        (self.gyro if msg.param1 == 1 else self.accel if accel_kind == 1 else self.level).start(request)
+
+    def command_ack(self, request: Request) -> None:
+        """MAVProxy's answer to "Place vehicle …": COMMAND_ACK with command = the position, result 1."""
+        msg = request.msg
+        if self.accel.running and msg.result == 1 and 1 <= msg.command <= 6:
+            self.accel.answer(msg.command)
 
 
 class QuietProtocols:

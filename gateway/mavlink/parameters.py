@@ -34,6 +34,10 @@ log = logging.getLogger("imu-gateway")
 REAL32, INT32 = mavlink.MAV_PARAM_TYPE_REAL32, mavlink.MAV_PARAM_TYPE_INT32
 MAX_NAME = 16
 
+# a level trim corrects a board mounted a little off level, as ArduPilot's AHRS_TRIM (±10°); more is a
+# mounting to fix with MNT_AXES/MNT_SIGNS
+MAX_TRIM_DEG = 10.0
+
 # mounting as two integers a ground station can set one at a time: each value
 # of either is a valid mounting, so no intermediate state is ever refused
 MOUNT_PERMUTATIONS = (123, 132, 213, 231, 312, 321)
@@ -63,12 +67,16 @@ class Refusal(str):
         return refusal
 
 
-def to_wire(param_kind: int, value: float) -> float:
-    """PARAM_VALUE's float field for ``value``: integers byte-wise (their int32 bits), as QGroundControl
-    and MAVSDK read a generic autopilot's parameters (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)."""
-    if param_kind == INT32:
-        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
-    return float(value)
+def to_wire(value: float) -> tuple[float, int]:
+    """PARAM_VALUE's (param_value, param_type) for ``value``: every parameter REAL32 holding its number.
+
+    An integer typed INT32 would have to be encoded byte-wise or C-cast, and clients disagree which:
+    MAVProxy casts for every autopilot but PX4, MAVSDK casts only for ArduPilot, QGroundControl goes
+    by AUTOPILOT_VERSION's capability bits. A REAL32 is read the same by all of them, and every value
+    of this table is exact in a float (whole numbers here are far below 2**24). Which parameters are
+    whole numbers is said by the parameter metadata (decimal places 0) and enforced on PARAM_SET.
+    """
+    return float(value), REAL32
 
 
 _BYTEWISE = {mavlink.MAV_PARAM_TYPE_UINT8: "<Bxxx", mavlink.MAV_PARAM_TYPE_INT8: "<bxxx",
@@ -77,12 +85,14 @@ _BYTEWISE = {mavlink.MAV_PARAM_TYPE_UINT8: "<Bxxx", mavlink.MAV_PARAM_TYPE_INT8:
 
 
 def from_wire(param: Param, wire_type: int, wire_value: float) -> float | Refusal:
-    """The value a PARAM_SET means. An integer type on the wire is byte-wise; REAL32 (or 0) for an INT32
-    parameter is the number itself, as ArduPilot takes it, so MAVProxy's plain ``param set`` works.
+    """The value a PARAM_SET means, in whichever form a client sends it.
 
-    A client that types the value INT32 but sends the number itself (C-cast, as pymavlink's plain
-    ``param_set_send`` does) is understood too when only that reading is a valid value: a byte-wise
-    integer of this table's size is a denormal float, never a whole number like 4.0.
+    REAL32 (or 0) is the number itself: MAVProxy's ``param set``, MAVSDK's set of a REAL32, ArduPilot's
+    rule. An integer type is what a client that once read this parameter as INT32 sends (older
+    gateways said INT32): byte-wise (MAVSDK, QGroundControl for a generic autopilot) or C-cast
+    (pymavlink's plain ``param_set_send``). The byte-wise reading is taken unless only the C-cast one
+    is a valid value: a byte-wise integer of this table's size is a denormal float, never a whole
+    number like 4.0.
     """
     if wire_type in _BYTEWISE:
         if param.kind != INT32:
@@ -102,7 +112,7 @@ class Param:
     """One parameter: how to read it, how to apply it, and what it means."""
 
     name: str
-    kind: int                      # REAL32 or INT32
+    kind: int                      # INT32: a whole number (sent as REAL32 all the same, see to_wire)
     unit: str
     doc: str
     get: Callable[[], float]
@@ -112,6 +122,9 @@ class Param:
     # where an override persists: "settings" for all boards, "board" per board file (gyro,
     # mounting), "range" per board file and accelerometer range
     group: str = "settings"
+    # what a ground station shows for a whole-number parameter: its named values, its named bits
+    values: tuple[tuple[int, str], ...] = ()
+    bits: tuple[tuple[int, str], ...] = ()
 
     def __post_init__(self) -> None:
         if len(self.name) > MAX_NAME:
@@ -128,6 +141,8 @@ class ParamStore:
         if len(self.index) != len(params):
             raise ValueError("duplicate parameter names")
         self.path = path
+        # each value before any override: the board file's, the config's, the estimator's (metadata)
+        self.defaults = {p.name: p.get() for p in params}
         self.calibration_keys = {"board": board_key, "range": range_key}
         # only what a ground station set (or the file held) is written back, so a later edit of
         # the board file is not silently undone by a stale copy of every value
@@ -166,6 +181,25 @@ class ParamStore:
             return Refusal(f"{name}: {exc}")
         self.overridden.add(name)
         if persist and self._saver is not None:
+            self._saver.changed()
+        return None
+
+    def set_all(self, values: dict[str, float]) -> Refusal | None:
+        """Apply several values as one change: all of them, or (refused, or failing) none."""
+        before = {}
+        overridden = set(self.overridden)
+        for name, value in values.items():
+            found = self.find(name)
+            if found is not None:
+                before[name] = found[1].get()
+            refused = self.set(name, value, persist=False)
+            if refused is not None:
+                for done, old in before.items():
+                    if done != name:
+                        self.set(done, old, persist=False)
+                self.overridden = overridden
+                return refused
+        if self._saver is not None:
             self._saver.changed()
         return None
 
@@ -400,10 +434,27 @@ class CalibrationParams:
         out.append(Param("CAL_ACC_RANGE_G", REAL32, "g", "accelerometer g-select range in use (--accel-range)",
                          lambda: float(self.calibration.accel_range.rstrip("g")), None))
         out.append(Param("MNT_AXES", INT32, "", "body x, y, z from board axes, digit per axis: 123 as is, 213 "
-                         "swaps x and y", self._get_axes, self._set_axes, 123, 321, group="board"))
-        out.append(Param("MNT_SIGNS", INT32, "", "bit 0, 1, 2 set: body x, y, z negated", self._get_signs,
-                         self._set_signs, 0, 7, group="board"))
+                         "swaps x and y", self._get_axes, self._set_axes, 123, 321, group="board",
+                         values=tuple((p, "body x, y, z = board " + ", ".join(AXES[int(d) - 1] for d in str(p)))
+                                      for p in MOUNT_PERMUTATIONS)))
+        out.append(Param("MNT_SIGNS", INT32, "", "body axes negated: bit 0, 1, 2 for x, y, z", self._get_signs,
+                         self._set_signs, 0, 7, group="board",
+                         bits=tuple((i, f"body {axis} negated") for i, axis in enumerate(AXES))))
+        out += [self._trim_param(i, angle) for i, angle in enumerate(("ROLL", "PITCH"))]
         return out
+
+    def _trim_param(self, index: int, angle: str) -> Param:
+        def get() -> float:
+            return self.calibration.board.level_trim_deg[index]
+
+        def apply(value_deg: float) -> None:
+            trim = list(self.calibration.board.level_trim_deg)
+            trim[index] = float(value_deg)
+            self._rebuild(level_trim_deg=(trim[0], trim[1]))
+
+        return Param(f"MNT_TRIM_{angle}", REAL32, "deg", f"{angle.lower()} of the board in the vehicle, taken "
+                     "out so a level vehicle reads level (set by the ground station's level horizon)",
+                     get, apply, -MAX_TRIM_DEG, MAX_TRIM_DEG, group="board")
 
     def _get_axes(self) -> float:
         a = [board_axis + 1 for board_axis, _ in self.calibration.board.mounting]

@@ -4,9 +4,11 @@ Every message a ground station sends reaches ``MavlinkService.poll``, which
 takes it apart (one pymavlink parser per client), lets the router decide
 whether it is taken and where it is forwarded (``routing``), and hands it to
 the protocol that answers it: parameters (``param_protocol``), commands and
-message rates (``commands``), the gyro calibration (``gyro_calibration``),
-MAVFTP (``ftp``). Handlers answer through a ``Responder``: to the client that
-asked, or to every link where the protocol says broadcast.
+message rates (``commands``), the gyro calibration (``gyro_calibration``), the
+accelerometer's level horizon and six-position calibration (``accel_calibration``),
+MAVFTP (``ftp``) with the component metadata (``component_metadata``). Handlers
+answer through a ``Responder``: to the client that asked, or to every link
+where the protocol says broadcast.
 
 Each poll has a budget: at most :data:`MESSAGES_PER_POLL` messages taken and
 :data:`REPLIES_PER_POLL` replies built, clients served in turn; what is left
@@ -28,7 +30,9 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from fusion.boards import Calibration
 from gateway.errors import UserError
+from gateway.mavlink.accel_calibration import AccelCalibration, LevelCalibration
 from gateway.mavlink.commands import CommandProtocol, QuietProtocols
+from gateway.mavlink.component_metadata import ComponentMetadata
 from gateway.mavlink.endpoints import Endpoint
 from gateway.mavlink.ftp import FtpProtocol
 from gateway.mavlink.gyro_calibration import GyroCalibration, Tappable
@@ -84,9 +88,16 @@ class MavlinkService:
         self.param_protocol = ParamProtocol(params, self.responder)
         self.gyro = GyroCalibration(pipeline, calibration, params, self.responder, sample_rate_hz,
                                     self.param_protocol.broadcast)
+        self.level = LevelCalibration(pipeline, calibration, params, self.responder, sample_rate_hz,
+                                      self.param_protocol.broadcast)
+        self.accel = AccelCalibration(pipeline, calibration, params, self.responder, sample_rate_hz,
+                                      self.param_protocol.broadcast)
+        self.metadata = ComponentMetadata(params, calibration().board.name)
+        self.ftp = FtpProtocol(self.responder, self.metadata.files)
+        commands = CommandProtocol(publisher, self.responder, self.gyro, self.level, self.accel, sample_rate_hz,
+                                   self.metadata)
         self._handlers: dict[str, Callable[[Request], None]] = {}
-        for protocol in (self.param_protocol, CommandProtocol(publisher, self.responder, self.gyro, sample_rate_hz),
-                         QuietProtocols(publisher, self.responder), FtpProtocol(self.responder)):
+        for protocol in (self.param_protocol, commands, QuietProtocols(publisher, self.responder), self.ftp):
             self._handlers.update(protocol.handlers)
         self._parsers: OrderedDict[tuple[int, Hashable], tuple[Endpoint, Hashable, mavlink.MAVLink]] = OrderedDict()
         self._ready: deque[tuple[int, Hashable]] = deque()   # clients with bytes waiting, in turn
@@ -102,7 +113,7 @@ class MavlinkService:
     @property
     def busy(self) -> bool:
         """Work left over from the last poll (buffered messages, parameter lists being sent): poll again soon."""
-        return bool(self._ready) or self.param_protocol.streaming
+        return bool(self._ready) or self.param_protocol.streaming or self.ftp.streaming
 
     def close(self) -> None:
         """Save pending parameter changes."""
@@ -135,7 +146,10 @@ class MavlinkService:
             taken.append(msg)
             self._handle(Request(endpoint, client, msg))
         self.param_protocol.pump(max(0, REPLIES_PER_POLL - self.responder.sent))
+        self.ftp.pump(max(0, REPLIES_PER_POLL - self.responder.sent))
         self.gyro.poll()
+        self.level.poll()
+        self.accel.poll()
         return taken
 
     def _buffer(self, endpoint: Endpoint, client: Hashable, data: bytes) -> None:
