@@ -230,6 +230,21 @@ class MavProxy:
                     raise AssertionError("MAVProxy exited:\n" + "\n".join(self.lines))
                 self.lines.append(line.rstrip())
 
+    def shown(self, name: str, expected: float, timeout_s: float = 5.0) -> float:
+        """What ``param show NAME`` prints, asked again until it is ``expected`` or the time is up.
+
+        MAVProxy's ``param set`` is queued and its cache updated when the PARAM_VALUE comes back, so
+        a ``param show`` right after a set can still print the old value on a busy machine.
+        """
+        deadline = time.monotonic() + timeout_s
+        while True:
+            since = len(self.lines)
+            self.command(f"param show {name}")
+            value = float(self.wait_for(rf"{name}\s+([-\d.e+]+)", timeout_s, since).group(1))
+            if value == pytest.approx(expected) or time.monotonic() > deadline:
+                return value
+            time.sleep(0.2)
+
     def close(self) -> None:
         if self.proc.stdin:
             self.proc.stdin.close()
@@ -258,17 +273,14 @@ def test_mavproxy_counts_no_loss_sets_and_shows_both_kinds_and_sees_no_fence(sta
         params = Param(system)
         until(lambda: params.get_param_float("MNT_AXES") == 213, 5, "MAVProxy's integer set not seen by MAVSDK")
         assert params.get_param_float("CAL_AZ_BIAS") == pytest.approx(1.9)
-        proxy.command("param show CAL_AZ_BIAS")
-        assert float(proxy.wait_for(r"CAL_AZ_BIAS\s+([-\d.]+)", 5).group(1)) == pytest.approx(1.9)
-        proxy.command("param show MNT_AXES")
-        assert float(proxy.wait_for(r"MNT_AXES\s+([-\d.e+]+)", 5).group(1)) == 213
+        assert proxy.shown("CAL_AZ_BIAS", 1.9) == pytest.approx(1.9)
+        assert proxy.shown("MNT_AXES", 213) == 213
         # a set MAVProxy thinks failed it says so and sends again, 1 s apart: wait those out, then
         # MAVSDK's integer set is seen by MAVProxy too
         time.sleep(2.5)
         params.set_param_float("MNT_AXES", 312)
         proxy.command("param fetch MNT_AXES")
-        proxy.command("param show MNT_AXES")
-        proxy.wait_for(r"MNT_AXES\s+312\b", 5)
+        assert proxy.shown("MNT_AXES", 312) == 312
         print("\n".join(line for line in proxy.lines if "MNT_AXES" in line))
         assert not any("Failed" in line for line in proxy.lines), "\n".join(proxy.lines)
         # MAVProxy retries silently: the gateway saw each set once
