@@ -8,10 +8,6 @@ from __future__ import annotations
 
 import os
 import re
-import select
-import shutil
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -19,7 +15,7 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from tests.support import Gateway, free_udp_port
+from tests.support import Gateway, MavProxy, free_udp_port, needs_mavproxy
 
 mavsdk = pytest.importorskip("mavsdk", reason="MAVSDK not installed (make test installs the test extra)")
 from mavsdk.plugins.param import Param, ParamError, ParamResult  # noqa: E402
@@ -27,11 +23,6 @@ from mavsdk.plugins.telemetry import Telemetry  # noqa: E402
 
 # real time: gateway subprocesses and their sockets
 pytestmark = pytest.mark.slow
-
-MAVPROXY = shutil.which("mavproxy.py") or str(Path(sys.executable).with_name("mavproxy.py"))
-needs_mavproxy = pytest.mark.skipif(not os.path.exists(MAVPROXY), reason="MAVProxy not installed "
-                                    "(make test installs it: pip install --no-deps MAVProxy)")
-
 
 @pytest.fixture(autouse=True)
 def private_home(tmp_path, monkeypatch):
@@ -190,67 +181,6 @@ def test_mavsdk_changes_a_message_rate(start, ground_station):
 
 
 # ---------------------------------------------------------------- MAVProxy
-
-class MavProxy:
-    """mavproxy.py with its console on pipes; lines read with a deadline, never a blocking read."""
-
-    def __init__(self, args: list[str], home: Path) -> None:
-        home.mkdir(exist_ok=True)
-        # unbuffered: each console line reaches the pipe when printed, not when a block fills
-        self.proc = subprocess.Popen([sys.executable, MAVPROXY, *args, "--nodtr", "--state-basedir", str(home)],
-                                     cwd=home, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, text=True, bufsize=1,
-                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
-        self.lines: list[str] = []
-
-    def command(self, text: str) -> None:
-        assert self.proc.stdin is not None
-        self.proc.stdin.write(text + "\n")
-        self.proc.stdin.flush()
-
-    def wait_for(self, pattern: str, timeout_s: float, since: int = 0) -> re.Match:
-        """The first line from line ``since`` on that matches."""
-        deadline = time.monotonic() + timeout_s
-        regex = re.compile(pattern)
-        checked = since
-        while True:
-            for line in self.lines[checked:]:
-                found = regex.search(line)
-                if found:
-                    return found
-            checked = len(self.lines)
-            if time.monotonic() > deadline:
-                raise AssertionError(f"MAVProxy printed no {pattern!r} in {timeout_s} s:\n" + "\n".join(self.lines))
-            stdout = self.proc.stdout
-            assert stdout is not None
-            ready, _, _ = select.select([stdout], [], [], 0.1)
-            if ready:
-                line = stdout.readline()
-                if not line:
-                    raise AssertionError("MAVProxy exited:\n" + "\n".join(self.lines))
-                self.lines.append(line.rstrip())
-
-    def shown(self, name: str, expected: float, timeout_s: float = 5.0) -> float:
-        """What ``param show NAME`` prints, asked again until it is ``expected`` or the time is up.
-
-        MAVProxy's ``param set`` is queued and its cache updated when the PARAM_VALUE comes back, so
-        a ``param show`` right after a set can still print the old value on a busy machine.
-        """
-        deadline = time.monotonic() + timeout_s
-        while True:
-            since = len(self.lines)
-            self.command(f"param show {name}")
-            value = float(self.wait_for(rf"{name}\s+([-\d.e+]+)", timeout_s, since).group(1))
-            if value == pytest.approx(expected) or time.monotonic() > deadline:
-                return value
-            time.sleep(0.2)
-
-    def close(self) -> None:
-        if self.proc.stdin:
-            self.proc.stdin.close()
-        self.proc.kill()
-        self.proc.wait(5)
-
 
 @needs_mavproxy
 @pytest.mark.slow(seconds=17)

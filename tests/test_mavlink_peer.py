@@ -9,7 +9,6 @@ from __future__ import annotations
 import math
 import os
 import re
-import shutil
 import socket
 import struct
 import subprocess
@@ -24,7 +23,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from fusion.boards import load_board
 from fusion.sim import SCENARIOS, FlightSimulator
-from tests.support import Gateway, free_udp_port
+from tests.support import Gateway, MavProxy, free_udp_port, needs_mavproxy
 
 # real time: gateway subprocesses and their sockets
 pytestmark = pytest.mark.slow
@@ -358,47 +357,20 @@ def test_bad_signing_key_file_is_a_clear_error(tmp_path):
 
 # ---------------------------------------------------------------- MAVProxy, a real ground station
 
-MAVPROXY = shutil.which("mavproxy.py") or str(Path(sys.executable).with_name("mavproxy.py"))
-needs_mavproxy = pytest.mark.skipif(not os.path.exists(MAVPROXY), reason="MAVProxy not installed "
-                                    "(make test installs it: pip install --no-deps MAVProxy)")
-
-
 @needs_mavproxy
 def test_mavproxy_loads_every_parameter_and_its_param_set_persists(start, tmp_path):
     port = free_udp_port()
     gw = start("run", "--out", f"udpout:127.0.0.1:{port}")
-    home = tmp_path / "home"
-    home.mkdir()
-    env = {**os.environ, "HOME": str(home)}
-    proxy = subprocess.Popen([sys.executable, MAVPROXY, f"--master=udpin:127.0.0.1:{port}", "--nodtr",
-                              "--state-basedir", str(home)], cwd=home, env=env, stdin=subprocess.PIPE,
-                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1)
+    proxy = MavProxy([f"--master=udpin:127.0.0.1:{port}"], tmp_path / "home")
     try:
-        lines: list[str] = []
-        detected = received = None
-        deadline = time.monotonic() + 25
-        import select
-        while time.monotonic() < deadline and received is None:
-            ready, _, _ = select.select([proxy.stdout], [], [], 0.2)
-            if not ready:
-                continue
-            line = proxy.stdout.readline()
-            if not line:
-                break
-            lines.append(line.rstrip())
-            if "Detected vehicle 1:1" in line:
-                detected = time.monotonic()
-            if "Received" in line and "parameters" in line:
-                received = time.monotonic()
-                count = int(line.split("Received")[1].split()[0])
-        output = "\n".join(lines)
-        assert detected is not None, f"MAVProxy did not detect the vehicle:\n{output}"
-        assert received is not None, f"MAVProxy did not load parameters:\n{output}"
+        proxy.wait_for(r"Detected vehicle 1:1", 25)
+        detected = time.monotonic()
+        count = int(proxy.wait_for(r"Received (\d+) parameters", 25).group(1))
+        received = time.monotonic()
         print(f"\nMAVProxy: {count} parameters {received - detected:.2f} s after detecting the vehicle")
         assert received - detected < 3.0
 
-        proxy.stdin.write("param set SR_HIGHRES_IMU 5\n")
-        proxy.stdin.flush()
+        proxy.command("param set SR_HIGHRES_IMU 5")
         params_file = tmp_path / "params.yaml"
         deadline = time.monotonic() + 5
         while time.monotonic() < deadline:
@@ -409,9 +381,7 @@ def test_mavproxy_loads_every_parameter_and_its_param_set_persists(start, tmp_pa
         else:
             raise AssertionError("MAVProxy's param set did not reach the gateway")
     finally:
-        proxy.stdin.close()
-        proxy.kill()
-        proxy.wait(5)
+        proxy.close()
     assert gw.terminate() == 0
     start("run", "--out", f"udpout:127.0.0.1:{port}")
     conn = connect(port)
