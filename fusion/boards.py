@@ -27,7 +27,7 @@ import numpy as np
 import yaml
 
 from fusion import validation as check
-from fusion.yamlfile import parse_yaml, write_atomically
+from fusion.yamlfile import parse_yaml, read_text, write_atomically
 
 CHANNELS = ("ax", "ay", "az", "wx", "wy", "wz")
 AXES = ("x", "y", "z")
@@ -36,7 +36,7 @@ SHIPPED_BOARDS = ("ts1", "ts2")
 STANDARD_GRAVITY_MS2 = 9.80665
 
 
-class BoardError(ValueError):
+class BoardError(check.InputError):
     """A board file that cannot be used, with the reason and the file named."""
 
 
@@ -147,9 +147,17 @@ class Calibration:
         return np.clip(np.rint(volts / self.volts_per_count), 0, full_scale).astype(np.int64)
 
 
+# Keys of a board file and of its axis entries; an axis entry may also hold the residuals of the
+# calibration run that last wrote it, which the loader keeps but does not use.
+BOARD_KEYS = ("name", "source", "vref_v", "adc_bits", "gyro_range_dps", "mounting", "accel", "gyro",
+              "calibration_log")
+RESIDUAL_KEYS = ("rms_error_g", "rms_error_deg", "k_sd_dps_per_v", "bias_sd_v")
+
+
 def _axis(entry: Any, where: str, k_key: str) -> AxisCalibration:
     if not isinstance(entry, dict) or "bias_v" not in entry or k_key not in entry:
         raise BoardError(f"{where}: expected {{bias_v: VOLTS, {k_key}: NUMBER}}, got {entry!r}")
+    check.known_keys(entry, ("bias_v", k_key, *RESIDUAL_KEYS), where, error=BoardError)
     bias = check.number(entry["bias_v"], f"{where}.bias_v", error=BoardError)
     k = check.number(entry[k_key], f"{where}.{k_key}", error=BoardError)
     if k == 0:
@@ -163,6 +171,7 @@ def _triple(entry: Any, where: str, k_key: str) -> tuple[AxisCalibration, AxisCa
     missing = [a for a in AXES if a not in entry]
     if missing:
         raise BoardError(f"{where}: axis {', '.join(missing)} missing")
+    check.known_keys(entry, AXES, where, error=BoardError)
     x, y, z = (_axis(entry[a], f"{where}.{a}", k_key) for a in AXES)
     return x, y, z
 
@@ -197,6 +206,7 @@ def board_from_dict(data: Any, path: str) -> Board:
     """Validate a parsed board file; every error names the file and the key."""
     if not isinstance(data, dict):
         raise BoardError(f"board file {path}: expected a mapping at the top level")
+    check.known_keys(data, BOARD_KEYS, f"board file {path}", error=BoardError)
     for key in ("name", "source", "accel", "gyro"):
         if key not in data:
             raise BoardError(f"board file {path}: key {key!r} missing")
@@ -211,8 +221,9 @@ def board_from_dict(data: Any, path: str) -> Board:
     vref = check.number(data.get("vref_v", 3.3), f"board file {path}: vref_v (V)", high=10, above=0, error=BoardError)
     bits = check.whole_number(data.get("adc_bits", 12), f"board file {path}: adc_bits", 1, 16, error=BoardError)
     return Board(
-        name=str(data["name"]),
-        source=str(data["source"]).strip(),
+        name=check.text(data["name"], f"board file {path}: name", "the board's name", error=BoardError),
+        source=check.text(data["source"], f"board file {path}: source", "where the calibration comes from",
+                          error=BoardError).strip(),
         path=path,
         vref_v=vref,
         adc_bits=bits,
@@ -248,11 +259,8 @@ def read_board_data(name_or_path: str) -> tuple[Any, str]:
             raise BoardError(
                 f"unknown board {name_or_path!r}: not one of {', '.join(SHIPPED_BOARDS)} and no such file"
             )
-        try:
-            text = p.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise BoardError(f"board file {p}: {exc.strerror}") from None
         path = str(p)
+        text = read_text(p, f"board file {path}", BoardError)
     return parse_yaml(text, f"board file {path}", BoardError), path
 
 

@@ -17,13 +17,17 @@ goes the same way.
 from __future__ import annotations
 
 import csv
+import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Callable, TypeVar
 
 import numpy as np
 
 from fusion.boards import STANDARD_GRAVITY_MS2, Calibration
+from fusion.validation import InputError
+from fusion.yamlfile import read_text
 
 G_MS2 = STANDARD_GRAVITY_MS2
 BROAD_CITATION = ("BROAD: D. Laidig, M. Caruso, A. Cereatti, T. Seel, Data 6 (7) 2021, "
@@ -39,8 +43,30 @@ CSV_TILT = ("roll_deg", "pitch_deg")
 CSV_SCORED = "scored"
 
 
-class RecordingError(ValueError):
+class RecordingError(InputError):
     """A recording that cannot be read as a trial; the message names the file and what is wrong."""
+
+
+Reader = TypeVar("Reader", bound=Callable[..., "ReferenceTrial"])
+
+
+def trial_reader(kind: str) -> Callable[[Reader], Reader]:
+    """Wrap a reader of ``kind`` files (its first argument the path) in the common error path: whatever
+    the bytes, it returns a trial or raises one line of :class:`RecordingError` naming the file."""
+    def wrap(read: Reader) -> Reader:
+        @functools.wraps(read)
+        def reading(path: str | Path, *args: Any, **kwargs: Any) -> ReferenceTrial:
+            try:
+                with np.errstate(all="ignore"):
+                    return read(path, *args, **kwargs)
+            except RecordingError:
+                raise
+            except (ValueError, TypeError, IndexError, KeyError, AttributeError, OverflowError) as exc:
+                # a file a parser half-understood: its arrays have the wrong shapes, types or sizes
+                why = " ".join(str(exc).split())[:200]
+                raise RecordingError(f"{path}: not readable as {kind} ({type(exc).__name__}: {why})") from None
+        return reading  # type: ignore[return-value]
+    return wrap
 
 
 @dataclass
@@ -104,14 +130,16 @@ def _still_start_s(scored: np.ndarray, rate_hz: float) -> float:
     return float(moving[0] / rate_hz) if len(moving) else len(scored) / rate_hz
 
 
+@trial_reader("a BROAD trial (.mat)")
 def read_broad(path: str | Path) -> ReferenceTrial:
     """One BROAD trial (``.mat``) in body FRD; scored over its ``movement`` phase where the cameras saw it."""
     from scipy.io import loadmat
     path = Path(path)
     try:
         data = loadmat(str(path))
-    except (OSError, ValueError, NotImplementedError) as exc:
-        raise RecordingError(f"{path}: not a readable MATLAB file ({exc})") from None
+    except Exception as exc:  # scipy's MATLAB parser raises many kinds of error on damaged files
+        why = " ".join(str(exc).split())[:200]
+        raise RecordingError(f"{path}: not a readable MATLAB file ({why})") from None
     missing = [k for k in ("imu_acc", "imu_gyr", "opt_quat", "movement", "sampling_rate") if k not in data]
     if missing:
         raise RecordingError(f"{path}: not a BROAD trial, {', '.join(missing)} missing")
@@ -128,16 +156,13 @@ def read_broad(path: str | Path) -> ReferenceTrial:
                           _still_start_s(movement, rate_hz), BROAD_CITATION)
 
 
+@trial_reader("a reference CSV")
 def read_reference_csv(path: str | Path) -> ReferenceTrial:
     """A CSV with a header: ``t_s``, ``ax_g`` … ``wz_dps`` (body FRD), then ``qw qx qy qz`` (body → NED)
     or ``roll_deg pitch_deg``, optionally ``scored`` (1 where errors count; default everywhere after
     the still start, which is the samples before the first motion of more than 10 °/s)."""
     path = Path(path)
-    try:
-        with open(path, newline="", encoding="utf-8") as f:
-            rows = list(csv.reader(f))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise RecordingError(f"{path}: cannot read ({exc})") from None
+    rows = list(csv.reader(read_text(path, str(path), RecordingError).splitlines()))
     if len(rows) < 3:
         raise RecordingError(f"{path}: expected a header row and at least two samples")
     header = [h.strip() for h in rows[0]]

@@ -11,8 +11,27 @@ what it needs to fly.
 
 from __future__ import annotations
 
+import difflib
 import math
-from typing import Any, Sequence
+from typing import Any, Iterable, Sequence
+
+
+class InputError(ValueError):
+    """A file or value the user gave that cannot be used; the message names the file and the line or key.
+
+    Every reader's own error derives from it, so each command turns them all
+    into one line and exit status 2.
+    """
+
+
+def known_keys(data: dict, known: Iterable[str], where: str, *, error: type[Exception] = InputError) -> None:
+    """Refuse a key of ``data`` that is not in ``known``, naming the closest known one."""
+    names = list(known)
+    for key in data:
+        if key not in names:
+            close = difflib.get_close_matches(str(key), names, n=1)
+            hint = f"did you mean {close[0]}?" if close else f"known keys: {', '.join(names)}"
+            raise error(f"{where}: unknown key {key!r} ({hint})")
 
 
 def _expected(error: type[Exception], where: str, what: str, value: Any) -> Exception:

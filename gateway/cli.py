@@ -19,10 +19,9 @@ import time
 from importlib import metadata
 from typing import Sequence
 
-from fusion.boards import BoardError
+from fusion.validation import InputError
 from gateway import __version__
 from gateway.commandline import add_pipeline_options, load_pipeline_config, serve, stopped_by_signal
-from gateway.errors import UserError
 from gateway.files.capture import record_link
 from gateway.links import SOURCE_FORMS, open_link
 from gateway.runner import NO_FRAMES_HINT, run_live, summary
@@ -121,7 +120,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         datefmt="%H:%M:%S")
     try:
         return args.func(args)
-    except (UserError, BoardError) as exc:
+    except InputError as exc:
         print(f"imu-gateway: error: {exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:

@@ -9,13 +9,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from importlib import resources
-from pathlib import Path
 from typing import Any
 
 from fusion import validation as check
 from fusion.boards import ACCEL_RANGES
 from fusion.estimators import ESTIMATORS
-from fusion.yamlfile import parse_yaml
+from fusion.yamlfile import parse_yaml, read_text
 from gateway.errors import UserError
 from gateway.mavlink.publisher import PUBLISHED
 
@@ -63,16 +62,8 @@ def load_config(path: str | None, overrides: dict[str, Any]) -> GatewayConfig:
     merged = shipped_defaults()
     origin = {key: "config/gateway.yaml" for key in merged}
     if path is not None:
-        p = Path(path)
-        try:
-            text = p.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise ConfigError(f"config file {path}: cannot read ({exc.strerror})") from None
-        user = _read_yaml(text, f"config file {path}")
-        unknown = sorted(set(user) - set(GatewayConfig.__dataclass_fields__))
-        if unknown:
-            raise ConfigError(f"config file {path}: unknown key {', '.join(map(repr, unknown))} "
-                              f"(known: {', '.join(GatewayConfig.__dataclass_fields__)})")
+        user = _read_yaml(read_text(path, f"config file {path}", ConfigError), f"config file {path}")
+        check.known_keys(user, GatewayConfig.__dataclass_fields__, f"config file {path}", error=ConfigError)
         rates = user.pop("message_rates_hz", None)
         if rates is not None:
             if not isinstance(rates, dict):
@@ -111,11 +102,9 @@ def _validate(raw: dict[str, Any], origin: dict[str, str]) -> GatewayConfig:
     rates = raw.get("message_rates_hz") or {}
     if not isinstance(rates, dict):
         raise ConfigError(f"{at('message_rates_hz')}: expected a mapping of message name to Hz, got {rates!r}")
+    check.known_keys(rates, PUBLISHED, at("message_rates_hz"), error=ConfigError)
     checked_rates = {}
     for name, hz in rates.items():
-        if name not in PUBLISHED:
-            raise ConfigError(f"{at('message_rates_hz')}: {name!r} is not a message the gateway sends "
-                              f"({', '.join(PUBLISHED)})")
         checked_rates[name] = check.number(hz, f"{at('message_rates_hz')}: {name} (Hz)", 0, 1000, error=ConfigError)
     return GatewayConfig(
         source=source,

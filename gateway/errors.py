@@ -1,7 +1,9 @@
 """The error types a command turns into ``imu-gateway: error: …`` and exit status 2."""
 
+from fusion.validation import InputError
 
-class UserError(ValueError):
+
+class UserError(InputError):
     """Something the user gave (a flag, a file, a device) that cannot be used; the message says what and where."""
 
 

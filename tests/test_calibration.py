@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from fusion.boards import BoardError, load_board
 
@@ -95,6 +97,50 @@ def test_bad_board_files_say_what_and_where(tmp_path, text, message):
     with pytest.raises(BoardError, match=message) as info:
         load_board(str(path))
     assert str(path) in str(info.value)
+
+
+@pytest.mark.parametrize("old, new, message", [
+    ("gyro_range_dps", "gyro_rang_dps",
+     r"board file \S+: unknown key 'gyro_rang_dps' \(did you mean gyro_range_dps\?\)"),
+    ("vref_v", "vref_vv", r"unknown key 'vref_vv' \(did you mean vref_v\?\)"),
+    ("k_dps_per_v: 1284.0", "k_dps_per_v: 1284.0, k_dps_per_vv: 1",
+     r"gyro\.x: unknown key 'k_dps_per_vv' \(did you mean k_dps_per_v\?\)"),
+    ("  z: {bias_v: 1.575", "  w: {bias_v: 1}\n  z: {bias_v: 1.575", r"gyro: unknown key 'w'"),
+    ("adc_bits: 12", "adc_bits: 12\nvref_v: 3.0", "line 10: key 'vref_v' given twice"),
+    ("name: TS2", "name: [TS2]", r"name: expected the board's name, got \['TS2'\]"),
+])
+def test_board_file_typos_duplicates_and_wrong_types_are_refused(tmp_path, capsys, old, new, message):
+    """The board file gets the config's treatment: `imu-gateway params --board b.yaml` says one line, exit 2."""
+    from gateway import cli
+    text = ROOT.joinpath("config", "ts2.yaml").read_text(encoding="utf-8")
+    assert old in text
+    path = tmp_path / "b.yaml"
+    path.write_text(text.replace(old, new, 1), encoding="utf-8")
+    with pytest.raises(BoardError, match=message):
+        load_board(str(path))
+    assert cli.main(["params", "--board", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"imu-gateway: error: board file {path}")
+
+
+def test_a_latin1_board_file_names_the_line_and_asks_for_utf8(tmp_path):
+    path = tmp_path / "l1.yaml"
+    path.write_bytes(ROOT.joinpath("config", "ts2.yaml").read_text(encoding="utf-8").encode("latin-1"))
+    with pytest.raises(BoardError, match=f"board file {path} line 2: byte 0xb1 where UTF-8 text was expected"):
+        load_board(str(path))
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.one_of(st.binary(max_size=400),
+                 st.text(st.sampled_from("name:source acel4g{}[],xyz bias_vk_g_per_v\n-1.5 0 &*<!"), max_size=200)
+                 .map(str.encode)))
+def test_any_bytes_load_as_a_board_or_raise_a_board_error(tmp_path, data):
+    path = tmp_path / "any.yaml"
+    path.write_bytes(data)
+    try:
+        load_board(str(path))
+    except BoardError as exc:
+        assert "\n" not in str(exc)
 
 
 def test_unknown_board_and_missing_range_are_clear(tmp_path):

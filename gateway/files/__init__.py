@@ -78,9 +78,12 @@ def open_binary(path: str) -> BinaryIO:
 
 
 def open_text(path: str) -> TextIO:
-    """A text recording opened for reading, with the path in the error."""
+    """A text recording opened for reading, with the path in the error.
+
+    Bytes that are not ASCII come through as surrogates, so the reader can name their line.
+    """
     try:
-        return open(path, encoding="ascii", newline="")
+        return open(path, encoding="ascii", errors="surrogateescape", newline="")
     except OSError as exc:
         raise UserError(f"{path}: cannot read ({exc.strerror})") from None
 

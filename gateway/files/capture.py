@@ -35,6 +35,7 @@ import zlib
 from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING, BinaryIO, Iterator
 
+from fusion import validation as check
 from gateway import __version__
 from gateway.errors import UserError
 from gateway.links.base import Link
@@ -81,6 +82,20 @@ class CaptureHeader:
     def encode(self) -> bytes:
         text = json.dumps(asdict(self), sort_keys=True).encode("utf-8")
         return MAGIC + _HEADER_LEN.pack(len(text)) + text
+
+    def checked(self, path: str) -> "CaptureHeader":
+        """This header, its every field of the type a reader relies on; UserError naming the field if not."""
+        where = f"{path}: capture header"
+        check.text(self.board, f"{where}: board", "a board name or path", error=UserError)
+        check.text(self.accel_range, f"{where}: accel_range", "a range such as 4g", error=UserError)
+        if self.protocol not in (1, 2) or isinstance(self.protocol, bool):
+            raise UserError(f"{where}: protocol: expected 1 or 2, got {self.protocol!r}")
+        if self.frame_variant not in (None, 9, 10) or isinstance(self.frame_variant, bool):
+            raise UserError(f"{where}: frame_variant: expected null, 9 or 10, got {self.frame_variant!r}")
+        check.number(self.rate_hz, f"{where}: rate_hz", above=0, error=UserError)
+        check.number(self.start_unix_s, f"{where}: start_unix_s", error=UserError)
+        check.text(self.gateway_version, f"{where}: gateway_version", "a version", error=UserError)
+        return self
 
 
 class CaptureWriter:
@@ -229,7 +244,9 @@ def read_header(file: BinaryIO, path: str) -> CaptureHeader:
         if fields.get("format_version") != FORMAT_VERSION:
             raise UserError(f"{path}: capture format version {fields.get('format_version')!r} "
                             f"is not one this gateway reads ({FORMAT_VERSION})")
-        return CaptureHeader(**fields)
+        return CaptureHeader(**fields).checked(path)
+    except UserError:
+        raise
     except (ValueError, TypeError) as exc:
         raise UserError(f"{path}: capture header not readable ({exc})") from None
 

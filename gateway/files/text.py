@@ -39,6 +39,11 @@ class SampleBlock(NamedTuple):
 
 
 def _parse(lines: list[str], path: str, first_line: int, columns: int, delimiter: str | None) -> np.ndarray:
+    for n, line in enumerate(lines):
+        if not line.isascii():
+            byte = next(ord(c) - 0xDC00 for c in line if not c.isascii())
+            raise UserError(f"{path}: line {first_line + n}: byte 0x{byte:02x} where a text recording has "
+                            "ASCII numbers only")
     try:
         rows = np.loadtxt(lines, delimiter=delimiter, ndmin=2, comments=("#", "%"))
     except ValueError as exc:

@@ -25,8 +25,9 @@ from typing import Any, Callable
 import yaml
 from pymavlink.dialects.v20 import common as mavlink
 
+from fusion import validation as check
 from fusion.boards import AXES, Board, Calibration
-from fusion.yamlfile import parse_yaml, write_atomically
+from fusion.yamlfile import parse_yaml, read_text, write_atomically
 from gateway.errors import UserError
 
 log = logging.getLogger("imu-gateway")
@@ -331,16 +332,16 @@ class _Saver:
 
 
 def _read_overrides(path: Path) -> dict[str, Any]:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ParamsFileError(f"parameters file {path}: cannot read ({exc.strerror})") from None
-    data = parse_yaml(text, f"parameters file {path}", ParamsFileError)
+    where = f"parameters file {path}"
+    data = parse_yaml(read_text(path, where, ParamsFileError), where, ParamsFileError)
     if data is None:
         return {}
     if not isinstance(data, dict) or not all(isinstance(data.get(k, {}) or {}, dict)
                                              for k in ("settings", "calibration")):
-        raise ParamsFileError(f"parameters file {path}: expected 'settings' and 'calibration' mappings")
+        raise ParamsFileError(f"{where}: expected 'settings' and 'calibration' mappings")
+    check.known_keys(data, ("settings", "calibration"), where, error=ParamsFileError)
+    if not all(isinstance(board or {}, dict) for board in (data.get("calibration") or {}).values()):
+        raise ParamsFileError(f"{where}: calibration: expected a mapping of parameters per board")
     return data
 
 
