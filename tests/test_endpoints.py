@@ -7,6 +7,7 @@ import struct
 import time
 
 import pytest
+from pymavlink.dialects.v20 import common as mavlink
 
 from gateway.mavlink import endpoints
 from gateway.mavlink.endpoints import EndpointError, open_endpoint
@@ -33,13 +34,13 @@ def test_udpin_sends_to_clients_it_heard_and_drops_silent_ones(monkeypatch):
     try:
         for s in (a, b):
             s.settimeout(1.0)
-            s.sendto(b"hello", ("127.0.0.1", port))
+            s.sendto(HEARTBEAT, ("127.0.0.1", port))
         got = poll_until(ep, lambda g: len(g) == 2)
-        assert {data for data, _ in got} == {b"hello"}
+        assert {data for data, _ in got} == {HEARTBEAT}
         ep.send(b"telemetry", 0)
         assert a.recv(100) == b"telemetry" and b.recv(100) == b"telemetry"
         time.sleep(0.4)
-        a.sendto(b"still here", ("127.0.0.1", port))
+        a.sendto(b"still here", ("127.0.0.1", port))     # a client's later datagrams go to the parser as they are
         poll_until(ep, lambda g: len(g) == 1)
         ep.send(b"only a", 0)
         assert a.recv(100) == b"only a"
@@ -48,6 +49,75 @@ def test_udpin_sends_to_clients_it_heard_and_drops_silent_ones(monkeypatch):
             b.recv(100)
     finally:
         a.close(), b.close(), ep.close()
+
+
+def _packet(sign_key: bytes | None = None, src_system: int = 255) -> bytes:
+    mav = mavlink.MAVLink(None, srcSystem=src_system)
+    if sign_key is not None:
+        mav.signing.secret_key = sign_key
+        mav.signing.sign_outgoing = True
+        mav.signing.timestamp = int((time.time() - 1420070400) * 1e5)
+    return bytes(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mav))
+
+
+HEARTBEAT = _packet()
+
+
+def _bad_crc(packet: bytes) -> bytes:
+    return packet[:-2] + bytes([packet[-2] ^ 0xFF]) + packet[-1:]
+
+
+def _stranger_gets(ep, port: int, datagrams: list[bytes]) -> bytes:
+    """What a new address receives after sending ``datagrams`` to ``ep`` while it sends telemetry."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.settimeout(0.05)
+        for d in datagrams:
+            s.sendto(d, ("127.0.0.1", port))
+        got = b""
+        deadline = time.monotonic() + 0.5
+        while time.monotonic() < deadline:
+            ep.poll()
+            ep.send(b"telemetry", 0)
+            try:
+                got += s.recv(100)
+            except socket.timeout:
+                pass
+        return got
+
+
+def test_udpin_sends_nothing_to_an_address_before_a_valid_mavlink_packet_and_counts_why():
+    port = free_udp_port()
+    ep = open_endpoint(f"udpin:{port}")
+    try:
+        unknown_id = bytearray(HEARTBEAT)
+        unknown_id[7] = 0xF0    # message id 0xF0 does not exist: its CRC cannot be checked
+        datagrams = [b"\x00", b"\xfd", b"\xfd" * 40, _bad_crc(HEARTBEAT), HEARTBEAT[:-1], bytes(unknown_id)]
+        assert _stranger_gets(ep, port, datagrams) == b""
+        assert ep.admission.dropped == {"not MAVLink": 4, "unknown message id": 1, "bad CRC": 1, "unsigned": 0,
+                                        "bad signature": 0}
+        assert ep.clients.seen == {}
+        assert _stranger_gets(ep, port, [b"\x00", HEARTBEAT]).startswith(b"telemetry")
+    finally:
+        ep.close()
+
+
+def test_with_signing_a_udpin_address_becomes_a_client_only_by_a_good_fresh_signature():
+    key = bytes(range(32))
+    port = free_udp_port()
+    ep = open_endpoint(f"udpin:{port}")
+    ep.admission.require_signature(key)
+    ep.signed_listeners_only = True
+    try:
+        signed = _packet(key)
+        time.sleep(0.01)   # the wrong key's packet stamped later: it must not lock the right one out
+        assert _stranger_gets(ep, port, [HEARTBEAT, _packet(bytes(32))]) == b""
+        assert (ep.admission.dropped["unsigned"], ep.admission.dropped["bad signature"]) == (1, 1)
+        assert _stranger_gets(ep, port, [signed]).startswith(b"telemetry")
+        # the same signed packet from another (forged) address: not newer than the one seen, refused
+        assert _stranger_gets(ep, port, [signed]) == b""
+        assert ep.admission.dropped["bad signature"] == 2
+    finally:
+        ep.close()
 
 
 def test_tcpin_serves_several_clients_and_forgets_a_closed_one():
@@ -112,7 +182,7 @@ def test_a_reply_goes_to_the_udpin_client_that_asked_only():
     try:
         for s in (asker, bystander):
             s.settimeout(0.3)
-            s.sendto(b"hello", ("127.0.0.1", port))
+            s.sendto(HEARTBEAT, ("127.0.0.1", port))
         got = poll_until(ep, lambda g: len(g) == 2)
         asker_addr = next(addr for _, addr in got if addr[1] == asker.getsockname()[1])
         ep.send_to(b"for you", 0, asker_addr)
@@ -129,11 +199,11 @@ def test_a_full_udpin_table_makes_room_by_dropping_the_longest_silent(monkeypatc
     ep = open_endpoint(f"udpin:{port}")
     a, b, c = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(3))
     try:
-        a.sendto(b"1", ("127.0.0.1", port))
+        a.sendto(HEARTBEAT, ("127.0.0.1", port))
         poll_until(ep, lambda g: len(g) == 1)
-        b.sendto(b"2", ("127.0.0.1", port))
+        b.sendto(HEARTBEAT, ("127.0.0.1", port))
         poll_until(ep, lambda g: len(g) == 1)
-        c.sendto(b"3", ("127.0.0.1", port))          # a newcomer: a, silent longest, makes room
+        c.sendto(HEARTBEAT, ("127.0.0.1", port))          # a newcomer: a, silent longest, makes room
         poll_until(ep, lambda g: len(g) == 1)
         assert {port for _, port in ep.clients.seen} == {b.getsockname()[1], c.getsockname()[1]}
     finally:
@@ -174,11 +244,11 @@ def test_a_flood_from_new_addresses_cannot_push_out_a_ground_station_that_has_be
     spoofers = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(20)]
     try:
         for _ in range(endpoints.ESTABLISHED_AFTER):       # a few heartbeats: established
-            station.sendto(b"heartbeat", ("127.0.0.1", port))
+            station.sendto(HEARTBEAT, ("127.0.0.1", port))
             poll_until(ep, lambda g: len(g) == 1)
         time.sleep(0.05)
         for s in spoofers:                                  # newer than the station's last word
-            s.sendto(b"junk", ("127.0.0.1", port))
+            s.sendto(HEARTBEAT, ("127.0.0.1", port))
             poll_until(ep, lambda g: len(g) == 1)
         assert station.getsockname()[1] in {p for _, p in ep.clients.seen}
         assert len(ep.clients.seen) == 3

@@ -26,6 +26,7 @@ from typing import Hashable, Protocol, cast
 
 from gateway.addresses import parse_host_port
 from gateway.errors import EndpointError
+from gateway.mavlink.admission import Admission
 
 log = logging.getLogger("imu-gateway")
 
@@ -193,7 +194,11 @@ class UdpOut(_UdpEndpoint):
 
 
 class UdpIn(_Listening, _UdpEndpoint):
-    """Listens; sends to every client heard from in the last 10 s."""
+    """Listens; sends to every client heard from in the last 10 s.
+
+    An address becomes a client only by a datagram that starts with a valid MAVLink packet
+    (:mod:`gateway.mavlink.admission`); the others are dropped, counted in ``admission.dropped``.
+    """
 
     def __init__(self, url: str, address: str) -> None:
         host, port = _listen_address(address, url)
@@ -204,6 +209,7 @@ class UdpIn(_Listening, _UdpEndpoint):
             self.close()
             raise EndpointError(f"{url}: cannot listen ({exc.strerror})") from None
         self.clients = _Clients(url, CLIENT_TIMEOUT_S)
+        self.admission = Admission()
 
     def send(self, packet: bytes, time_us: int) -> None:
         for addr in self.clients.listeners():
@@ -215,11 +221,17 @@ class UdpIn(_Listening, _UdpEndpoint):
 
     def poll(self) -> list[tuple[bytes, Hashable]]:
         now = time.monotonic()
-        got = self._recv_all()
-        for _, addr in got:
+        taken = []
+        for data, addr in self._recv_all():
+            new = addr not in self.clients.seen
+            if new and self.admission.refusal(data) is not None:
+                continue
             self.clients.heard(addr, now)
+            if new and self.admission.signature_required:
+                self.clients.trust(addr)     # its signature was checked
+            taken.append((data, addr))
         self.clients.expire(now)
-        return [(data, addr) for data, addr in got if addr in self.clients.seen]
+        return [(data, addr) for data, addr in taken if addr in self.clients.seen]
 
 
 class TcpIn(_Listening):

@@ -28,6 +28,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from fusion.boards import Calibration
 from gateway.errors import UserError
+from gateway.mavlink.admission import dropped_summary
 from gateway.mavlink.commands import CommandProtocol, QuietProtocols
 from gateway.mavlink.endpoints import Endpoint
 from gateway.mavlink.ftp import FtpProtocol
@@ -78,6 +79,9 @@ class MavlinkService:
             publisher.sign(signing_key, int((time.time() - 1420070400) * 1e5))
             for endpoint in self.endpoints:
                 endpoint.signed_listeners_only = not unsigned_listeners
+                admission = getattr(endpoint, "admission", None)
+                if admission is not None and not unsigned_listeners:
+                    admission.require_signature(signing_key)
         self.router = Router(publisher.identity, self.endpoints, signing_key, lambda: publisher.time_us)
         self.stats = self.router.stats
         self.responder = Responder(publisher)
@@ -96,8 +100,9 @@ class MavlinkService:
         """The counters a user reads in the log: what came in, what was refused, what failed to go out."""
         send_errors = sum(endpoint.send_errors for endpoint in self.endpoints)
         refused = self.param_protocol.refused
+        dropped = dropped_summary(self.endpoints)
         return (self.stats.summary() + (f", {refused} PARAM_SET refused" if refused else "")
-                + (f", {send_errors} send errors" if send_errors else ""))
+                + (f", {send_errors} send errors" if send_errors else "") + (f"; {dropped}" if dropped else ""))
 
     @property
     def busy(self) -> bool:
