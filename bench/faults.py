@@ -5,6 +5,9 @@
 tests/test_faults.py runs the same scenarios in a bounded form (``make test``);
 ``make bench`` runs them at full size and prints the figures:
 
+- 10,000 hostile datagrams from 200 ports to a udpin gateway: the amplification
+  factor (bytes sent to a port before it sent a valid MAVLink packet ÷ bytes it
+  sent; goal 0), the log lines they trigger (goal ≤ 20), forged lines (goal none);
 - ≥ 10⁶ random and mutated bytes through every decoder and the pipeline: no
   exception, the decoder's buffer never past one capped frame;
 - the time shift one damaged counter byte causes in a raw replay, and in a
@@ -24,10 +27,14 @@ from __future__ import annotations
 import argparse
 import os
 import random
+import re
+import socket
 import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink2
 
 from bench.harness import RATE_HZ, SCENARIOS, Gateway, Listener, PtyDevice, flight_frames, workdir
 from fusion.boards import load_board
@@ -114,6 +121,110 @@ def fuzz(n_bytes: int, seed: int = 1) -> FuzzResult:
             result.max_over_cap_bytes = max(result.max_over_cap_bytes, held - decoder._max_body - 1)
         result.errors += decoder.stats.errors
     return result
+
+
+# ---------------------------------------------------------------- hostile peers on udpin
+
+_LOG_LINE = re.compile(r"^\d\d:\d\d:\d\d imu-gateway (DEBUG|INFO|WARNING|ERROR|CRITICAL): ")
+_STATUS_LINE = re.compile(r" frames, \d+ decoder errors")
+FORGED_NAME = b"X\n13:00 ERR FAKE"
+
+
+def _hostile_packets(rng: random.Random) -> tuple[list[bytes], list[bytes]]:
+    """(never valid: garbage and broken MAVLink, valid MAVLink with forged text and unknown names)."""
+    mav = mavlink2.MAVLink(None, srcSystem=250, srcComponent=190)
+    heartbeat = bytes(mav.heartbeat_encode(6, 8, 0, 0, 0).pack(mav))
+    unknown_id = bytearray(heartbeat)
+    unknown_id[7] = 0xF0
+    broken = [bytes([rng.randrange(256)]), bytes(rng.randrange(256) for _ in range(60)), b"\xfd\xff" + bytes(20),
+              heartbeat[:-2] + bytes([heartbeat[-2] ^ 0x55, heartbeat[-1]]), heartbeat[:-1], bytes(unknown_id)]
+    valid = [heartbeat] + [bytes(mav.param_set_encode(1, 1, name, 1.0, 9).pack(mav))
+                           for name in (FORGED_NAME, b"\x1b[2J\x1b[31mROOT", b"NO_SUCH_PARAM",
+                                        bytes(rng.randrange(1, 256) for _ in range(16)))]
+    valid.append(bytes(mav.command_long_encode(1, 1, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 30, 1e6 / 7,
+                                               0, 0, 0, 0, 0).pack(mav)))
+    return broken, valid
+
+
+def hostile_peers(datagrams: int = 10_000, ports: int = 200, seconds: float = 2.0, settle_s: float = 12.0,
+                  seed: int = 5) -> dict:
+    """``datagrams`` hostile datagrams from ``ports`` UDP ports to a udpin gateway over ``seconds``.
+
+    Half the ports send only garbage and broken MAVLink (one byte, random bytes, a lying length, a bad
+    CRC, a cut packet, an unknown id); the other half send the same, then valid MAVLink: a HEARTBEAT,
+    PARAM_SETs whose names hold a newline, ANSI escapes or random bytes, a SET_MESSAGE_INTERVAL.
+    Measured: the amplification factor (bytes sent to the ports before they sent a valid packet ÷ bytes
+    they had sent), the log lines the flood triggered (its summaries included: ``settle_s`` after it,
+    the gateway's own 5 s status line not counted), and log lines that are not the gateway's own.
+    """
+    rng = random.Random(seed)
+    broken, valid = _hostile_packets(rng)
+    port = _free_udp_port()
+    gateway = Gateway(["--out", f"udpin:127.0.0.1:{port}"], workdir())
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(ports)]
+    sent_before = [0] * ports          # bytes each port sent before its first valid packet
+    got_before = [0] * ports           # bytes it received before it sent that packet
+    got_after = [0] * ports
+    admitted = [False] * ports
+
+    def drain() -> None:
+        for i, s in enumerate(socks):
+            while True:
+                try:
+                    n = len(s.recv(65536))
+                except (BlockingIOError, InterruptedError):
+                    break
+                if admitted[i]:
+                    got_after[i] += n
+                else:
+                    got_before[i] += n
+
+    try:
+        for s in socks:
+            s.setblocking(False)
+            s.bind(("127.0.0.1", 0))
+        gateway.wait_for_log("-> udpin:")
+        time.sleep(0.5)
+        lines_before = len(gateway.log().splitlines())
+        start = time.monotonic()
+        for k in range(datagrams):
+            i = k % ports
+            mixed, turn = i % 2 == 1, k // ports
+            data = (valid[turn % len(valid)] if mixed and turn >= 2 else broken[rng.randrange(len(broken))])
+            if mixed and turn >= 2 and not admitted[i]:
+                drain()
+                admitted[i] = True
+            if not admitted[i]:
+                sent_before[i] += len(data)
+            socks[i].sendto(data, ("127.0.0.1", port))
+            if k % ports == ports - 1:
+                drain()
+                time.sleep(max(0.0, start + seconds * (k + 1) / datagrams - time.monotonic()))
+        end = time.monotonic() + settle_s
+        while time.monotonic() < end:
+            drain()
+            time.sleep(0.05)
+        lines = gateway.log().splitlines()[lines_before:]
+    finally:
+        gateway.stop()
+        for s in socks:
+            s.close()
+    triggered = [line for line in lines if not _STATUS_LINE.search(line)]
+    never_valid = range(0, ports, 2)
+    return {
+        "amplification": sum(got_before) / max(1, sum(sent_before)),
+        "bytes_in_before_valid": sum(sent_before), "bytes_out_before_valid": sum(got_before),
+        "never_valid_ports_got": sum(got_before[i] + got_after[i] for i in never_valid),
+        "bytes_out_after_valid": sum(got_after),
+        "log_lines": len(triggered), "forged_lines": [line for line in lines if not _LOG_LINE.match(line)],
+        "escape_bytes": sum(line.count("\x1b") for line in lines), "lines": triggered,
+    }
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 # ---------------------------------------------------------------- counters and damaged values
@@ -384,6 +495,12 @@ def main() -> None:
     args = parser.parse_args()
 
     print(f"fault suite; load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    h = hostile_peers()
+    print(f"  hostile peers on udpin, 10,000 datagrams from 200 ports: amplification "
+          f"{h['amplification']:.3f} ({h['bytes_out_before_valid']} bytes sent to ports before their first valid "
+          f"packet, for {h['bytes_in_before_valid']} received; the 100 ports that never sent one got "
+          f"{h['never_valid_ports_got']} bytes); {h['log_lines']} log lines triggered (goal <= 20), "
+          f"{len(h['forged_lines'])} forged, {h['escape_bytes']} ESC bytes in the log")
     f = fuzz(args.bytes)
     print(f"  hostile bytes     {f.bytes_fed:,} bytes: {f.frames:,} samples, {f.errors:,} rejected attempts, "
           f"{len(f.exceptions)} exceptions, decoder buffer at most {f.max_buffer_bytes} bytes "

@@ -16,6 +16,7 @@ from gateway import __version__
 from gateway.mavlink.gyro_calibration import GyroCalibration
 from gateway.mavlink.publisher import MESSAGE_IDS, Publisher
 from gateway.mavlink.responder import Request, Responder
+from gateway.peerlog import peer_log
 
 log = logging.getLogger("imu-gateway")
 
@@ -101,7 +102,8 @@ class CommandProtocol:
             return
         hz = None if interval_us == 0 else 0.0 if interval_us == -1 else min(1e6 / interval_us, self.sample_rate_hz)
         self.publisher.set_rate(request.endpoint, name, hz)
-        log.info("%s: %s at %s", request.endpoint.url, name, "its default rate" if hz is None else f"{hz:g} Hz")
+        peer_log.info("message rates set", "%s: %s at %s", request.endpoint.url, name,
+                      "its default rate" if hz is None else f"{hz:g} Hz")
         self._ack(request, mavlink.MAV_RESULT_ACCEPTED)
 
     def request_data_stream(self, request: Request) -> None:

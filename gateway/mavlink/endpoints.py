@@ -19,7 +19,6 @@ ground station that has been talking (HEARTBEATs once a second) all along.
 
 from __future__ import annotations
 
-import logging
 import socket
 import time
 from typing import Hashable, Protocol, cast
@@ -27,8 +26,7 @@ from typing import Hashable, Protocol, cast
 from gateway.addresses import parse_host_port
 from gateway.errors import EndpointError
 from gateway.mavlink.admission import Admission
-
-log = logging.getLogger("imu-gateway")
+from gateway.peerlog import escape_peer_text, peer_log
 
 CLIENT_TIMEOUT_S = 10.0
 TCP_IDLE_TIMEOUT_S = 30.0
@@ -81,8 +79,9 @@ class _Clients:
                 evicted = min(new or self.seen, key=self.seen.__getitem__)
                 self.forget(evicted)
                 self.evicted += 1
-                log.info("%s: %d clients, the most silent (%s) makes room", self.url, MAX_CLIENTS, _show(evicted))
-            log.info("%s: client %s connected", self.url, _show(client))
+                peer_log.info(f"{self.url}: clients making room", "%s: %d clients, the most silent (%s) makes room",
+                              self.url, MAX_CLIENTS, _show(evicted))
+            peer_log.info(f"{self.url}: clients connected", "%s: client %s connected", self.url, _show(client))
         self.seen[client] = now
         self.heard_count[client] = self.heard_count.get(client, 0) + 1
         return evicted
@@ -95,7 +94,8 @@ class _Clients:
     def expire(self, now: float) -> list[Hashable]:
         gone = [c for c, t in self.seen.items() if now - t > self.timeout_s]
         for client in gone:
-            log.info("%s: client %s silent for %.0f s, dropped", self.url, _show(client), self.timeout_s)
+            peer_log.info(f"{self.url}: silent clients dropped", "%s: client %s silent for %.0f s, dropped", self.url,
+                          _show(client), self.timeout_s)
             self.forget(client)
         return gone
 
@@ -108,7 +108,7 @@ class _Clients:
 
 
 def _show(client: Hashable) -> str:
-    return f"{client[0]}:{client[1]}" if isinstance(client, tuple) else str(client)
+    return escape_peer_text(f"{client[0]}:{client[1]}" if isinstance(client, tuple) else str(client))
 
 
 class _Listening:
@@ -255,7 +255,7 @@ class TcpIn(_Listening):
         self.backlog: dict[Hashable, bytearray] = {}
 
     def _drop(self, client: Hashable, why: str) -> None:
-        log.info("%s: client %s %s", self.url, _show(client), why)
+        peer_log.info(f"{self.url}: clients {why}", "%s: client %s %s", self.url, _show(client), why)
         sock = self.sockets.pop(client, None)
         if sock is not None:
             sock.close()

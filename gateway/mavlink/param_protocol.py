@@ -19,6 +19,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from gateway.mavlink.parameters import ParamStore, Refusal, from_wire, to_wire
 from gateway.mavlink.responder import Request, Responder
+from gateway.peerlog import escape_peer_text, peer_log
 
 log = logging.getLogger("imu-gateway")
 
@@ -90,7 +91,8 @@ class ParamProtocol:
         msg = request.msg
         found = self.store.find(msg.param_id)
         if found is None:
-            self._refuse(request, None, Refusal(f"no parameter {msg.param_id}", mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST))
+            self._refuse(request, None, Refusal(f"no parameter {escape_peer_text(msg.param_id)}",
+                                                mavlink.MAV_PARAM_ERROR_DOES_NOT_EXIST))
             return
         index, param = found
         value = from_wire(param, msg.param_type, msg.param_value)
@@ -99,7 +101,7 @@ class ParamProtocol:
             self._refuse(request, index, Refusal(f"{param.name}: {refused}" if isinstance(value, Refusal)
                                                  else refused, refused.code))
             return
-        log.info("parameter %s set to %g %s", param.name, param.get(), param.unit)
+        peer_log.info("parameters set", "parameter %s set to %g %s", param.name, param.get(), param.unit)
         self.broadcast(param.name)
 
     def _error(self, request: Request, code: int, index: int = -1) -> None:
@@ -118,6 +120,6 @@ class ParamProtocol:
         if now - self._refusals_logged.get(key, -REFUSAL_QUIET_S) >= REFUSAL_QUIET_S:
             if len(self._refusals_logged) > 256:
                 self._refusals_logged.clear()
-            log.warning("PARAM_SET refused: %s", refusal)
+            peer_log.warning("PARAM_SET refusals", "PARAM_SET refused: %s", refusal)
             self.responder.statustext(request, mavlink.MAV_SEVERITY_WARNING, refusal)
         self._refusals_logged[key] = now

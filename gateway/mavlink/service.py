@@ -38,6 +38,7 @@ from gateway.mavlink.parameters import CalibrationParams, ParamStore, estimator_
 from gateway.mavlink.publisher import Publisher
 from gateway.mavlink.responder import Request, Responder
 from gateway.mavlink.routing import Router
+from gateway.peerlog import peer_log
 
 log = logging.getLogger("imu-gateway")
 
@@ -140,6 +141,7 @@ class MavlinkService:
             taken.append(msg)
             self._handle(Request(endpoint, client, msg))
         self.param_protocol.pump(max(0, REPLIES_PER_POLL - self.responder.sent))
+        peer_log.flush()
         self.gyro.poll()
         return taken
 
@@ -194,7 +196,8 @@ class MavlinkService:
                 handler(request)
             except Exception:  # a message no handler foresaw must not stop the live loop
                 self.stats.handler_errors += 1
-                log.exception("handling %s from %s failed; going on", request.msg.get_type(), request.endpoint.url)
+                peer_log.exception("handler failures", "handling %s from %s failed; going on",
+                                   request.msg.get_type(), request.endpoint.url)
 
 
 def board_key(board_path: str) -> str:
