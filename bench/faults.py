@@ -29,18 +29,22 @@ import os
 import random
 import re
 import socket
+import subprocess
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from bench.harness import RATE_HZ, SCENARIOS, Gateway, Listener, PtyDevice, flight_frames, workdir
+from bench.harness import GATEWAY_ROOT, RATE_HZ, SCENARIOS, Gateway, Listener, PtyDevice, flight_frames, workdir
 from fusion.boards import load_board
 from gateway.config import load_config
 from gateway.files import iter_capture_chunks
-from gateway.framing import END, ESCAPE, START, Protocol1Decoder, encode_protocol2, make_decoder
+from gateway.framing import END, ESCAPE, START, Protocol1Decoder, encode_protocol1, encode_protocol2, make_decoder
 from gateway.pipeline import build_pipeline
 
 SENSORS_HEALTHY = 0b11   # MAV_SYS_STATUS_SENSOR_3D_GYRO | _3D_ACCEL
@@ -225,6 +229,93 @@ def _free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+# ---------------------------------------------------------------- garbage is not a recording
+
+BROAD_DIR = GATEWAY_ROOT.parent / "shared" / "datasets" / "broad"
+BROAD_EXCERPT = GATEWAY_ROOT / "tests" / "data" / "broad_06_excerpt.mat"
+
+
+def _replay_exit(path: Path) -> tuple[int, str]:
+    done = subprocess.run([sys.executable, "-m", "gateway.cli", "replay", str(path), "--speed", "0", "--out",
+                           f"tlog:{path.with_suffix('.tlog')}", "-q"], cwd=GATEWAY_ROOT, capture_output=True,
+                          text=True, timeout=600, env=dict(os.environ, HOME=str(path.parent)))
+    return done.returncode, (done.stderr.strip().splitlines() or [""])[-1]
+
+
+def random_replays(files: int = 20, smallest: int = 1_000, largest: int = 10_000_000, seed: int = 9) -> dict:
+    """``replay`` of ``files`` files of random bytes, sizes spaced evenly in log from ``smallest`` to ``largest``."""
+    rng = random.Random(seed)
+    folder = workdir()
+    results = []
+    for k in range(files):
+        size = int(round(smallest * (largest / smallest) ** (k / max(1, files - 1))))
+        path = folder / f"random-{k}.bin"
+        path.write_bytes(rng.randbytes(size))
+        code, last = _replay_exit(path)
+        results.append((size, code, last))
+        path.unlink()
+    return {"exit_1": sum(code == 1 for _, code, _ in results), "files": files, "results": results}
+
+
+def real_recordings(limit: int | None = None) -> list[tuple[str, np.ndarray]]:
+    """Real IMU recordings as the board's counts: the BROAD trials (their excerpt in tests/data without them)."""
+    from fusion.recordings import read_broad
+    paths = sorted(BROAD_DIR.glob("*.mat")) or [BROAD_EXCERPT]
+    calibration = load_board("ts2").calibration("4g")
+    return [(p.stem, read_broad(p).counts(calibration)) for p in paths[:limit]]
+
+
+def corrupted_real_replays(share: float = 0.01, seed: int = 3, limit: int | None = None) -> dict:
+    """Real recordings written as raw serial bytes with ``share`` of their bytes replaced: ``replay``'s exit
+    status, and the share of their frames that came out as samples."""
+    folder = workdir()
+    rows = []
+    for name, counts in real_recordings(limit):
+        frames = [encode_protocol1(c, i % 256) for i, c in enumerate(counts.astype(int).tolist())]
+        stream, _ = corrupt(frames, share, seed)
+        path = folder / f"{name}.bin"
+        path.write_bytes(stream)
+        code, last = _replay_exit(path)
+        pipeline = _pipeline()      # its decoder's ``frames`` are the samples that went on
+        for start in range(0, len(stream), 4096):
+            pipeline.feed(stream[start:start + 4096])
+        pipeline.feed_frames(pipeline.decoder.flush())
+        rows.append({"name": name, "frames": len(frames), "kept": pipeline.decoder.stats.frames / len(frames),
+                     "exit": code,
+                     "frame_share": pipeline.decoder.frame_share, "last": last})
+        path.unlink()
+    return {"source": "BROAD" if BROAD_DIR.is_dir() else "tests/data excerpt", "rows": rows}
+
+
+def garbage_on_a_live_link(seconds: float = 10.0, share: float | None = None, seed: int = 13) -> dict:
+    """A pty serial device carrying random bytes (``share`` None) or frames with ``share`` of their bytes
+    replaced: the ATTITUDE a ground station gets, and when the first came."""
+    rng = random.Random(seed)
+    device = PtyDevice(workdir() / "ttyHOSTILE")
+    listener = Listener()
+    gateway = Gateway(["--source", device.source, "--out", listener.url], workdir())
+    _, frames = flight_frames(seconds + 1.0, seed=seed)
+    stream = rng.randbytes(len(frames) * 12) if share is None else corrupt(frames, share, seed)[0]
+    try:
+        gateway.wait_for_log("-> udpout:")
+        start, start_wall_s = time.monotonic(), time.time()
+        per_read = 12 * 10
+        for k in range(0, len(stream), per_read):       # ten frames' worth each 1/51 s, as a 115200 baud link
+            device.write(stream[k:k + per_read])
+            listener.collect(start + (k + per_read) / 12 / RATE_HZ)
+            if time.monotonic() - start > seconds:
+                break
+        listener.collect(time.monotonic() + 0.5)
+        attitudes = listener.of("ATTITUDE")
+        first_s = attitudes[0].t_ns / 1e9 - start_wall_s if attitudes else None
+    finally:
+        gateway.stop()
+        device.close()
+        listener.close()
+    return {"attitude": len(attitudes), "seconds": seconds, "first_attitude_s": first_s,
+            "heartbeats": len(listener.of("HEARTBEAT")), "log": gateway.log()}
 
 
 # ---------------------------------------------------------------- counters and damaged values

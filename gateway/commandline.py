@@ -10,11 +10,13 @@ import argparse
 import logging
 import math
 import signal
+import sys
 import threading
 from typing import Any, Callable, Protocol, Sequence, TypeVar
 
 from fusion.boards import ACCEL_RANGES, Calibration, load_board
-from fusion.estimators import ESTIMATORS
+from fusion.estimators import DEFAULT_ESTIMATOR, ESTIMATORS
+from fusion.estimators import summary as estimator_summary
 from gateway.config import COMPONENTS, GatewayConfig, load_config
 from gateway.errors import UserError
 from gateway.mavlink.endpoints import Endpoint, open_endpoint
@@ -73,9 +75,7 @@ def add_pipeline_options(parser: argparse.ArgumentParser, outputs: bool = True, 
                         help="wire protocol: 1 raw ADC counts (default), 2 ASCII floats")
     parser.add_argument("--frame-variant", choices=("auto", "9", "10"),
                         help="protocol-1 payload: 9 bytes, 10 with a frame counter, or auto (default)")
-    parser.add_argument("--estimator", choices=list(ESTIMATORS),
-                        help="attitude estimator (default helicopter, a Kalman filter that models manoeuvres "
-                             "and gyro-bias walk; angular-kalman is the report's filter)")
+    parser.add_argument("--estimator", choices=list(ESTIMATORS), help=estimator_help())
     if outputs:
         parser.add_argument("--out", action="append", metavar="URL", dest="outputs",
                             help="MAVLink output, repeatable (default udpout:127.0.0.1:14550)")
@@ -95,6 +95,12 @@ def add_pipeline_options(parser: argparse.ArgumentParser, outputs: bool = True, 
                             help="with --signing-key, send telemetry to udpin/tcpin clients that never signed")
     parser.add_argument("-v", "--verbose", action="store_true", help="log more")
     parser.add_argument("-q", "--quiet", action="store_true", help="log only warnings and errors")
+
+
+def estimator_help() -> str:
+    """``--estimator``'s help, each estimator described by its own class (so the default's is always right)."""
+    return "attitude estimator. " + " ".join(
+        f"{name}{' (default)' if name == DEFAULT_ESTIMATOR else ''}: {estimator_summary(name)}." for name in ESTIMATORS)
 
 
 def config_overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -148,7 +154,8 @@ def serve(cfg: GatewayConfig, calibration: Calibration, link: S, loop: Loop[S],
     Parameter overrides come from ``--params-file``; the live gateway also reads and writes the
     default overrides file (``overrides_by_default``), a replay does not, so that a replay gives
     the same output on every machine and a ground station watching it changes nothing for later.
-    ``web`` (host, port) serves the web view while the loop runs.
+    ``web`` (host, port) serves the web view while the loop runs, and after a recording's end
+    until Ctrl-C, so the page of a short replay can still be read.
     """
     try:
         key = load_signing_key(cfg.signing_key) if cfg.signing_key else None
@@ -174,8 +181,14 @@ def serve(cfg: GatewayConfig, calibration: Calibration, link: S, loop: Loop[S],
              calibration.board.path, cfg.estimator, link.name, ", ".join(cfg.outputs) or "no outputs")
     try:
         # the service polls the endpoints and answers what arrives
-        loop(link, pipeline, [service], stop_on_signals())
+        stop = stop_on_signals()
+        loop(link, pipeline, [service], stop)
         log.info("%s", service.describe())
+        if web is not None and not stop.is_set():
+            print(f"imu-gateway: {link.name} has ended; the web view stays at {view.url} until Ctrl-C",
+                  file=sys.stderr, flush=True)
+            stop.wait()
+            _stop_signal.clear()     # the Ctrl-C ended the wait, not the recording
     finally:
         if web is not None:
             view.close()

@@ -37,6 +37,10 @@ _P2_MAX_BODY = 256
 _P2_SEPARATORS = bytes.maketrans(b",;\t\r\n", b"     ")
 # Protocol 2: what may remain of a payload once separators are spaces.
 _P2_TEXT = b"0123456789.+- "
+# A recording (a replay, a file: source) whose accepted frames make up less than this share of its
+# bytes is not a recording of this IMU: random bytes decode a frame now and then (about one in
+# 33 kB), never this share (docs/recordings.md).
+MIN_FRAME_SHARE = 0.5
 
 
 class RawFrame(NamedTuple):
@@ -164,8 +168,16 @@ class _Deframer:
     def __init__(self) -> None:
         self.stats = DecoderStats()
         self._buf = b""  # an unfinished frame from its start byte; empty while hunting
+        self.bytes_in = 0       # every byte fed
+        self.frame_bytes = 0    # the bytes of the frames accepted, start and end bytes included
+
+    @property
+    def frame_share(self) -> float:
+        """The share of the bytes fed that were accepted frames (1.0 before any byte)."""
+        return self.frame_bytes / self.bytes_in if self.bytes_in else 1.0
 
     def _bodies(self, data: bytes) -> list[bytes]:
+        self.bytes_in += len(data)
         buf = self._buf + data if self._buf else bytes(data)
         parts = buf.split(_START_B)
         stats = self.stats
@@ -260,6 +272,7 @@ class Protocol1Decoder(_Deframer):
         self.stats.dropped += (held.counter - self._prev_counter - 1) & 0xFF
         self._prev_counter = held.counter
         self.stats.frames += 1
+        self.frame_bytes += (self.variant or 9) + 2
         return [held]
 
     def feed(self, data: bytes) -> list[RawFrame]:
@@ -326,6 +339,8 @@ class Protocol1Decoder(_Deframer):
         self.variant = variant
         self._prev_counter = prev
         self._held = held
+        # escapes are rare in real payloads: their extra bytes go uncounted
+        self.frame_bytes += len(out) * ((variant or 9) + 2)
         stats = self.stats
         stats.frames += len(out)
         stats.bad_escape += bad_escape
@@ -364,6 +379,7 @@ class Protocol2Decoder(_Deframer):
             if len(values) != 6:
                 bad_length += 1
                 continue
+            self.frame_bytes += len(body) + 2
             out.append(ValueFrame(values))
         stats = self.stats
         stats.frames += len(out)

@@ -16,6 +16,7 @@ last of the lines it held back.
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -49,6 +50,7 @@ class PeerLog:
         self.summary_s = summary_s
         self.clock = clock
         self._reasons: dict[str, _Reason] = {}
+        self._lock = threading.Lock()    # the web view's threads log through it too
 
     def info(self, reason: str, msg: str, *args: Any) -> None:
         self.log(logging.INFO, reason, msg, *args)
@@ -63,24 +65,28 @@ class PeerLog:
     def log(self, level: int, reason: str, msg: str, *args: Any, exc_info: bool = False) -> None:
         """``msg % args`` under ``reason`` (a fixed text naming the kind of line, never peer text)."""
         now = self.clock()
-        entry = self._reasons.get(reason)
-        if entry is not None and now - entry.window_start_s < self.summary_s:
-            entry.held += 1
-            entry.last = msg % args if args else msg
-            return
+        with self._lock:
+            entry = self._reasons.get(reason)
+            if entry is not None and now - entry.window_start_s < self.summary_s:
+                entry.held += 1
+                entry.last = msg % args if args else msg
+                return
+            self._reasons[reason] = _Reason(level, now)
         if entry is not None and entry.held:
             self._summarise(reason, entry)
-        self._reasons[reason] = _Reason(level, now)
         self.logger.log(level, msg, *args, exc_info=exc_info)
 
     def flush(self) -> None:
         """Write the summaries that are due (held lines whose window has passed)."""
         now = self.clock()
-        for reason, entry in list(self._reasons.items()):
-            if now - entry.window_start_s >= self.summary_s:
-                if entry.held:
-                    self._summarise(reason, entry)
+        with self._lock:
+            due = [(reason, entry) for reason, entry in self._reasons.items()
+                   if now - entry.window_start_s >= self.summary_s]
+            for reason, _ in due:
                 del self._reasons[reason]
+        for reason, entry in due:
+            if entry.held:
+                self._summarise(reason, entry)
 
     def _summarise(self, reason: str, entry: _Reason) -> None:
         self.logger.log(entry.level, "%s: %d more in the last %.0f s (the last: %s)", reason, entry.held,

@@ -13,7 +13,7 @@ from gateway.config import GatewayConfig
 from gateway.framing import Protocol1Decoder, Protocol2Decoder, RawFrame, ValueFrame, make_decoder
 from gateway.mavlink.endpoints import Endpoint
 from gateway.mavlink.publisher import Identity, Publisher
-from gateway.screen import FrameScreen
+from gateway.screen import FrameScreen, LinkLock
 
 # (t_s, counts or None, calibrated sample, attitude) for each sample, e.g. for export or scoring
 SampleTap = Callable[[float, "Sequence[int] | None", Sequence[float], Attitude], None]
@@ -35,6 +35,8 @@ class Pipeline:
         # what sees every sample besides the publisher (export, a gyro calibration, the web view):
         # a tuple, so the per-frame loop reads one attribute and adding or removing never races it
         self.taps: tuple[SampleTap, ...] = (tap,) if tap is not None else ()
+        # a live link's frames wait for a run of consistent ones (see LinkLock); recordings need none
+        self.lock: LinkLock | None = None
         if publisher is not None:
             publisher.set_rails(self.rails)
 
@@ -56,7 +58,10 @@ class Pipeline:
 
     def feed(self, data: bytes, arrival_s: float | None = None) -> int:
         """Bytes from the link (arrival time on the monotonic clock, live only) → samples out."""
-        return self.feed_frames(self.decoder.feed(data), arrival_s)
+        frames: Sequence[RawFrame | ValueFrame] = self.decoder.feed(data)
+        if self.lock is not None:
+            frames = self.lock.admit(frames)
+        return self.feed_frames(frames, arrival_s)
 
     def feed_frames(self, frames: Sequence[RawFrame | ValueFrame], arrival_s: float | None = None) -> int:
         """Decoded frames → samples out: the byte path's tail, and the way in for recordings of samples."""

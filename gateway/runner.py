@@ -21,10 +21,11 @@ import threading
 import time
 from typing import Protocol, Sequence
 
-from gateway.framing import DecoderStats
+from gateway.framing import MIN_FRAME_SHARE, DecoderStats, Protocol1Decoder, Protocol2Decoder
 from gateway.links.base import Link
 from gateway.mavlink.endpoints import Endpoint
 from gateway.pipeline import Pipeline
+from gateway.screen import LinkLock
 
 log = logging.getLogger("imu-gateway")
 
@@ -195,6 +196,8 @@ class LiveLoop:
                         self._plan_wake(now)
                 elif self.was_connected != link.connected:
                     self.was_connected = link.connected
+                    if link.connected and pipeline.lock is not None:
+                        pipeline.lock.reset()      # a device back: its first bytes may be anything
                     next_timer = self.next_idle = now      # an outage shows at once, not after 1 s
                 if peers_ready:
                     poll_all(self.peers)
@@ -259,10 +262,10 @@ class LiveLoop:
                 log.exception("a pipeline stage failed (%d times so far); its frames are lost, the gateway "
                               "goes on", self.failures)
         if fed:
-            self.last_frame = now
             if self.warned_quiet:
-                log.info("frames from %s again", self.link.name)
+                log.info("frames from %s again after %.1f s without", self.link.name, now - self.last_frame)
                 self.warned_quiet = False
+            self.last_frame = now
             self.first_frame_seen = True
         elif not self.first_frame_seen:
             self._check_first_frames(len(data), now)
@@ -287,7 +290,10 @@ class LiveLoop:
             if quiet_s > _IDLE_AFTER_S or not link.connected:
                 self.next_idle = now + 1.0
                 if not self.warned_quiet:
-                    log.warning("no frames from %s for %.1f s: sensors reported unhealthy", link.name, quiet_s)
+                    if link.connected:
+                        log.warning("no frames from %s for %.1f s: sensors reported unhealthy", link.name, quiet_s)
+                    else:   # a hang-up is seen at once, before any silence to speak of; the link says why
+                        log.warning("no frames from %s while it is away: sensors reported unhealthy", link.name)
                     self.warned_quiet = True
                 if publisher is not None:
                     publisher.on_idle(clock.t_s + quiet_s)
@@ -305,8 +311,27 @@ class LiveLoop:
 
 
 def run_live(link: Link, pipeline: Pipeline, peers: Sequence[Service], stop: threading.Event) -> None:
-    """Until ``stop`` is set: bytes in, MAVLink out; heartbeats go on when the link goes quiet."""
+    """Until ``stop`` is set: bytes in, MAVLink out; heartbeats go on when the link goes quiet.
+
+    A real-time link's samples go on only once it carries consistent frames (:class:`LinkLock`).
+    """
+    if link.realtime:
+        pipeline.lock = LinkLock(pipeline.decoder)
     LiveLoop(link, pipeline, peers, stop).run()
+
+
+def not_frames(decoder: Protocol1Decoder | Protocol2Decoder) -> str | None:
+    """Why a file that was read to its end is not a recording of this IMU, or None if it is one.
+
+    No frames at all, or frames that make up less than ``MIN_FRAME_SHARE`` of its bytes: random bytes
+    decode one now and then (docs/recordings.md).
+    """
+    if decoder.stats.frames == 0:
+        return f"{NO_FRAMES_HINT} ({decoder.stats.garbage_bytes} bytes of garbage)"
+    if decoder.frame_share < MIN_FRAME_SHARE:
+        return (f"{NO_FRAMES_HINT} (only {100 * decoder.frame_share:.1f} % of its {decoder.bytes_in} bytes are frames: "
+                f"{decoder.stats.frames} frames; a recording is at least {100 * MIN_FRAME_SHARE:.0f} % frames)")
+    return None
 
 
 def summary(stats: DecoderStats, span_s: float) -> str:

@@ -27,12 +27,15 @@ its error kind there, so ``frames`` stays the samples that went on.
 
 from __future__ import annotations
 
+import logging
 import math
 from typing import Sequence
 
 from fusion.boards import Calibration
 from fusion.saturation import ADC_END_COUNTS, accel_range_g
-from gateway.framing import DecoderStats
+from gateway.framing import MIN_FRAME_SHARE, DecoderStats, Protocol1Decoder, Protocol2Decoder, RawFrame, ValueFrame
+
+log = logging.getLogger("imu-gateway")
 
 RANGE_MARGIN = 3.0
 # the boards' 4th-order anti-aliasing low-pass (the report's 160 Hz): no channel moves faster than a
@@ -90,3 +93,63 @@ class FrameScreen:
                     return False
         self._accepted = counts
         return True
+
+
+LOCK_FRAMES = 8
+
+
+class LinkLock:
+    """A live link's frames count only once it has carried ``LOCK_FRAMES`` consistent frames in a row.
+
+    Random bytes decode a frame now and then (about one in 33 kB), so garbage on a live port would
+    otherwise give a sample, and an ATTITUDE, now and then. Consistent: each read that brings frames
+    is mostly frames since the read before that brought any (``MIN_FRAME_SHARE`` of its bytes, the
+    rule a recording meets; noise between frames on a real link is far less), and their counters
+    (where the variant has them) are one apart. Until then frames are dropped, moved from the
+    decoder's ``frames`` to ``dropped`` here; once locked, every frame goes on, damaged or not (the
+    decoder and :class:`FrameScreen` judge those). ``reset`` asks for a new run (a device that
+    comes back).
+    """
+
+    def __init__(self, decoder: Protocol1Decoder | Protocol2Decoder, frames_needed: int = LOCK_FRAMES) -> None:
+        self.decoder = decoder
+        self.frames_needed = frames_needed
+        self.dropped = 0
+        self.reset()
+
+    def reset(self) -> None:
+        self.locked = False
+        self._run = 0
+        self._prev_counter: int | None = None
+        self._bytes_mark = self.decoder.bytes_in
+        self._frame_bytes_mark = self.decoder.frame_bytes
+
+    def admit(self, frames: Sequence[RawFrame | ValueFrame]) -> Sequence[RawFrame | ValueFrame]:
+        """The frames of this read that go on: none until the run is long enough, all once it is."""
+        if self.locked or not frames:
+            return frames
+        decoder = self.decoder
+        span_bytes = decoder.bytes_in - self._bytes_mark
+        frame_bytes = decoder.frame_bytes - self._frame_bytes_mark
+        self._bytes_mark, self._frame_bytes_mark = decoder.bytes_in, decoder.frame_bytes
+        if frame_bytes < MIN_FRAME_SHARE * span_bytes:
+            self._run, self._prev_counter = 0, None
+            return self._drop(len(frames))
+        for i, frame in enumerate(frames):
+            counter = frame.counter if isinstance(frame, RawFrame) else None
+            if counter is not None and self._prev_counter is not None and (counter - self._prev_counter) & 0xFF != 1:
+                self._run = 0
+            self._prev_counter = counter
+            self._run += 1
+            if self._run >= self.frames_needed:
+                self.locked = True
+                self._drop(i + 1)
+                log.info("the link carries consistent frames: samples go on (%d frames held back so far)",
+                         self.dropped)
+                return frames[i + 1:]
+        return self._drop(len(frames))
+
+    def _drop(self, n: int) -> tuple[()]:
+        self.dropped += n
+        self.decoder.stats.frames -= n
+        return ()

@@ -110,6 +110,8 @@ def test_a_serial_device_that_vanishes_comes_back_within_2_s_and_sys_status_show
     assert all(s <= 2.0 for s in result["back_s"]), result["back_s"]
     assert all(result["unhealthy_during_outage"]), result["log"]
     assert result["log"].count(" lost: ") == 2, result["log"]
+    # a hang-up is no silence yet: the silence is told when frames come back
+    assert " for 0.0 s" not in result["log"] and " s without" in result["log"], result["log"]
 
 
 @pytest.mark.slow

@@ -26,7 +26,8 @@ from gateway.commandline import (
 from gateway.errors import UserError
 from gateway.files import RAW_CHUNK_BYTES, RecordingFile, open_recording
 from gateway.files.replay import PACED_RAW_CHUNK_BYTES, Progress, ReplaySource, Window, play_pipeline, play_tlog
-from gateway.runner import NO_FRAMES_HINT, summary
+from gateway.framing import Protocol1Decoder, Protocol2Decoder
+from gateway.runner import not_frames, summary
 from gateway.web import add_web_option
 
 SUMMARY = "replay a recording (capture, raw, txt, csv or tlog)"
@@ -132,7 +133,7 @@ def replay(args: argparse.Namespace) -> int:
         pipeline = serve(cfg, calibration, source, loop, track_arrivals=fmt == "capture", epoch_us=epoch_us,
                          config_path=args.config, web=args.web)
     print(f"{args.path}: {summary(pipeline.decoder.stats, pipeline.clock.t_s)}")
-    return _replay_status(args.path, pipeline.decoder.stats.frames, args.loop)
+    return _replay_status(args.path, pipeline.decoder, args.loop)
 
 
 def _interrupted(path: str, looping: bool = False) -> bool:
@@ -146,12 +147,13 @@ def _interrupted(path: str, looping: bool = False) -> bool:
     return True
 
 
-def _replay_status(path: str, frames: int, looping: bool) -> int:
-    """130 after Ctrl-C, 1 for a recording that decoded nothing (with the likely cause), else 0."""
+def _replay_status(path: str, decoder: Protocol1Decoder | Protocol2Decoder, looping: bool) -> int:
+    """130 after Ctrl-C, 1 for a file that decoded nothing or mostly garbage (with the likely cause), else 0."""
     if _interrupted(path, looping):
         return 130
-    if frames == 0:
-        print(f"imu-gateway: error: {path}: {NO_FRAMES_HINT}", file=sys.stderr)
+    why = not_frames(decoder)
+    if why is not None:
+        print(f"imu-gateway: error: {path}: {why}", file=sys.stderr)
         return 1
     return 0
 

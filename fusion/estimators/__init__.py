@@ -28,4 +28,14 @@ def make_estimator(name: str, settings: Any = None) -> Estimator:
     return cls(settings)
 
 
-__all__ = ["Attitude", "Estimator", "ESTIMATORS", "DEFAULT_ESTIMATOR", "make_estimator"]
+def summary(name: str) -> str:
+    """What the estimator ``name`` is, in a line: its class's ``summary``, else its docstring's first line.
+
+    Help texts take it from here, so they describe the estimators the code has.
+    """
+    cls = ESTIMATORS[name]
+    text = getattr(cls, "summary", None) or (cls.__doc__ or name).strip().splitlines()[0]
+    return text.rstrip(".")
+
+
+__all__ = ["Attitude", "Estimator", "ESTIMATORS", "DEFAULT_ESTIMATOR", "make_estimator", "summary"]

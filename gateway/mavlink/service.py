@@ -19,6 +19,7 @@ than a poll's worth of work.
 from __future__ import annotations
 
 import logging
+import os
 import time
 from collections import OrderedDict, deque
 from pathlib import Path
@@ -49,11 +50,22 @@ _MAX_PARSERS = 64
 
 
 def load_signing_key(path: str) -> bytes:
-    """A 32-byte secret from a file: raw, or 64 hex digits."""
+    """A 32-byte secret from a file: raw, or 64 hex digits; a key others can read or guess is warned about."""
     try:
         data = Path(path).read_bytes()
+        mode = os.stat(path).st_mode
     except OSError as exc:
         raise UserError(f"signing key {path}: cannot read ({exc.strerror})") from None
+    key = _key_bytes(data, path)
+    if mode & 0o077:
+        log.warning("signing key %s can be read by other users (mode %03o): chmod 600 %s", path, mode & 0o777, path)
+    if not any(key):
+        log.warning("signing key %s is all zeros: anyone can sign with it (README: MAVLink 2 signing says how to "
+                    "make a good one)", path)
+    return key
+
+
+def _key_bytes(data: bytes, path: str) -> bytes:
     text = data.strip()
     if len(text) == 64:
         try:

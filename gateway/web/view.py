@@ -37,6 +37,7 @@ from gateway.config import GatewayConfig
 from gateway.errors import UserError
 from gateway.framing import DecoderStats
 from gateway.links.base import Link
+from gateway.peerlog import escape_peer_text, peer_log
 from gateway.pipeline import Pipeline
 from gateway.web.tap import HISTORY_S, PUSH_HZ, WebTap
 
@@ -166,7 +167,7 @@ class _Handler(BaseHTTPRequestHandler):
     server_version = f"imu-gateway/{__version__}"
 
     def log_message(self, format: str, *args: Any) -> None:
-        log.debug("web %s: %s", self.address_string(), format % args)
+        log.debug("web %s: %s", self.address_string(), escape_peer_text(format % args))
 
     def do_GET(self) -> None:
         url = urlsplit(self.path)
@@ -189,7 +190,9 @@ class _Handler(BaseHTTPRequestHandler):
         view, tap = self.view, self.view.tap
         right = query.get("right", [AccelOnly.name])[0]
         if right not in ESTIMATORS:
-            self.send_error(HTTPStatus.BAD_REQUEST, f"unknown estimator {right!r}: {', '.join(ESTIMATORS)}")
+            # peer text: escaped, so no CR LF of it reaches the status line
+            self.send_error(HTTPStatus.BAD_REQUEST,
+                            f"unknown estimator {escape_peer_text(right)}: {', '.join(ESTIMATORS)}")
             return
         if not view.clients.acquire(blocking=False):
             self.send_error(HTTPStatus.SERVICE_UNAVAILABLE, f"{MAX_CLIENTS} pages already watch")
@@ -202,7 +205,10 @@ class _Handler(BaseHTTPRequestHandler):
             self.send_header("Cache-Control", "no-store")
             self.end_headers()
             self.wfile.write(f"retry: {_RETRY_MS}\nevent: hello\ndata: {json.dumps(view.info)}\n\n".encode())
-            log.info("web: page %s connected (right-hand slot: %s)", self.address_string(), right)
+            # one reason per right-hand estimator (a checked name, few of them)
+            peer_log.info(f"web pages connected, right-hand slot {right}",
+                          "web: page %s connected (right-hand slot: %s)",
+                          escape_peer_text(self.address_string()), right)
             self._stream()
         except (BrokenPipeError, ConnectionResetError):
             log.info("web: page %s went away", self.address_string())
