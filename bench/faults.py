@@ -592,6 +592,20 @@ def main() -> None:
           f"packet, for {h['bytes_in_before_valid']} received; the 100 ports that never sent one got "
           f"{h['never_valid_ports_got']} bytes); {h['log_lines']} log lines triggered (goal <= 20), "
           f"{len(h['forged_lines'])} forged, {h['escape_bytes']} ESC bytes in the log")
+    r = random_replays()
+    print(f"  random-file replays, 1 kB to 10 MB: exit 1 for {r['exit_1']} of {r['files']} (goal {r['files']}); "
+          + ", ".join(f"{size / 1e3:g} kB: {code}" for size, code, _ in r["results"] if code != 1))
+    c1 = corrupted_real_replays()
+    kept = [row["kept"] for row in c1["rows"]]
+    print(f"  {c1['source']} recordings as raw bytes, 1 % of bytes replaced: replay exit 0 for "
+          f"{sum(row['exit'] == 0 for row in c1['rows'])} of {len(kept)}; frames kept as samples "
+          f"{100 * min(kept):.1f}-{100 * max(kept):.1f} % (mean {100 * sum(kept) / len(kept):.1f} %); bytes in frames "
+          f"{100 * min(row['frame_share'] for row in c1['rows']):.1f} % at least (the rule: 50 %)")
+    for label, share in (("random bytes", None), ("frames with 1 % of bytes replaced", 0.01)):
+        g = garbage_on_a_live_link(share=share)
+        first = "never" if g["first_attitude_s"] is None else f"{g['first_attitude_s']:.2f} s after the first byte"
+        print(f"  live pty, {g['seconds']:g} s of {label}: {g['attitude']} ATTITUDE (first {first}), "
+              f"{g['heartbeats']} HEARTBEAT")
     f = fuzz(args.bytes)
     print(f"  hostile bytes     {f.bytes_fed:,} bytes: {f.frames:,} samples, {f.errors:,} rejected attempts, "
           f"{len(f.exceptions)} exceptions, decoder buffer at most {f.max_buffer_bytes} bytes "

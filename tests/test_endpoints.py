@@ -10,6 +10,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from gateway.mavlink import endpoints
+from gateway.mavlink.admission import dropped_summary
 from gateway.mavlink.endpoints import EndpointError, open_endpoint
 from tests.support import free_udp_port
 
@@ -96,6 +97,8 @@ def test_udpin_sends_nothing_to_an_address_before_a_valid_mavlink_packet_and_cou
         assert ep.admission.dropped == {"not MAVLink": 4, "unknown message id": 1, "bad CRC": 1, "unsigned": 0,
                                         "bad signature": 0}
         assert ep.clients.seen == {}
+        assert dropped_summary([ep]) == (f"udpin:{port}: 6 datagrams from non-clients dropped "
+                                         "(4 not MAVLink, 1 unknown message id, 1 bad CRC)")
         assert _stranger_gets(ep, port, [b"\x00", HEARTBEAT]).startswith(b"telemetry")
     finally:
         ep.close()

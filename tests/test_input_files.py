@@ -20,8 +20,21 @@ from gateway.files.capture import MAGIC
 ANY_BYTES = settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 
-def one_line(exc: Exception, path) -> None:
-    assert "\n" not in str(exc) and str(path) in str(exc)
+def reads_or_refuses(read, path, data: bytes) -> None:
+    """``read(path)`` of a file holding ``data`` returns, or raises one line of InputError naming the file."""
+    path.write_bytes(data)
+    try:
+        read(path)
+    except InputError as exc:
+        assert "\n" not in str(exc) and str(path) in str(exc)
+
+
+def read_recording(path) -> None:
+    recording = open_recording(str(path))
+    if recording.format == "tlog":
+        list(recording.packets())
+    else:
+        recording.read()
 
 
 def numbers_text(alphabet: str = "0123456789.-e, \n#%\t\x00\xe9") -> st.SearchStrategy[bytes]:
@@ -31,16 +44,7 @@ def numbers_text(alphabet: str = "0123456789.-e, \n#%\t\x00\xe9") -> st.SearchSt
 @ANY_BYTES
 @given(suffix=st.sampled_from(sorted(EXTENSIONS) + [""]), data=st.one_of(st.binary(max_size=600), numbers_text()))
 def test_any_bytes_read_as_a_recording_or_raise_the_projects_error(tmp_path, suffix, data):
-    path = tmp_path / f"any{suffix}"
-    path.write_bytes(data)
-    try:
-        recording = open_recording(str(path))
-        if recording.format == "tlog":
-            list(recording.packets())
-        else:
-            recording.read()
-    except InputError as exc:
-        one_line(exc, path)
+    reads_or_refuses(read_recording, tmp_path / f"any{suffix}", data)
 
 
 def capture_bytes(header: bytes, chunks: list[tuple[float, bytes]]) -> bytes:
@@ -57,12 +61,7 @@ def capture_bytes(header: bytes, chunks: list[tuple[float, bytes]]) -> bytes:
                         .map(lambda d: __import__("json").dumps(d).encode())),
        chunks=st.lists(st.tuples(st.floats(0, 10), st.binary(max_size=40)), max_size=4))
 def test_any_capture_header_reads_or_raises_the_projects_error(tmp_path, header, chunks):
-    path = tmp_path / "any.imucap"
-    path.write_bytes(capture_bytes(header, chunks))
-    try:
-        open_recording(str(path)).read()
-    except InputError as exc:
-        one_line(exc, path)
+    reads_or_refuses(read_recording, tmp_path / "any.imucap", capture_bytes(header, chunks))
 
 
 @ANY_BYTES
@@ -70,24 +69,14 @@ def test_any_capture_header_reads_or_raises_the_projects_error(tmp_path, header,
                       numbers_text("0123456789.-e,\n t_sax_gwydpsqroll").map(
                           lambda b: b"t_s,ax_g,ay_g,az_g,wx_dps,wy_dps,wz_dps,qw,qx,qy,qz\n" + b)))
 def test_any_bytes_read_as_a_reference_csv_or_raise_the_projects_error(tmp_path, data):
-    path = tmp_path / "any.csv"
-    path.write_bytes(data)
-    try:
-        read_reference_csv(path)
-    except InputError as exc:
-        one_line(exc, path)
+    reads_or_refuses(read_reference_csv, tmp_path / "any.csv", data)
 
 
 @ANY_BYTES
 @given(data=st.one_of(st.binary(max_size=400), st.binary(max_size=300).map(lambda b: b"MATLAB 5.0 MAT-file".ljust(116)
                                                                              + bytes(8) + b"\x00\x01IM" + b)))
 def test_any_bytes_read_as_a_broad_trial_or_raise_the_projects_error(tmp_path, data):
-    path = tmp_path / "any.mat"
-    path.write_bytes(data)
-    try:
-        read_broad(path)
-    except InputError as exc:
-        one_line(exc, path)
+    reads_or_refuses(read_broad, tmp_path / "any.mat", data)
 
 
 def test_a_latin1_reference_csv_names_the_line(tmp_path):
@@ -121,9 +110,4 @@ def test_a_parameters_file_with_a_typo_a_duplicate_or_a_wrong_type_is_refused(tm
 @given(data=st.binary(max_size=300))
 def test_any_bytes_read_as_a_parameters_file_or_raise_the_projects_error(tmp_path, data):
     from gateway.mavlink.parameters import _read_overrides
-    path = tmp_path / "params.yaml"
-    path.write_bytes(data)
-    try:
-        _read_overrides(path)
-    except InputError as exc:
-        one_line(exc, path)
+    reads_or_refuses(_read_overrides, tmp_path / "params.yaml", data)
