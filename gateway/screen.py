@@ -105,27 +105,35 @@ class LinkLock:
     otherwise give a sample, and an ATTITUDE, now and then. Consistent: each read that brings frames
     is mostly frames since the read before that brought any (``MIN_FRAME_SHARE`` of its bytes, the
     rule a recording meets; noise between frames on a real link is far less), and their counters
-    (where the variant has them) are one apart. Until then frames are dropped, moved from the
-    decoder's ``frames`` to ``dropped`` here; once locked, every frame goes on, damaged or not (the
-    decoder and :class:`FrameScreen` judge those). ``reset`` asks for a new run (a device that
-    comes back).
+    (where the variant has them) are one apart. The frames of a run wait (at most ``LOCK_FRAMES``,
+    16 ms at 510 Hz) and go on together once it is long enough, so a clean link loses none; frames
+    of a run that breaks are dropped, moved from the decoder's ``frames`` to ``dropped`` here. Once
+    locked, every frame goes on, damaged or not (the decoder and :class:`FrameScreen` judge those).
+    ``reset`` asks for a new run (a device that comes back).
     """
 
     def __init__(self, decoder: Protocol1Decoder | Protocol2Decoder, frames_needed: int = LOCK_FRAMES) -> None:
         self.decoder = decoder
         self.frames_needed = frames_needed
         self.dropped = 0
+        self._run: list[RawFrame | ValueFrame] = []
         self.reset()
 
     def reset(self) -> None:
         self.locked = False
-        self._run = 0
-        self._prev_counter: int | None = None
+        self._break()
         self._bytes_mark = self.decoder.bytes_in
         self._frame_bytes_mark = self.decoder.frame_bytes
 
+    def _break(self) -> None:
+        """The run so far was not a link's: its frames are dropped."""
+        self.dropped += len(self._run)
+        self.decoder.stats.frames -= len(self._run)
+        self._run = []
+
     def admit(self, frames: Sequence[RawFrame | ValueFrame]) -> Sequence[RawFrame | ValueFrame]:
-        """The frames of this read that go on: none until the run is long enough, all once it is."""
+        """The frames that go on after this read: none while a run is short, the run and the rest once
+        it is long enough, every frame once locked."""
         if self.locked or not frames:
             return frames
         decoder = self.decoder
@@ -133,23 +141,20 @@ class LinkLock:
         frame_bytes = decoder.frame_bytes - self._frame_bytes_mark
         self._bytes_mark, self._frame_bytes_mark = decoder.bytes_in, decoder.frame_bytes
         if frame_bytes < MIN_FRAME_SHARE * span_bytes:
-            self._run, self._prev_counter = 0, None
-            return self._drop(len(frames))
+            self._run.extend(frames)
+            self._break()
+            return ()
         for i, frame in enumerate(frames):
             counter = frame.counter if isinstance(frame, RawFrame) else None
-            if counter is not None and self._prev_counter is not None and (counter - self._prev_counter) & 0xFF != 1:
-                self._run = 0
-            self._prev_counter = counter
-            self._run += 1
-            if self._run >= self.frames_needed:
+            last = self._run[-1] if self._run else None
+            if (counter is not None and isinstance(last, RawFrame) and last.counter is not None
+                    and (counter - last.counter) & 0xFF != 1):
+                self._break()
+            self._run.append(frame)
+            if len(self._run) >= self.frames_needed:
                 self.locked = True
-                self._drop(i + 1)
-                log.info("the link carries consistent frames: samples go on (%d frames held back so far)",
+                run, self._run = self._run, []
+                log.info("the link carries consistent frames: samples go on (%d frames dropped before)",
                          self.dropped)
-                return frames[i + 1:]
-        return self._drop(len(frames))
-
-    def _drop(self, n: int) -> tuple[()]:
-        self.dropped += n
-        self.decoder.stats.frames -= n
+                return [*run, *frames[i + 1:]]
         return ()

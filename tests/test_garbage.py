@@ -14,7 +14,7 @@ from bench.harness import flight_frames
 from gateway import cli
 from gateway.framing import MIN_FRAME_SHARE, encode_protocol1
 from gateway.runner import NO_FRAMES_HINT
-from gateway.screen import LOCK_FRAMES, LinkLock
+from gateway.screen import LinkLock
 
 
 def replay_exit(tmp_path: Path, path: Path, capsys) -> tuple[int, str]:
@@ -86,7 +86,9 @@ def test_a_live_link_of_random_bytes_gives_no_sample_while_recordings_need_no_lo
 def test_a_live_link_goes_on_after_a_run_of_consistent_frames_and_stays_on_through_damage():
     _, frames = flight_frames(2.0)
     reads = [b"".join(frames[k:k + 4]) for k in range(0, len(frames), 4)]
-    assert _samples(reads, lock=True) == len(frames) - LOCK_FRAMES
+    assert _samples(reads, lock=True) == len(frames)            # a clean link loses nothing to the lock
+    noisy_start = [random.Random(3).randbytes(500)] + reads      # the first read's frames come after garbage
+    assert len(frames) - 4 <= _samples(noisy_start, lock=True) < len(frames)
     stream, _ = faults.corrupt(frames, 0.01, seed=6)
     damaged_reads = [stream[k:k + 48] for k in range(0, len(stream), 48)]
     assert _samples(damaged_reads, lock=True) > 0.85 * len(frames)
