@@ -111,3 +111,16 @@ def test_a_parameters_file_with_a_typo_a_duplicate_or_a_wrong_type_is_refused(tm
 def test_any_bytes_read_as_a_parameters_file_or_raise_the_projects_error(tmp_path, data):
     from gateway.mavlink.parameters import _read_overrides
     reads_or_refuses(_read_overrides, tmp_path / "params.yaml", data)
+
+
+@ANY_BYTES
+@given(data=st.one_of(st.binary(max_size=80), st.binary(min_size=32, max_size=32),
+                      st.text("0123456789abcdefABCDEFxyz \n", min_size=60, max_size=70).map(str.encode)))
+def test_any_bytes_read_as_a_signing_key_or_raise_the_projects_error(tmp_path, data):
+    from gateway.mavlink.service import load_signing_key
+
+    def read(path):
+        path.chmod(0o600)
+        assert len(load_signing_key(str(path))) == 32
+
+    reads_or_refuses(read, tmp_path / "mavlink.key", data)

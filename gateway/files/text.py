@@ -7,6 +7,7 @@ hold it all in memory; :func:`read_blocks` gives each block as arrays.
 from __future__ import annotations
 
 import itertools
+import warnings
 from typing import Iterator, NamedTuple, Sequence, TextIO
 
 import numpy as np
@@ -45,7 +46,9 @@ def _parse(lines: list[str], path: str, first_line: int, columns: int, delimiter
             raise UserError(f"{path}: line {first_line + n}: byte 0x{byte:02x} where a text recording has "
                             "ASCII numbers only")
     try:
-        rows = np.loadtxt(lines, delimiter=delimiter, ndmin=2, comments=("#", "%"))
+        with warnings.catch_warnings():   # a block of comments only is no data, not a warning for the user
+            warnings.simplefilter("ignore", UserWarning)
+            rows = np.loadtxt(lines, delimiter=delimiter, ndmin=2, comments=("#", "%"))
     except ValueError as exc:
         raise UserError(f"{path}: lines {first_line}-{first_line + len(lines) - 1}: "
                         f"expected {columns} numeric columns ({exc})") from None
