@@ -44,8 +44,9 @@ examples:
 sources: """ + SOURCE_FORMS + """
   sim:SCENARIO picks a simulated flight: flight (default), still, bench, hover, aggressive.
 outputs: udpout:HOST:PORT (send; replies arrive on the same socket), udpin:[HOST:]PORT
-  (listen; send to whoever sent a valid MAVLink packet), tcpin:[HOST:]PORT (serve TCP clients), tlog:PATH (MAVLink
-  telemetry log, mavlogdump reads it; tlog:PATH?size=100M&time=1h rotates it).
+  (listen; send to whoever sent a valid MAVLink packet), tcpin:[HOST:]PORT (serve TCP
+  clients), tlog:PATH (MAVLink telemetry log, mavlogdump reads it; tlog:PATH?size=100M&time=1h
+  rotates it).
   A bare PORT listens on 127.0.0.1 only.
 """
 
