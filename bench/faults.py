@@ -278,7 +278,8 @@ def corrupted_real_replays(share: float = 0.01, seed: int = 3, limit: int | None
         path = folder / f"{name}.bin"
         path.write_bytes(stream)
         code, last = _replay_exit(path)
-        pipeline = _pipeline()      # its decoder's ``frames`` are the samples that went on
+        # no publisher (no railing reports); its decoder's ``frames`` are the samples that went on
+        pipeline = build_pipeline(load_config(None, {}), load_board("ts2").calibration("4g"), None)
         for start in range(0, len(stream), 4096):
             pipeline.feed(stream[start:start + 4096])
         pipeline.feed_frames(pipeline.decoder.flush())
