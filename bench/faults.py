@@ -5,6 +5,9 @@
 tests/test_faults.py runs the same scenarios in a bounded form (``make test``);
 ``make bench`` runs them at full size and prints the figures:
 
+- 10,000 hostile datagrams from 200 ports to a udpin gateway: the amplification
+  factor (bytes sent to a port before it sent a valid MAVLink packet ÷ bytes it
+  sent; goal 0), the log lines they trigger (goal ≤ 20), forged lines (goal none);
 - ≥ 10⁶ random and mutated bytes through every decoder and the pipeline: no
   exception, the decoder's buffer never past one capped frame;
 - the time shift one damaged counter byte causes in a raw replay, and in a
@@ -24,16 +27,24 @@ from __future__ import annotations
 import argparse
 import os
 import random
+import re
+import socket
+import subprocess
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
-from bench.harness import RATE_HZ, SCENARIOS, Gateway, Listener, PtyDevice, flight_frames, workdir
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from bench.harness import GATEWAY_ROOT, RATE_HZ, SCENARIOS, Gateway, Listener, PtyDevice, flight_frames, workdir
 from fusion.boards import load_board
 from gateway.config import load_config
 from gateway.files import iter_capture_chunks
-from gateway.framing import END, ESCAPE, START, Protocol1Decoder, encode_protocol2, make_decoder
+from gateway.framing import END, ESCAPE, START, Protocol1Decoder, encode_protocol1, encode_protocol2, make_decoder
 from gateway.pipeline import build_pipeline
 
 SENSORS_HEALTHY = 0b11   # MAV_SYS_STATUS_SENSOR_3D_GYRO | _3D_ACCEL
@@ -114,6 +125,198 @@ def fuzz(n_bytes: int, seed: int = 1) -> FuzzResult:
             result.max_over_cap_bytes = max(result.max_over_cap_bytes, held - decoder._max_body - 1)
         result.errors += decoder.stats.errors
     return result
+
+
+# ---------------------------------------------------------------- hostile peers on udpin
+
+_LOG_LINE = re.compile(r"^\d\d:\d\d:\d\d imu-gateway (DEBUG|INFO|WARNING|ERROR|CRITICAL): ")
+_STATUS_LINE = re.compile(r" frames, \d+ decoder errors")
+FORGED_NAME = b"X\n13:00 ERR FAKE"
+
+
+def _hostile_packets(rng: random.Random) -> tuple[list[bytes], list[bytes]]:
+    """(never valid: garbage and broken MAVLink, valid MAVLink with forged text and unknown names)."""
+    mav = mavlink2.MAVLink(None, srcSystem=250, srcComponent=190)
+    heartbeat = bytes(mav.heartbeat_encode(6, 8, 0, 0, 0).pack(mav))
+    unknown_id = bytearray(heartbeat)
+    unknown_id[7] = 0xF0
+    broken = [bytes([rng.randrange(256)]), bytes(rng.randrange(256) for _ in range(60)), b"\xfd\xff" + bytes(20),
+              heartbeat[:-2] + bytes([heartbeat[-2] ^ 0x55, heartbeat[-1]]), heartbeat[:-1], bytes(unknown_id)]
+    valid = [heartbeat] + [bytes(mav.param_set_encode(1, 1, name, 1.0, 9).pack(mav))
+                           for name in (FORGED_NAME, b"\x1b[2J\x1b[31mROOT", b"NO_SUCH_PARAM",
+                                        bytes(rng.randrange(1, 256) for _ in range(16)))]
+    valid.append(bytes(mav.command_long_encode(1, 1, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 30, 1e6 / 7,
+                                               0, 0, 0, 0, 0).pack(mav)))
+    return broken, valid
+
+
+def hostile_peers(datagrams: int = 10_000, ports: int = 200, seconds: float = 2.0, settle_s: float = 12.0,
+                  seed: int = 5) -> dict:
+    """``datagrams`` hostile datagrams from ``ports`` UDP ports to a udpin gateway over ``seconds``.
+
+    Half the ports send only garbage and broken MAVLink (one byte, random bytes, a lying length, a bad
+    CRC, a cut packet, an unknown id); the other half send the same, then valid MAVLink: a HEARTBEAT,
+    PARAM_SETs whose names hold a newline, ANSI escapes or random bytes, a SET_MESSAGE_INTERVAL.
+    Measured: the amplification factor (bytes sent to the ports before they sent a valid packet ÷ bytes
+    they had sent), the log lines the flood triggered (its summaries included: ``settle_s`` after it,
+    the gateway's own 5 s status line not counted), and log lines that are not the gateway's own.
+    """
+    rng = random.Random(seed)
+    broken, valid = _hostile_packets(rng)
+    port = _free_udp_port()
+    gateway = Gateway(["--out", f"udpin:127.0.0.1:{port}"], workdir())
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(ports)]
+    sent_before = [0] * ports          # bytes each port sent before its first valid packet
+    got_before = [0] * ports           # bytes it received before it sent that packet
+    got_after = [0] * ports
+    admitted = [False] * ports
+
+    def drain() -> None:
+        for i, s in enumerate(socks):
+            while True:
+                try:
+                    n = len(s.recv(65536))
+                except (BlockingIOError, InterruptedError):
+                    break
+                if admitted[i]:
+                    got_after[i] += n
+                else:
+                    got_before[i] += n
+
+    try:
+        for s in socks:
+            s.setblocking(False)
+            s.bind(("127.0.0.1", 0))
+        gateway.wait_for_log("-> udpin:")
+        time.sleep(0.5)
+        lines_before = len(gateway.log().splitlines())
+        start = time.monotonic()
+        for k in range(datagrams):
+            i = k % ports
+            mixed, turn = i % 2 == 1, k // ports
+            data = (valid[turn % len(valid)] if mixed and turn >= 2 else broken[rng.randrange(len(broken))])
+            if mixed and turn >= 2 and not admitted[i]:
+                drain()
+                admitted[i] = True
+            if not admitted[i]:
+                sent_before[i] += len(data)
+            socks[i].sendto(data, ("127.0.0.1", port))
+            if k % ports == ports - 1:
+                drain()
+                time.sleep(max(0.0, start + seconds * (k + 1) / datagrams - time.monotonic()))
+        end = time.monotonic() + settle_s
+        while time.monotonic() < end:
+            drain()
+            time.sleep(0.05)
+        lines = gateway.log().splitlines()[lines_before:]
+    finally:
+        gateway.stop()
+        for s in socks:
+            s.close()
+    triggered = [line for line in lines if not _STATUS_LINE.search(line)]
+    never_valid = range(0, ports, 2)
+    return {
+        "amplification": sum(got_before) / max(1, sum(sent_before)),
+        "bytes_in_before_valid": sum(sent_before), "bytes_out_before_valid": sum(got_before),
+        "never_valid_ports_got": sum(got_before[i] + got_after[i] for i in never_valid),
+        "bytes_out_after_valid": sum(got_after),
+        "log_lines": len(triggered), "forged_lines": [line for line in lines if not _LOG_LINE.match(line)],
+        "escape_bytes": sum(line.count("\x1b") for line in lines), "lines": triggered,
+    }
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+# ---------------------------------------------------------------- garbage is not a recording
+
+BROAD_DIR = GATEWAY_ROOT.parent / "shared" / "datasets" / "broad"
+BROAD_EXCERPT = GATEWAY_ROOT / "tests" / "data" / "broad_06_excerpt.mat"
+
+
+def _replay_exit(path: Path) -> tuple[int, str]:
+    done = subprocess.run([sys.executable, "-m", "gateway.cli", "replay", str(path), "--speed", "0", "--out",
+                           f"tlog:{path.with_suffix('.tlog')}", "-q"], cwd=GATEWAY_ROOT, capture_output=True,
+                          text=True, timeout=600, env=dict(os.environ, HOME=str(path.parent)))
+    return done.returncode, (done.stderr.strip().splitlines() or [""])[-1]
+
+
+def random_replays(files: int = 20, smallest: int = 1_000, largest: int = 10_000_000, seed: int = 9) -> dict:
+    """``replay`` of ``files`` files of random bytes, sizes spaced evenly in log from ``smallest`` to ``largest``."""
+    rng = random.Random(seed)
+    folder = workdir()
+    results = []
+    for k in range(files):
+        size = int(round(smallest * (largest / smallest) ** (k / max(1, files - 1))))
+        path = folder / f"random-{k}.bin"
+        path.write_bytes(rng.randbytes(size))
+        code, last = _replay_exit(path)
+        results.append((size, code, last))
+        path.unlink()
+    return {"exit_1": sum(code == 1 for _, code, _ in results), "files": files, "results": results}
+
+
+def real_recordings(limit: int | None = None) -> list[tuple[str, np.ndarray]]:
+    """Real IMU recordings as the board's counts: the BROAD trials (their excerpt in tests/data without them)."""
+    from fusion.recordings import read_broad
+    paths = sorted(BROAD_DIR.glob("*.mat")) or [BROAD_EXCERPT]
+    calibration = load_board("ts2").calibration("4g")
+    return [(p.stem, read_broad(p).counts(calibration)) for p in paths[:limit]]
+
+
+def corrupted_real_replays(share: float = 0.01, seed: int = 3, limit: int | None = None) -> dict:
+    """Real recordings written as raw serial bytes with ``share`` of their bytes replaced: ``replay``'s exit
+    status, and the share of their frames that came out as samples."""
+    folder = workdir()
+    rows = []
+    for name, counts in real_recordings(limit):
+        frames = [encode_protocol1(c, i % 256) for i, c in enumerate(counts.astype(int).tolist())]
+        stream, _ = corrupt(frames, share, seed)
+        path = folder / f"{name}.bin"
+        path.write_bytes(stream)
+        code, last = _replay_exit(path)
+        # no publisher (no railing reports); its decoder's ``frames`` are the samples that went on
+        pipeline = build_pipeline(load_config(None, {}), load_board("ts2").calibration("4g"), None)
+        for start in range(0, len(stream), 4096):
+            pipeline.feed(stream[start:start + 4096])
+        pipeline.feed_frames(pipeline.decoder.flush())
+        rows.append({"name": name, "frames": len(frames), "kept": pipeline.decoder.stats.frames / len(frames),
+                     "exit": code,
+                     "frame_share": pipeline.decoder.frame_share, "last": last})
+        path.unlink()
+    return {"source": "BROAD" if BROAD_DIR.is_dir() else "tests/data excerpt", "rows": rows}
+
+
+def garbage_on_a_live_link(seconds: float = 10.0, share: float | None = None, seed: int = 13) -> dict:
+    """A pty serial device carrying random bytes (``share`` None) or frames with ``share`` of their bytes
+    replaced: the ATTITUDE a ground station gets, and when the first came."""
+    rng = random.Random(seed)
+    device = PtyDevice(workdir() / "ttyHOSTILE")
+    listener = Listener()
+    gateway = Gateway(["--source", device.source, "--out", listener.url], workdir())
+    _, frames = flight_frames(seconds + 1.0, seed=seed)
+    stream = rng.randbytes(len(frames) * 12) if share is None else corrupt(frames, share, seed)[0]
+    try:
+        gateway.wait_for_log("-> udpout:")
+        start, start_wall_s = time.monotonic(), time.time()
+        per_read = 12 * 10
+        for k in range(0, len(stream), per_read):       # ten frames' worth each 1/51 s, as a 115200 baud link
+            device.write(stream[k:k + per_read])
+            listener.collect(start + (k + per_read) / 12 / RATE_HZ)
+            if time.monotonic() - start > seconds:
+                break
+        listener.collect(time.monotonic() + 0.5)
+        attitudes = listener.of("ATTITUDE")
+        first_s = attitudes[0].t_ns / 1e9 - start_wall_s if attitudes else None
+    finally:
+        gateway.stop()
+        device.close()
+        listener.close()
+    return {"attitude": len(attitudes), "seconds": seconds, "first_attitude_s": first_s,
+            "heartbeats": len(listener.of("HEARTBEAT")), "log": gateway.log()}
 
 
 # ---------------------------------------------------------------- counters and damaged values
@@ -384,6 +587,26 @@ def main() -> None:
     args = parser.parse_args()
 
     print(f"fault suite; load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    h = hostile_peers()
+    print(f"  hostile peers on udpin, 10,000 datagrams from 200 ports: amplification "
+          f"{h['amplification']:.3f} ({h['bytes_out_before_valid']} bytes sent to ports before their first valid "
+          f"packet, for {h['bytes_in_before_valid']} received; the 100 ports that never sent one got "
+          f"{h['never_valid_ports_got']} bytes); {h['log_lines']} log lines triggered (goal <= 20), "
+          f"{len(h['forged_lines'])} forged, {h['escape_bytes']} ESC bytes in the log")
+    r = random_replays()
+    print(f"  random-file replays, 1 kB to 10 MB: exit 1 for {r['exit_1']} of {r['files']} (goal {r['files']}); "
+          + ", ".join(f"{size / 1e3:g} kB: {code}" for size, code, _ in r["results"] if code != 1))
+    c1 = corrupted_real_replays()
+    kept = [row["kept"] for row in c1["rows"]]
+    print(f"  {c1['source']} recordings as raw bytes, 1 % of bytes replaced: replay exit 0 for "
+          f"{sum(row['exit'] == 0 for row in c1['rows'])} of {len(kept)}; frames kept as samples "
+          f"{100 * min(kept):.1f}-{100 * max(kept):.1f} % (mean {100 * sum(kept) / len(kept):.1f} %); bytes in frames "
+          f"{100 * min(row['frame_share'] for row in c1['rows']):.1f} % at least (the rule: 50 %)")
+    for label, share in (("random bytes", None), ("frames with 1 % of bytes replaced", 0.01)):
+        g = garbage_on_a_live_link(share=share)
+        first = "never" if g["first_attitude_s"] is None else f"{g['first_attitude_s']:.2f} s after the first byte"
+        print(f"  live pty, {g['seconds']:g} s of {label}: {g['attitude']} ATTITUDE (first {first}), "
+              f"{g['heartbeats']} HEARTBEAT")
     f = fuzz(args.bytes)
     print(f"  hostile bytes     {f.bytes_fed:,} bytes: {f.frames:,} samples, {f.errors:,} rejected attempts, "
           f"{len(f.exceptions)} exceptions, decoder buffer at most {f.max_buffer_bytes} bytes "

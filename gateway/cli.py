@@ -19,13 +19,12 @@ import time
 from importlib import metadata
 from typing import Sequence
 
-from fusion.boards import BoardError
+from fusion.validation import InputError
 from gateway import __version__
 from gateway.commandline import add_pipeline_options, load_pipeline_config, serve, stopped_by_signal
-from gateway.errors import UserError
 from gateway.files.capture import record_link
 from gateway.links import SOURCE_FORMS, open_link
-from gateway.runner import NO_FRAMES_HINT, run_live, summary
+from gateway.runner import not_frames, run_live, summary
 from gateway.web import add_web_option
 
 log = logging.getLogger("imu-gateway")
@@ -45,8 +44,9 @@ examples:
 sources: """ + SOURCE_FORMS + """
   sim:SCENARIO picks a simulated flight: flight (default), still, bench, hover, aggressive.
 outputs: udpout:HOST:PORT (send; replies arrive on the same socket), udpin:[HOST:]PORT
-  (listen; send to whoever talks), tcpin:[HOST:]PORT (serve TCP clients), tlog:PATH (MAVLink
-  telemetry log, mavlogdump reads it; tlog:PATH?size=100M&time=1h rotates it).
+  (listen; send to whoever sent a valid MAVLink packet), tcpin:[HOST:]PORT (serve TCP
+  clients), tlog:PATH (MAVLink telemetry log, mavlogdump reads it; tlog:PATH?size=100M&time=1h
+  rotates it).
   A bare PORT listens on 127.0.0.1 only.
 """
 
@@ -104,9 +104,9 @@ def _run(args: argparse.Namespace) -> int:
     pipeline = serve(cfg, calibration, link, run_live, track_arrivals=link.realtime, epoch_us=int(time.time() * 1e6),
                      config_path=args.config, overrides_by_default=True, web=args.web)
     log.info("stopped: %s", summary(pipeline.decoder.stats, pipeline.clock.t_s))
-    if finite and pipeline.decoder.stats.frames == 0 and stopped_by_signal() is None:
-        print(f"imu-gateway: error: {link.name}: {NO_FRAMES_HINT} "
-              f"({pipeline.decoder.stats.garbage_bytes} bytes of garbage)", file=sys.stderr)
+    why = not_frames(pipeline.decoder) if finite and stopped_by_signal() is None else None
+    if why is not None:
+        print(f"imu-gateway: error: {link.name}: {why}", file=sys.stderr)
         return 1
     return 0
 
@@ -121,7 +121,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         datefmt="%H:%M:%S")
     try:
         return args.func(args)
-    except (UserError, BoardError) as exc:
+    except InputError as exc:
         print(f"imu-gateway: error: {exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:

@@ -27,12 +27,15 @@ its error kind there, so ``frames`` stays the samples that went on.
 
 from __future__ import annotations
 
+import logging
 import math
 from typing import Sequence
 
 from fusion.boards import Calibration
 from fusion.saturation import ADC_END_COUNTS, accel_range_g
-from gateway.framing import DecoderStats
+from gateway.framing import MIN_FRAME_SHARE, DecoderStats, Protocol1Decoder, Protocol2Decoder, RawFrame, ValueFrame
+
+log = logging.getLogger("imu-gateway")
 
 RANGE_MARGIN = 3.0
 # the boards' 4th-order anti-aliasing low-pass (the report's 160 Hz): no channel moves faster than a
@@ -90,3 +93,68 @@ class FrameScreen:
                     return False
         self._accepted = counts
         return True
+
+
+LOCK_FRAMES = 8
+
+
+class LinkLock:
+    """A live link's frames count only once it has carried ``LOCK_FRAMES`` consistent frames in a row.
+
+    Random bytes decode a frame now and then (about one in 33 kB), so garbage on a live port would
+    otherwise give a sample, and an ATTITUDE, now and then. Consistent: each read that brings frames
+    is mostly frames since the read before that brought any (``MIN_FRAME_SHARE`` of its bytes, the
+    rule a recording meets; noise between frames on a real link is far less), and their counters
+    (where the variant has them) are one apart. The frames of a run wait (at most ``LOCK_FRAMES``,
+    16 ms at 510 Hz) and go on together once it is long enough, so a clean link loses none; frames
+    of a run that breaks are dropped, moved from the decoder's ``frames`` to ``dropped`` here. Once
+    locked, every frame goes on, damaged or not (the decoder and :class:`FrameScreen` judge those).
+    ``reset`` asks for a new run (a device that comes back).
+    """
+
+    def __init__(self, decoder: Protocol1Decoder | Protocol2Decoder, frames_needed: int = LOCK_FRAMES) -> None:
+        self.decoder = decoder
+        self.frames_needed = frames_needed
+        self.dropped = 0
+        self._run: list[RawFrame | ValueFrame] = []
+        self.reset()
+
+    def reset(self) -> None:
+        self.locked = False
+        self._break()
+        self._bytes_mark = self.decoder.bytes_in
+        self._frame_bytes_mark = self.decoder.frame_bytes
+
+    def _break(self) -> None:
+        """The run so far was not a link's: its frames are dropped."""
+        self.dropped += len(self._run)
+        self.decoder.stats.frames -= len(self._run)
+        self._run = []
+
+    def admit(self, frames: Sequence[RawFrame | ValueFrame]) -> Sequence[RawFrame | ValueFrame]:
+        """The frames that go on after this read: none while a run is short, the run and the rest once
+        it is long enough, every frame once locked."""
+        if self.locked or not frames:
+            return frames
+        decoder = self.decoder
+        span_bytes = decoder.bytes_in - self._bytes_mark
+        frame_bytes = decoder.frame_bytes - self._frame_bytes_mark
+        self._bytes_mark, self._frame_bytes_mark = decoder.bytes_in, decoder.frame_bytes
+        if frame_bytes < MIN_FRAME_SHARE * span_bytes:
+            self._run.extend(frames)
+            self._break()
+            return ()
+        for i, frame in enumerate(frames):
+            counter = frame.counter if isinstance(frame, RawFrame) else None
+            last = self._run[-1] if self._run else None
+            if (counter is not None and isinstance(last, RawFrame) and last.counter is not None
+                    and (counter - last.counter) & 0xFF != 1):
+                self._break()
+            self._run.append(frame)
+            if len(self._run) >= self.frames_needed:
+                self.locked = True
+                run, self._run = self._run, []
+                log.info("the link carries consistent frames: samples go on (%d frames dropped before)",
+                         self.dropped)
+                return [*run, *frames[i + 1:]]
+        return ()

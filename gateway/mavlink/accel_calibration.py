@@ -34,6 +34,7 @@ from fusion.boards import AXES
 from gateway.mavlink.gyro_calibration import Exchange, StillWindow, mean_accel_g, motion
 from gateway.mavlink.parameters import MAX_TRIM_DEG
 from gateway.mavlink.responder import Request
+from gateway.peerlog import peer_log
 
 log = logging.getLogger("imu-gateway")
 
@@ -99,7 +100,7 @@ class AccelCalibration(Exchange):
 
     def start(self, request: Request) -> None:
         self.request, self.position, self.volts = request, 0, []
-        log.info("accelerometer calibration requested on %s", request.endpoint.url)
+        peer_log.info("calibration requested", "accelerometer calibration requested on %s", request.endpoint.url)
         self._ask(1)
 
     def _ask(self, position: int) -> None:
@@ -140,7 +141,8 @@ class AccelCalibration(Exchange):
         if self.window is not None:
             self.window.stop()
             self.window = None
-        log.warning("accelerometer calibration at position %d: %s", self.position, why)
+        peer_log.warning("calibration position refused", "accelerometer calibration at position %d: %s",
+                         self.position, why)
         self.say(why, mavlink.MAV_SEVERITY_WARNING)
         self._end("Calibration FAILED", False)
 

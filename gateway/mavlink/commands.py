@@ -23,6 +23,7 @@ from gateway.mavlink.component_metadata import GENERAL_PATH, ComponentMetadata, 
 from gateway.mavlink.gyro_calibration import GyroCalibration
 from gateway.mavlink.publisher import MESSAGE_IDS, Publisher
 from gateway.mavlink.responder import Request, Responder
+from gateway.peerlog import peer_log
 
 log = logging.getLogger("imu-gateway")
 
@@ -145,7 +146,7 @@ class CommandProtocol:
         changed = [f"{name} {before[name]:g} → {link.rates_hz[name]:g} Hz" for name in rates
                    if link.rates_hz[name] != before[name]]
         if changed:
-            log.info("%s: %s from %d:%d changes this link's rates: %s", request.endpoint.url,
+            peer_log.info("message rates set", "%s: %s from %d:%d changes this link's rates: %s", request.endpoint.url,
                      request.msg.get_type() if request.msg.get_type() == "REQUEST_DATA_STREAM"
                      else "SET_MESSAGE_INTERVAL", *request.sender, ", ".join(changed))
 

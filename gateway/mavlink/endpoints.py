@@ -19,15 +19,14 @@ ground station that has been talking (HEARTBEATs once a second) all along.
 
 from __future__ import annotations
 
-import logging
 import socket
 import time
 from typing import Hashable, Protocol, cast
 
 from gateway.addresses import parse_host_port
 from gateway.errors import EndpointError
-
-log = logging.getLogger("imu-gateway")
+from gateway.mavlink.admission import Admission
+from gateway.peerlog import escape_peer_text, peer_log
 
 CLIENT_TIMEOUT_S = 10.0
 TCP_IDLE_TIMEOUT_S = 30.0
@@ -80,8 +79,9 @@ class _Clients:
                 evicted = min(new or self.seen, key=self.seen.__getitem__)
                 self.forget(evicted)
                 self.evicted += 1
-                log.info("%s: %d clients, the most silent (%s) makes room", self.url, MAX_CLIENTS, _show(evicted))
-            log.info("%s: client %s connected", self.url, _show(client))
+                peer_log.info(f"{self.url}: clients making room", "%s: %d clients, the most silent (%s) makes room",
+                              self.url, MAX_CLIENTS, _show(evicted))
+            peer_log.info(f"{self.url}: clients connected", "%s: client %s connected", self.url, _show(client))
         self.seen[client] = now
         self.heard_count[client] = self.heard_count.get(client, 0) + 1
         return evicted
@@ -94,7 +94,8 @@ class _Clients:
     def expire(self, now: float) -> list[Hashable]:
         gone = [c for c, t in self.seen.items() if now - t > self.timeout_s]
         for client in gone:
-            log.info("%s: client %s silent for %.0f s, dropped", self.url, _show(client), self.timeout_s)
+            peer_log.info(f"{self.url}: silent clients dropped", "%s: client %s silent for %.0f s, dropped", self.url,
+                          _show(client), self.timeout_s)
             self.forget(client)
         return gone
 
@@ -107,7 +108,7 @@ class _Clients:
 
 
 def _show(client: Hashable) -> str:
-    return f"{client[0]}:{client[1]}" if isinstance(client, tuple) else str(client)
+    return escape_peer_text(f"{client[0]}:{client[1]}" if isinstance(client, tuple) else str(client))
 
 
 class _Listening:
@@ -193,7 +194,11 @@ class UdpOut(_UdpEndpoint):
 
 
 class UdpIn(_Listening, _UdpEndpoint):
-    """Listens; sends to every client heard from in the last 10 s."""
+    """Listens; sends to every client heard from in the last 10 s.
+
+    An address becomes a client only by a datagram that starts with a valid MAVLink packet
+    (:mod:`gateway.mavlink.admission`); the others are dropped, counted in ``admission.dropped``.
+    """
 
     def __init__(self, url: str, address: str) -> None:
         host, port = _listen_address(address, url)
@@ -204,6 +209,7 @@ class UdpIn(_Listening, _UdpEndpoint):
             self.close()
             raise EndpointError(f"{url}: cannot listen ({exc.strerror})") from None
         self.clients = _Clients(url, CLIENT_TIMEOUT_S)
+        self.admission = Admission()
 
     def send(self, packet: bytes, time_us: int) -> None:
         for addr in self.clients.listeners():
@@ -215,11 +221,17 @@ class UdpIn(_Listening, _UdpEndpoint):
 
     def poll(self) -> list[tuple[bytes, Hashable]]:
         now = time.monotonic()
-        got = self._recv_all()
-        for _, addr in got:
+        taken = []
+        for data, addr in self._recv_all():
+            new = addr not in self.clients.seen
+            if new and self.admission.refusal(data) is not None:
+                continue
             self.clients.heard(addr, now)
+            if new and self.admission.signature_required:
+                self.clients.trust(addr)     # its signature was checked
+            taken.append((data, addr))
         self.clients.expire(now)
-        return [(data, addr) for data, addr in got if addr in self.clients.seen]
+        return [(data, addr) for data, addr in taken if addr in self.clients.seen]
 
 
 class TcpIn(_Listening):
@@ -243,7 +255,7 @@ class TcpIn(_Listening):
         self.backlog: dict[Hashable, bytearray] = {}
 
     def _drop(self, client: Hashable, why: str) -> None:
-        log.info("%s: client %s %s", self.url, _show(client), why)
+        peer_log.info(f"{self.url}: clients {why}", "%s: client %s %s", self.url, _show(client), why)
         sock = self.sockets.pop(client, None)
         if sock is not None:
             sock.close()

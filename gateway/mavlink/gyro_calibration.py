@@ -17,6 +17,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from fusion.boards import Calibration
 from gateway.mavlink.parameters import ParamStore
 from gateway.mavlink.responder import Request, Responder
+from gateway.peerlog import peer_log
 
 log = logging.getLogger("imu-gateway")
 
@@ -125,7 +126,8 @@ class Exchange:
         self.window = StillWindow(self.pipeline, self.sample_rate_hz, seconds, collected,
                                   lambda why: self.finish(f"{self.name} failed: {why}", False))
         self.say(f"{self.name}: hold still {seconds:g} s")
-        log.info("%s requested on %s: collecting %g s", self.name, request.endpoint.url, seconds)
+        peer_log.info("calibration requested", "%s requested on %s: collecting %g s", self.name,
+                      request.endpoint.url, seconds)
 
     def poll(self) -> None:
         """Fail a collection whose frames do not come."""
@@ -146,7 +148,10 @@ class Exchange:
     def finish(self, text: str, ok: bool) -> None:
         request = self.request
         assert request is not None
-        (log.info if ok else log.warning)("%s %s: %s", self.name, "done" if ok else "failed", text)
+        if ok:          # a success takes seconds of still frames: no peer can repeat it fast
+            log.info("%s done: %s", self.name, text)
+        else:
+            peer_log.warning("calibration failed", "%s failed: %s", self.name, text)
         self.responder.reply(request, self.responder.mav.command_ack_encode(
             mavlink.MAV_CMD_PREFLIGHT_CALIBRATION, mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_FAILED,
             0, 0, *request.sender))

@@ -21,6 +21,7 @@ than a poll's worth of work.
 from __future__ import annotations
 
 import logging
+import os
 import time
 from collections import OrderedDict, deque
 from pathlib import Path
@@ -31,6 +32,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from fusion.boards import Calibration
 from gateway.errors import UserError
 from gateway.mavlink.accel_calibration import AccelCalibration, LevelCalibration
+from gateway.mavlink.admission import dropped_summary
 from gateway.mavlink.commands import CommandProtocol, QuietProtocols
 from gateway.mavlink.component_metadata import ComponentMetadata
 from gateway.mavlink.endpoints import Endpoint
@@ -41,6 +43,7 @@ from gateway.mavlink.parameters import CalibrationParams, ParamStore, estimator_
 from gateway.mavlink.publisher import Publisher
 from gateway.mavlink.responder import Request, Responder
 from gateway.mavlink.routing import Router
+from gateway.peerlog import peer_log
 
 log = logging.getLogger("imu-gateway")
 
@@ -51,11 +54,22 @@ _MAX_PARSERS = 64
 
 
 def load_signing_key(path: str) -> bytes:
-    """A 32-byte secret from a file: raw, or 64 hex digits."""
+    """A 32-byte secret from a file: raw, or 64 hex digits; a key others can read or guess is warned about."""
     try:
         data = Path(path).read_bytes()
+        mode = os.stat(path).st_mode
     except OSError as exc:
         raise UserError(f"signing key {path}: cannot read ({exc.strerror})") from None
+    key = _key_bytes(data, path)
+    if mode & 0o077:
+        log.warning("signing key %s can be read by other users (mode %03o): chmod 600 %s", path, mode & 0o777, path)
+    if not any(key):
+        log.warning("signing key %s is all zeros: anyone can sign with it (README: MAVLink 2 signing says how to "
+                    "make a good one)", path)
+    return key
+
+
+def _key_bytes(data: bytes, path: str) -> bytes:
     text = data.strip()
     if len(text) == 64:
         try:
@@ -82,6 +96,9 @@ class MavlinkService:
             publisher.sign(signing_key, int((time.time() - 1420070400) * 1e5))
             for endpoint in self.endpoints:
                 endpoint.signed_listeners_only = not unsigned_listeners
+                admission = getattr(endpoint, "admission", None)
+                if admission is not None and not unsigned_listeners:
+                    admission.require_signature(signing_key)
         self.router = Router(publisher.identity, self.endpoints, signing_key, lambda: publisher.time_us)
         self.stats = self.router.stats
         self.responder = Responder(publisher)
@@ -107,8 +124,9 @@ class MavlinkService:
         """The counters a user reads in the log: what came in, what was refused, what failed to go out."""
         send_errors = sum(endpoint.send_errors for endpoint in self.endpoints)
         refused = self.param_protocol.refused
+        dropped = dropped_summary(self.endpoints)
         return (self.stats.summary() + (f", {refused} PARAM_SET refused" if refused else "")
-                + (f", {send_errors} send errors" if send_errors else ""))
+                + (f", {send_errors} send errors" if send_errors else "") + (f"; {dropped}" if dropped else ""))
 
     @property
     def busy(self) -> bool:
@@ -147,6 +165,7 @@ class MavlinkService:
             self._handle(Request(endpoint, client, msg))
         self.param_protocol.pump(max(0, REPLIES_PER_POLL - self.responder.sent))
         self.ftp.pump(max(0, REPLIES_PER_POLL - self.responder.sent))
+        peer_log.flush()
         self.gyro.poll()
         self.level.poll()
         self.accel.poll()
@@ -203,7 +222,8 @@ class MavlinkService:
                 handler(request)
             except Exception:  # a message no handler foresaw must not stop the live loop
                 self.stats.handler_errors += 1
-                log.exception("handling %s from %s failed; going on", request.msg.get_type(), request.endpoint.url)
+                peer_log.exception("handler failures", "handling %s from %s failed; going on",
+                                   request.msg.get_type(), request.endpoint.url)
 
 
 def board_key(board_path: str) -> str:
