@@ -205,6 +205,7 @@ def test_set_message_interval_is_per_link(start):
     assert _rate_hz(slow_conn, 1.5) == pytest.approx(50, rel=0.05)
 
 
+@pytest.mark.slow(seconds=12)
 def test_a_stream_rate_request_is_said_once_with_the_link_and_the_rates_before_and_after(start):
     port = free_udp_port()
     gw = start("run", "--out", f"udpout:127.0.0.1:{port}")
@@ -212,9 +213,12 @@ def test_a_stream_rate_request_is_said_once_with_the_link_and_the_rates_before_a
     for _ in range(3):      # MAVProxy sends its request again every 15 s
         conn.mav.request_data_stream_send(1, 1, mavlink2.MAV_DATA_STREAM_ALL, 4, 1)
     conn.mav.request_data_stream_send(1, 1, mavlink2.MAV_DATA_STREAM_EXTRA1, 20, 1)
-    gw.wait_for_log("ATTITUDE 4 → 20 Hz")
+    # a peer can send these as fast as it likes: the second change within the peer log's 10 s
+    # comes in its summary
+    gw.wait_for_log("ATTITUDE 4 → 20 Hz", timeout_s=15)
     said = [line for line in gw.stderr().splitlines() if "REQUEST_DATA_STREAM" in line]
     assert len(said) == 2, said
+    assert "message rates set: 1 more in the last 10 s" in said[1], said[1]
     assert said[0].endswith(f"udpout:127.0.0.1:{port}: REQUEST_DATA_STREAM from 255:190 changes this link's rates: "
                             "RAW_IMU 10 → 4 Hz, SCALED_IMU 10 → 4 Hz, HIGHRES_IMU 10 → 4 Hz, SYS_STATUS 1 → 4 Hz, "
                             "SYSTEM_TIME 1 → 4 Hz, ATTITUDE 50 → 4 Hz, VIBRATION 2 → 4 Hz")
