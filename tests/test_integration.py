@@ -220,6 +220,9 @@ class PtyFeeder(threading.Thread):
         self.t_start: float | None = None
         self.t_end: float | None = None
         self.error: BaseException | None = None
+        # the longest a frame waited past its time to be written: how long this thread, the simulated
+        # IMU, was kept from running (a pause the gateway cannot tell from a slow or stalled IMU)
+        self.max_late_s = 0.0
         self._halt = threading.Event()
 
     def run(self) -> None:
@@ -235,6 +238,7 @@ class PtyFeeder(threading.Thread):
                         f"pty writes stalled: {self.sent} of {n} frames after {now - self.t_start:.1f} s")
                 due = min(n, int((now - self.t_start) * self.rate_hz) + 1)
                 if due > self.sent:
+                    self.max_late_s = max(self.max_late_s, now - self.t_start - self.sent / self.rate_hz)
                     pending += b"".join(self.frames[self.sent:due])
                     self.sent = due
                 if pending:
@@ -393,7 +397,11 @@ def test_pty_serial_end_to_end_publishes_heartbeat_attitude_and_imu_at_their_rat
     print(f"\npty live: ATTITUDE {att_imu_hz:.2f} Hz (IMU time), median lag {1e3 * lag_s:.1f} ms; "
           f"vs truth after 1 s: roll {roll:.2f}°, pitch {pitch:.2f}° RMS at offset {offset} samples")
     assert roll < 3.0 and pitch < 3.0
-    assert abs(offset) <= 0.1 * RATE_HZ, f"time_boot_ms is {offset / RATE_HZ:.2f} s off the first frame"
+    # within 0.1 s, plus however long the simulated IMU itself was held up: a pause of over 0.5 s
+    # arrives as an outage would, and the clock bridges it from the arrival times
+    assert abs(offset) <= (0.1 + feeder.max_late_s) * RATE_HZ, (
+        f"time_boot_ms is {offset / RATE_HZ:.2f} s off the first frame (the feeder ran up to "
+        f"{feeder.max_late_s:.2f} s late)")
 
 
 # ================================================================ 2. replay to tlog
