@@ -37,6 +37,13 @@ CSV_CHANNELS = ("t_s", "ax_g", "ay_g", "az_g", "wx_dps", "wy_dps", "wz_dps")
 CSV_QUATERNION = ("qw", "qx", "qy", "qz")
 CSV_TILT = ("roll_deg", "pitch_deg")
 CSV_SCORED = "scored"
+# a Blackbird flight CSV: SI units, the IMU frame already FRD, truth IMU → a z-up world frame
+BLACKBIRD_CHANNELS = ("t_s", "acc_x_mps2", "acc_y_mps2", "acc_z_mps2", "gyr_x_rps", "gyr_y_rps", "gyr_z_rps")
+BLACKBIRD_QUATERNION = ("q_w", "q_x", "q_y", "q_z")
+BLACKBIRD_CITATION = ("Blackbird: A. Antonini, W. Guerra, V. Murali, T. Sayre-McCord, S. Karaman, IJRR 39 (10-11) "
+                      "2020, MIT licence; processed release of G. Cioffi et al., RA-L 2023")
+_Z_UP_TO_NED = np.diag([1.0, -1.0, -1.0])
+FLIGHT_WARMUP_S = 5.0           # a flight without a still start is scored after this
 
 
 class RecordingError(ValueError):
@@ -128,11 +135,8 @@ def read_broad(path: str | Path) -> ReferenceTrial:
                           _still_start_s(movement, rate_hz), BROAD_CITATION)
 
 
-def read_reference_csv(path: str | Path) -> ReferenceTrial:
-    """A CSV with a header: ``t_s``, ``ax_g`` … ``wz_dps`` (body FRD), then ``qw qx qy qz`` (body → NED)
-    or ``roll_deg pitch_deg``, optionally ``scored`` (1 where errors count; default everywhere after
-    the still start, which is the samples before the first motion of more than 10 °/s)."""
-    path = Path(path)
+def _read_csv(path: Path) -> tuple[list[str], dict[str, np.ndarray]]:
+    """The header and the columns of a numeric CSV."""
     try:
         with open(path, newline="", encoding="utf-8") as f:
             rows = list(csv.reader(f))
@@ -141,12 +145,6 @@ def read_reference_csv(path: str | Path) -> ReferenceTrial:
     if len(rows) < 3:
         raise RecordingError(f"{path}: expected a header row and at least two samples")
     header = [h.strip() for h in rows[0]]
-    missing = [c for c in CSV_CHANNELS if c not in header]
-    has_quat = all(c in header for c in CSV_QUATERNION)
-    if missing or not (has_quat or all(c in header for c in CSV_TILT)):
-        raise RecordingError(f"{path}: header needs {', '.join(CSV_CHANNELS)} and either "
-                             f"{', '.join(CSV_QUATERNION)} or {', '.join(CSV_TILT)}"
-                             + (f" ({', '.join(missing)} missing)" if missing else ""))
     try:
         values = np.array([[float(v) for v in row] for row in rows[1:] if row], dtype=float)
     except ValueError as exc:
@@ -154,9 +152,27 @@ def read_reference_csv(path: str | Path) -> ReferenceTrial:
     if values.shape[1] != len(header):
         raise RecordingError(f"{path}: {values.shape[1]} columns per row, the header names {len(header)}")
     col = {name: values[:, i] for i, name in enumerate(header)}
+    if not (np.diff(col[header[0]]) > 0).all():
+        raise RecordingError(f"{path}: {header[0]} must increase")
+    return header, col
+
+
+def read_reference_csv(path: str | Path) -> ReferenceTrial:
+    """A CSV with a header: ``t_s``, ``ax_g`` … ``wz_dps`` (body FRD), then ``qw qx qy qz`` (body → NED)
+    or ``roll_deg pitch_deg``, optionally ``scored`` (1 where errors count; default everywhere after
+    the still start, which is the samples before the first motion of more than 10 °/s).
+    A Blackbird flight CSV (:data:`BLACKBIRD_CHANNELS`) is read by :func:`read_blackbird`."""
+    path = Path(path)
+    header, col = _read_csv(path)
+    if all(c in header for c in (*BLACKBIRD_CHANNELS, *BLACKBIRD_QUATERNION)):
+        return _blackbird_trial(path, col)
+    missing = [c for c in CSV_CHANNELS if c not in header]
+    has_quat = all(c in header for c in CSV_QUATERNION)
+    if missing or not (has_quat or all(c in header for c in CSV_TILT)):
+        raise RecordingError(f"{path}: header needs {', '.join(CSV_CHANNELS)} and either "
+                             f"{', '.join(CSV_QUATERNION)} or {', '.join(CSV_TILT)}"
+                             + (f" ({', '.join(missing)} missing)" if missing else ""))
     t = col["t_s"]
-    if not (np.diff(t) > 0).all():
-        raise RecordingError(f"{path}: t_s must increase")
     rate_hz = (len(t) - 1) / (t[-1] - t[0])
     accel = np.stack([col[c] for c in CSV_CHANNELS[1:4]], axis=1)
     gyro = np.stack([col[c] for c in CSV_CHANNELS[4:7]], axis=1)
@@ -176,6 +192,33 @@ def read_reference_csv(path: str | Path) -> ReferenceTrial:
         scored = t - t[0] >= still_s
     scored &= np.isfinite(down).all(axis=1)
     return ReferenceTrial(path.stem, float(rate_hz), t - t[0], accel, gyro, down, yaw, scored, still_s)
+
+
+def read_blackbird(path: str | Path) -> ReferenceTrial:
+    """A Blackbird flight CSV (SI units, IMU frame already FRD, truth IMU → z-up world).
+
+    Airborne throughout: no still start; scored after :data:`FLIGHT_WARMUP_S`.
+    """
+    path = Path(path)
+    header, col = _read_csv(path)
+    missing = [c for c in (*BLACKBIRD_CHANNELS, *BLACKBIRD_QUATERNION) if c not in header]
+    if missing:
+        raise RecordingError(f"{path}: not a Blackbird flight CSV, {', '.join(missing)} missing")
+    return _blackbird_trial(path, col)
+
+
+def _blackbird_trial(path: Path, col: dict[str, np.ndarray]) -> ReferenceTrial:
+    t = col["t_s"] - col["t_s"][0]
+    rate_hz = (len(t) - 1) / t[-1]
+    accel_g = np.stack([col[c] for c in BLACKBIRD_CHANNELS[1:4]], axis=1) / G_MS2
+    gyro_dps = np.degrees(np.stack([col[c] for c in BLACKBIRD_CHANNELS[4:7]], axis=1))
+    quat = np.stack([col[c] for c in BLACKBIRD_QUATERNION], axis=1)
+    quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+    # z-up world → a NED of the same (arbitrary) heading: 180° about x
+    down, yaw = _down_and_yaw(_Z_UP_TO_NED @ _rotation_matrices(quat))
+    scored = (t >= FLIGHT_WARMUP_S) & np.isfinite(down).all(axis=1)
+    return ReferenceTrial(path.stem, float(rate_hz), t, accel_g, gyro_dps, down, yaw, scored, 0.0,
+                          BLACKBIRD_CITATION)
 
 
 def read_trials(paths: list[str]) -> list[ReferenceTrial]:

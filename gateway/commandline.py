@@ -74,8 +74,8 @@ def add_pipeline_options(parser: argparse.ArgumentParser, outputs: bool = True, 
     parser.add_argument("--frame-variant", choices=("auto", "9", "10"),
                         help="protocol-1 payload: 9 bytes, 10 with a frame counter, or auto (default)")
     parser.add_argument("--estimator", choices=list(ESTIMATORS),
-                        help="attitude estimator (default helicopter, a Kalman filter that models manoeuvres "
-                             "and gyro-bias walk; angular-kalman is the report's filter)")
+                        help="attitude estimator (default helicopter, docs/estimator.md; vqf is VQF 2 by Laidig "
+                             "and Seel with its published defaults; angular-kalman is the report's filter)")
     if outputs:
         parser.add_argument("--out", action="append", metavar="URL", dest="outputs",
                             help="MAVLink output, repeatable (default udpout:127.0.0.1:14550)")

@@ -13,7 +13,7 @@ from fusion.calibration import REPORT_POTENTIOMETER, smooth
 from fusion.recordings import read_broad
 from fusion.sim import SCENARIOS, FlightSimulator
 from gateway.links.sim import encode_block
-from tests.support import SCIENCE_GROUP
+from tests.support import ROOT, SCIENCE_GROUP
 from tools import evaluate as evaluate_tool
 
 pytestmark = SCIENCE_GROUP
@@ -175,3 +175,22 @@ def test_inclination_error_is_the_angle_between_gravity_directions_whatever_the_
     level = down_from_tilt(np.zeros(1), np.zeros(1))
     assert inclination_error_deg(level, down_from_tilt(np.radians([3.0]), np.zeros(1)))[0] == pytest.approx(3.0)
     assert inclination_error_deg(level, -level)[0] == pytest.approx(180.0)
+
+
+FLIGHT = ROOT.parent / "shared" / "datasets" / "blackbird" / "clover_5mps_last91s.csv"
+
+
+@pytest.mark.skipif(not FLIGHT.exists(), reason=f"{FLIGHT} not found (the shared development flight)")
+def test_evaluate_reads_the_blackbird_flight_in_frd_and_scores_vqf_beside_the_default(capsys):
+    from fusion.recordings import read_trials
+    (trial,) = read_trials([str(FLIGHT)])
+    assert len(trial.t_s) == 9100 and trial.rate_hz == pytest.approx(100.0)
+    assert trial.still_s == 0.0 and not trial.scored[:500].any() and trial.scored[500:].all()
+    # a quadrotor's accelerometer sees thrust, not gravity: a median 29° from true down (its README)
+    direction = -trial.accel_g / np.linalg.norm(trial.accel_g, axis=1, keepdims=True)
+    assert 25.0 < np.median(np.degrees(np.arccos(np.sum(direction * trial.down_body, axis=1)))) < 33.0
+    assert run_evaluate(str(FLIGHT), "--estimators", "vqf") == 0
+    out = capsys.readouterr().out
+    assert "clover_5mps_last91s (9100 samples at 100 Hz" in out and "Blackbird" in out
+    row = next(line for line in out.splitlines() if line.startswith("vqf "))
+    assert float(row.split()[1]) < 4.0          # VQF with its defaults: about 2.7°

@@ -292,7 +292,7 @@ def pty_serial():
     port.close()
 
 
-def start_on_pty(gateway, pty_serial: PtySerial, listener: Listener) -> Gateway:
+def start_on_pty(gateway, pty_serial: PtySerial, listener: Listener, *args: str) -> Gateway:
     """A gateway on the pty, up and heartbeating before any frame is written.
 
     With the IMU silent the gateway heartbeats once a second (sensors
@@ -301,7 +301,7 @@ def start_on_pty(gateway, pty_serial: PtySerial, listener: Listener) -> Gateway:
     is read. The idle SYS_STATUS sent with that HEARTBEAT is drained too, so
     no message sent before feeding is stamped as arriving after it.
     """
-    gw = gateway("run", "--source", pty_serial.source, "--out", listener.url)
+    gw = gateway("run", "--source", pty_serial.source, "--out", listener.url, *args)
     listener.wait_for("HEARTBEAT", START_TIMEOUT_S)
     listener.collect(time.monotonic() + 0.1)
     return gw
@@ -391,6 +391,25 @@ def test_pty_serial_end_to_end_publishes_heartbeat_attitude_and_imu_at_their_rat
           f"vs truth after 1 s: roll {roll:.2f}°, pitch {pitch:.2f}° RMS at offset {offset} samples")
     assert roll < 3.0 and pitch < 3.0
     assert abs(offset) <= 0.1 * RATE_HZ, f"time_boot_ms is {offset / RATE_HZ:.2f} s off the first frame"
+
+
+@pytest.mark.slow(seconds=8)
+def test_estimator_vqf_end_to_end_publishes_attitude_that_follows_the_flight(gateway, pty_serial, listener):
+    """``--estimator vqf``: the VQF library on the live per-frame path, its ATTITUDE parsed by pymavlink.
+
+    A flight whose gyro bias is within ±1.2 °/s: VQF's defaults clip its bias estimate at 2 °/s.
+    """
+    block = bench_flight(5.0, seed=20113)
+    gw = start_on_pty(gateway, pty_serial, listener, "--estimator", "vqf")
+    feeder = pty_serial.feed(frames_of(block))
+    collect_while_feeding(listener, feeder)
+    assert "BAD_DATA" not in listener.types()
+    att = listener.of("ATTITUDE")
+    assert len(att) >= 0.9 * 50 * 5.0, f"{len(att)} ATTITUDE in 5 s; got {listener.types()}\n{gw.stderr()}"
+    offset, roll, pitch = attitude_rms_deg(att, block, range(-102, RATE_HZ + 1))
+    print(f"\npty live, --estimator vqf: vs truth after 1 s: roll {roll:.2f}°, pitch {pitch:.2f}° RMS")
+    assert roll < 3.0 and pitch < 3.0
+    assert gw.terminate() == 0
 
 
 # ================================================================ 2. replay to tlog

@@ -362,6 +362,27 @@ def test_the_tap_keeps_30_s_at_30_points_a_second_with_the_vibration_the_simulat
     assert tap.points_after(tap.seq - 3) == [p for _, p in list(tap.points)[-3:]]
 
 
+def test_vqf_is_in_the_compare_with_list_and_runs_beside_the_configured_estimator():
+    from fusion.boards import load_board
+    from gateway.config import load_config
+    from gateway.pipeline import build_pipeline
+    from gateway.web.tap import WebTap
+
+    cfg = load_config(None, {"board": "ts2", "accel_range": "4g"})
+    calibration = load_board("ts2").calibration("4g")
+    pipeline = build_pipeline(cfg, calibration, None)
+    tap = WebTap(pipeline, cfg.rate_hz, cfg.estimator)
+    pipeline.add_tap(tap.on_sample)
+    tap.watch("vqf")
+    sim = FlightSimulator(SCENARIOS["bench"], calibration, cfg.rate_hz, 0)
+    for _ in range(3):
+        pipeline.feed(encode_block(sim.next_block(int(cfg.rate_hz))))
+    latest = tap.points[-1][1]
+    assert set(latest["est"]) == {"accel-only", "vqf"}
+    # on a level still start VQF agrees with the configured estimator
+    assert latest["est"]["vqf"][:2] == pytest.approx(latest["fused"][:2], abs=2.0)
+
+
 @pytest.mark.slow
 def test_link_health_says_where_the_flight_is_recorded(tmp_path):
     capture = tmp_path / "flight.imucap"

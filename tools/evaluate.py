@@ -35,6 +35,7 @@ SUMMARY = "score estimators against a reference: BROAD and CSV recordings, simul
 _EPILOG = f"""\
 examples:
   imu-gateway evaluate ../shared/datasets/broad/            # every BROAD trial in the folder, board TS2 at 4 g
+  imu-gateway evaluate clover_5mps_last91s.csv --estimators helicopter,vqf   # a Blackbird flight CSV
   imu-gateway evaluate 06_undisturbed_fast_rotation_A.mat --board ts1 --plot figures/
   imu-gateway evaluate my_bench.csv --estimators helicopter,fusion-ahrs
   imu-gateway evaluate --scenario aggressive --seconds 60 --seeds 3
@@ -47,6 +48,8 @@ and estimated gravity direction; BROAD's heading-free measure) and roll/pitch, R
 scored samples (BROAD: its movement phase).
 Reference CSV: a header with t_s,ax_g,ay_g,az_g,wx_dps,wy_dps,wz_dps (body FRD), then
 qw,qx,qy,qz (body to NED) or roll_deg,pitch_deg, optionally scored (1 where errors count).
+Blackbird flight CSV (t_s,acc_x_mps2..gyr_z_rps in the FRD IMU frame, q_w..q_z IMU to z-up world):
+read as it is, scored after a 5 s warm-up (airborne throughout: no still start).
 BROAD recordings: {BROAD_CITATION}.
 Peers (fusion-ahrs, madgwick, mahony, ekf) need the optional extras: pip install 'imu-gateway[evaluate]';
 their gyro bias is the mean over the trial's still start, their gains fusion.peers.TUNED.

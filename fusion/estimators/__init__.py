@@ -9,9 +9,10 @@ from fusion.estimators.base import Attitude, Estimator
 from fusion.estimators.baselines import AccelOnly, GyroOnly
 from fusion.estimators.complementary import Complementary
 from fusion.estimators.helicopter import Helicopter
+from fusion.estimators.vqf import Vqf
 
 ESTIMATORS: dict[str, type] = {
-    cls.name: cls for cls in (Helicopter, AngularKalman, Complementary, AccelOnly, GyroOnly)
+    cls.name: cls for cls in (Helicopter, Vqf, AngularKalman, Complementary, AccelOnly, GyroOnly)
 }
 DEFAULT_ESTIMATOR = Helicopter.name
 
