@@ -9,21 +9,31 @@ evaluate`` does):
   Robust Inertial Orientation Estimation", Data 6 (7), 2021,
   doi:10.3390/data6070072, CC BY 4.0), scored by inclination RMS over their
   movement phase; skipped, with the reason printed, where the folder is absent;
+- the development flight ``../shared/datasets/blackbird/clover_5mps_last91s.csv`` (a real
+  quadrotor, airborne throughout, Vicon truth; Blackbird, A. Antonini et al., IJRR 2020, MIT),
+  scored by inclination RMS after a 5 s warm-up, whole and over its first and last 30 s;
+  skipped, with the reason printed, where it is absent;
 - simulated flights (``fusion.sim``): the simulator's aggressive flight moving
   from the first sample (gyro bias up to ±3 °/s) and the same kind of flight
   joined mid-way; broadband hand-held and helicopter motion (random tones
   over 0.05–5 Hz, rotor vibration) at 510 and 286 Hz; a flip that rails the
   gyro; accelerometer clipping under vibration bursts. Scored by roll and
-  pitch RMS.
+  pitch RMS;
+- a board swung at the end of a runner's arm (``fusion.sim.swinging_arm_trial``,
+  rigid-body kinematics: centripetal and footfall acceleration of 2–4 g) at 200 and 510 Hz.
 
 Peers get one tuning each for the whole benchmark (``fusion.peers.TUNED``,
 chosen by ``--tune-peers``, a grid on the benchmark's own trials) and the
-gyro bias from the still start where there is one.
+gyro bias from the still start where there is one. VQF (``vqf``, its
+published defaults) is the yardstick every group is also scored against.
 
-Checks (exit status 1 when one fails): on every BROAD trial the default is no
+Checks (exit status 1 when one fails, each listed): on every BROAD trial the default is no
 worse than the best peer and the geometric mean of default ÷ best peer is ≤
 0.8; on every simulated scenario the default's roll and pitch RMS are ≤ 0.8 ×
-the best peer's; the default's median update() cost is ≤ 25 µs.
+the best peer's; per group (BROAD, the development flight, the simulated flights) the
+geometric mean of default ÷ VQF (inclination RMS) is ≤ 0.8 and no trial is above 1.0 × VQF;
+swung, within 1.5 × VQF; on the flight, the default is no worse than the best peer and its
+last 30 s no worse than its first 30 s; the default's median update() cost is ≤ 15 µs.
 
 The table goes to ``bench/results/estimators.md`` and into README.md and
 docs/estimator.md between their ``bench:estimators`` markers.
@@ -50,7 +60,14 @@ from fusion.boards import load_board
 from fusion.estimators import DEFAULT_ESTIMATOR, ESTIMATORS
 from fusion.evaluation import Run, Score, errors, fed_from_calibration, peer_start, run, score, settled_after_s
 from fusion.peers import PEERS, TUNED, PeerSettings, make_peer
-from fusion.recordings import BROAD_CITATION, ReferenceTrial, read_broad
+from fusion.recordings import (
+    BLACKBIRD_CITATION,
+    BROAD_CITATION,
+    FLIGHT_WARMUP_S,
+    ReferenceTrial,
+    read_blackbird,
+    read_broad,
+)
 from fusion.sim import (
     BROADBAND_STYLES,
     KNOCK_RATE_DPS,
@@ -60,17 +77,22 @@ from fusion.sim import (
     knocked_still_trial,
     railed_flip_trial,
     scenario_trial,
+    swinging_arm_trial,
 )
 from tools.evaluate import replay_through_gateway
 
 ROOT = Path(__file__).resolve().parent.parent
 BROAD_DIR = ROOT.parent / "shared" / "datasets" / "broad"
+FLIGHT = ROOT.parent / "shared" / "datasets" / "blackbird" / "clover_5mps_last91s.csv"
 RESULTS = ROOT / "bench" / "results" / "estimators.md"
 # the files that show the table, between MARKERS
 COPIES = (ROOT / "README.md", ROOT / "docs" / "estimator.md")
 MARKERS = ("<!-- bench:estimators -->", "<!-- /bench:estimators -->")
 MARGIN = 0.8
-MAX_COST_US = 25.0
+MAX_COST_US = 15.0
+YARDSTICK = "vqf"               # what a user would pick off the shelf: every group is scored against it
+SWING_MARGIN = 1.5              # swung and run with: within this × VQF
+WINDOW_S = 30.0                 # the flight's error over time: its first and last this long after the warm-up
 QUICK_BROAD = ("01", "06", "15", "18", "29")
 
 
@@ -78,7 +100,7 @@ class TrialSpec(NamedTuple):
     """How to make one trial (picklable, for the worker processes)."""
 
     scenario: str        # the row it is scored in
-    kind: str            # broad | flight | broadband | flip | clip
+    kind: str            # broad | blackbird | flight | broadband | flip | clip | swing
     arg: str             # file, scenario or style name
     seconds: float
     rate_hz: float
@@ -89,6 +111,10 @@ class TrialSpec(NamedTuple):
 def make_trial(spec: TrialSpec) -> ReferenceTrial:
     if spec.kind == "broad":
         return read_broad(spec.arg)
+    if spec.kind == "blackbird":
+        return read_blackbird(spec.arg)
+    if spec.kind == "swing":
+        return swinging_arm_trial(spec.rate_hz, spec.seed, spec.seconds)
     if spec.kind == "flight":
         scenario = SCENARIOS[spec.arg]
         if spec.start_s == 0.0:
@@ -112,6 +138,10 @@ def trial_specs(quick: bool) -> tuple[list[TrialSpec], str | None]:
                 specs.append(TrialSpec(path.stem, "broad", str(path), 0.0, 0.0, 0))
     else:
         skipped = f"BROAD trials skipped: {BROAD_DIR} not found"
+    if FLIGHT.exists():
+        specs.append(TrialSpec(FLIGHT.stem, "blackbird", str(FLIGHT), 0.0, 0.0, 0))
+    else:
+        skipped = (skipped + "; " if skipped else "") + f"the development flight skipped: {FLIGHT} not found"
     seconds, seeds = (15.0, (0,)) if quick else (30.0, (0, 1))
     for seed in seeds:
         specs += [
@@ -123,21 +153,36 @@ def trial_specs(quick: bool) -> tuple[list[TrialSpec], str | None]:
             TrialSpec("helicopter broadband 286 Hz, joined mid-way", "broadband", "helicopter", seconds, 286.0,
                       seed, 20.0),
         ]
+    specs += [TrialSpec("swinging arm 200 Hz", "swing", "", 30.0, 200.0, seed) for seed in seeds]
+    specs += [TrialSpec("swinging arm 510 Hz", "swing", "", 30.0, 510.0, seed + 10) for seed in seeds]
     specs += [TrialSpec("railed gyro flip", "flip", "", 30.0, 510.0, 0),
               TrialSpec("accelerometer clipping under vibration", "clip", "", 40.0, 510.0, 0)]
     return specs, skipped
 
 
-def _task(task: tuple[TrialSpec, tuple[str, ...]]) -> tuple[TrialSpec, list[Score], float]:
+Windows = dict[str, tuple[float, float]]     # per estimator: inclination RMS (°) of the first and last WINDOW_S
+
+
+def _task(task: tuple[TrialSpec, tuple[str, ...]]) -> tuple[TrialSpec, list[Score], Windows]:
     spec, names = task
     trial = make_trial(spec)
     calibration = load_board("ts2").calibration("4g")
     replay = replay_through_gateway(trial, calibration)
-    results = [score(run(name, trial, replay.fed), trial) for name in names]
-    return spec, results, trial.still_s
+    runs = [run(name, trial, replay.fed) for name in names]
+    windows = {r.estimator: flight_windows(r, trial) for r in runs} if spec.kind == "blackbird" else {}
+    return spec, [score(r, trial) for r in runs], windows
 
 
-def _rows(results: list[tuple[TrialSpec, list[Score], float]], names: list[str]) -> dict[str, dict[str, Score]]:
+def flight_windows(result: Run, trial: ReferenceTrial) -> tuple[float, float]:
+    """Inclination RMS (°) over the first :data:`WINDOW_S` after the warm-up and over the last :data:`WINDOW_S`."""
+    err = errors(result, trial)[:, 0]
+    t = trial.t_s
+    first = (t >= FLIGHT_WARMUP_S) & (t < FLIGHT_WARMUP_S + WINDOW_S)
+    last = t > t[-1] - WINDOW_S
+    return float(np.sqrt(np.mean(err[first] ** 2))), float(np.sqrt(np.mean(err[last] ** 2)))
+
+
+def _rows(results: list[tuple[TrialSpec, list[Score], Windows]], names: list[str]) -> dict[str, dict[str, Score]]:
     """Per scenario row: each estimator's score, RMS pooled over the seeds (root mean square of per-seed RMS)."""
     rows: dict[str, dict[str, list[Score]]] = {}
     for spec, scores, _ in results:
@@ -162,56 +207,123 @@ def _best_peer(scores: dict[str, Score], attr: str) -> tuple[str, float]:
     return name, getattr(scores[name], attr)
 
 
-def report(results: list[tuple[TrialSpec, list[Score], float]], names: list[str], skipped: str | None
+def _gm(values: list[float]) -> float:
+    return math.exp(float(np.mean(np.log(values))))
+
+
+def _vqf_checks(group: str, ratios: dict[str, float], failures: list[str], limit: float = 1.0,
+                mean_limit: float | None = MARGIN) -> str:
+    """The default ÷ VQF checks of one group (no trial above ``limit``, the geometric mean ≤ ``mean_limit``)."""
+    for trial, ratio in ratios.items():
+        if ratio > limit:
+            failures.append(f"{group} {trial}: {DEFAULT_ESTIMATOR} {ratio:.2f} × {YARDSTICK} (> {limit:g})")
+    gm = _gm(list(ratios.values()))
+    if mean_limit is not None and gm > mean_limit:
+        failures.append(f"{group}: geometric mean of {DEFAULT_ESTIMATOR} ÷ {YARDSTICK} {gm:.2f} > {mean_limit:g}")
+    return f"{gm:.2f}"
+
+
+def report(results: list[tuple[TrialSpec, list[Score], Windows]], names: list[str], skipped: str | None
            ) -> tuple[str, list[str]]:
-    """The markdown table and the failed checks."""
+    """The markdown tables and the failed checks."""
     rows = _rows(results, names)
     kinds = {spec.scenario: spec.kind for spec, _, _ in results}
+    windows = {spec.scenario: w for spec, _, w in results if w}
     failures: list[str] = []
     short = {n: n.replace("angular-kalman", "ang.-kalman").replace("complementary", "compl.") for n in names}
     out = []
+    if skipped:
+        out += [f"*{skipped}*", ""]
+    vs = f"default ÷ {YARDSTICK}"
+    group_ratios: dict[str, str] = {}
     broad = [sc for sc in rows if kinds[sc] == "broad"]
     if broad:
         out += [f"**BROAD recordings** — inclination RMS (°) over the movement phase, through TS2 at 4 g. "
                 f"Data: {BROAD_CITATION}.", "",
-                "| trial | " + " | ".join(short[n] for n in names) + " | best peer | default ÷ best |",
-                "|---|" + "---:|" * (len(names) + 2)]
-        ratios = []
+                "| trial | " + " | ".join(short[n] for n in names) + f" | best peer | default ÷ best | {vs} |",
+                "|---|" + "---:|" * (len(names) + 3)]
+        ratios, to_vqf = [], {}
         for sc in broad:
             s = rows[sc]
             peer, best = _best_peer(s, "inclination_rms_deg")
-            ratio = s[DEFAULT_ESTIMATOR].inclination_rms_deg / best
+            mine = s[DEFAULT_ESTIMATOR].inclination_rms_deg
+            ratio = mine / best
             ratios.append(ratio)
+            to_vqf[sc] = mine / s[YARDSTICK].inclination_rms_deg
             out.append(f"| {sc} | " + " | ".join(f"{s[n].inclination_rms_deg:.2f}" for n in names)
-                       + f" | {peer} | {ratio:.2f} |")
+                       + f" | {peer} | {ratio:.2f} | {to_vqf[sc]:.2f} |")
             if ratio > 1.0:
-                failures.append(f"BROAD {sc}: {DEFAULT_ESTIMATOR} {s[DEFAULT_ESTIMATOR].inclination_rms_deg:.2f}° "
-                                f"worse than {peer} {best:.2f}°")
-        gm = math.exp(float(np.mean(np.log(ratios))))
-        gms = [math.exp(float(np.mean([math.log(rows[sc][n].inclination_rms_deg) for sc in broad]))) for n in names]
-        out.append("| *geometric mean* | " + " | ".join(f"*{v:.2f}*" for v in gms) + f" | | *{gm:.2f}* |")
+                failures.append(f"BROAD {sc}: {DEFAULT_ESTIMATOR} {mine:.2f}° worse than {peer} {best:.2f}°")
+        gm = _gm(ratios)
+        gms = [_gm([rows[sc][n].inclination_rms_deg for sc in broad]) for n in names]
+        group_ratios["BROAD"] = _vqf_checks("BROAD", to_vqf, failures)
+        out.append("| *geometric mean* | " + " | ".join(f"*{v:.2f}*" for v in gms)
+                   + f" | | *{gm:.2f}* | *{group_ratios['BROAD']}* |")
         out.append("")
         if gm > MARGIN:
             failures.append(f"BROAD geometric mean of {DEFAULT_ESTIMATOR} ÷ best peer {gm:.2f} > {MARGIN}")
-    elif skipped:
-        out += [f"*{skipped}*", ""]
-    sims = [sc for sc in rows if kinds[sc] != "broad"]
-    out += ["**Simulated flights** (`fusion.sim`, not any estimator's model) — roll / pitch RMS (°).", "",
-            "| scenario | " + " | ".join(short[n] for n in names) + " | best peer roll / pitch | ratio roll / pitch |",
-            "|---|" + "---:|" * (len(names) + 2)]
+    for sc in [sc for sc in rows if kinds[sc] == "blackbird"]:
+        s, w = rows[sc], windows.get(sc, {})
+        out += [f"**Development flight** `{sc}`: a real quadrotor flight, airborne throughout (no still moment), "
+                f"100 Hz, Vicon truth, through TS2 at 4 g; inclination RMS (°) after a {FLIGHT_WARMUP_S:g} s "
+                f"warm-up, and over its first and last {WINDOW_S:g} s after it. Data: {BLACKBIRD_CITATION}.", "",
+                "| window | " + " | ".join(short[n] for n in names) + f" | best peer | {vs} |",
+                "|---|" + "---:|" * (len(names) + 2)]
+        peer, best = _best_peer(s, "inclination_rms_deg")
+        mine = s[DEFAULT_ESTIMATOR].inclination_rms_deg
+        ratio = mine / s[YARDSTICK].inclination_rms_deg
+        out.append("| whole | " + " | ".join(f"{s[n].inclination_rms_deg:.2f}" for n in names)
+                   + f" | {peer} | {ratio:.2f} |")
+        for i, label in enumerate((f"first {WINDOW_S:g} s", f"last {WINDOW_S:g} s")):
+            out.append(f"| {label} | " + " | ".join(f"{w[n][i]:.2f}" for n in names) + " | | "
+                       + f"{w[DEFAULT_ESTIMATOR][i] / w[YARDSTICK][i]:.2f} |")
+        out.append("")
+        group_ratios["development flight"] = _vqf_checks("development flight", {sc: ratio}, failures)
+        if mine > best:
+            failures.append(f"development flight: {DEFAULT_ESTIMATOR} {mine:.2f}° worse than {peer} {best:.2f}°")
+        first, last = w[DEFAULT_ESTIMATOR]
+        if last > first:
+            failures.append(f"development flight: {DEFAULT_ESTIMATOR}'s error grows, {first:.2f}° in the first "
+                            f"{WINDOW_S:g} s, {last:.2f}° in the last")
+    sims = [sc for sc in rows if kinds[sc] not in ("broad", "blackbird", "swing")]
+    out += ["**Simulated flights** (`fusion.sim`, not any estimator's model) — roll / pitch RMS (°); "
+            f"the last column: inclination RMS, {vs}.", "",
+            "| scenario | " + " | ".join(short[n] for n in names)
+            + f" | best peer roll / pitch | ratio roll / pitch | {vs} |",
+            "|---|" + "---:|" * (len(names) + 3)]
+    to_vqf = {}
     for sc in sims:
         s = rows[sc]
         cells = [f"{s[n].roll_rms_deg:.2f} / {s[n].pitch_rms_deg:.2f}" for n in names]
         (proll, broll), (ppitch, bpitch) = _best_peer(s, "roll_rms_deg"), _best_peer(s, "pitch_rms_deg")
         rr, rp = s[DEFAULT_ESTIMATOR].roll_rms_deg / broll, s[DEFAULT_ESTIMATOR].pitch_rms_deg / bpitch
+        to_vqf[sc] = s[DEFAULT_ESTIMATOR].inclination_rms_deg / s[YARDSTICK].inclination_rms_deg
         out.append(f"| {sc} | " + " | ".join(cells) + f" | {broll:.2f} ({proll}) / {bpitch:.2f} ({ppitch}) "
-                   f"| {rr:.2f} / {rp:.2f} |")
+                   f"| {rr:.2f} / {rp:.2f} | {to_vqf[sc]:.2f} |")
         for axis, ratio in (("roll", rr), ("pitch", rp)):
             if ratio > MARGIN:
                 failures.append(f"{sc}: {DEFAULT_ESTIMATOR} {axis} {ratio:.2f} × the best peer (> {MARGIN})")
+    if to_vqf:
+        group_ratios["simulated flights"] = _vqf_checks("simulated", to_vqf, failures)
+    swings = [sc for sc in rows if kinds[sc] == "swing"]
+    if swings:
+        out += ["", f"**Swung at the end of an arm** (`fusion.sim.swinging_arm_trial`: a runner's arm, 2–4 g of "
+                f"centripetal and footfall acceleration) — inclination RMS (°); target ≤ {SWING_MARGIN:g} × "
+                f"{YARDSTICK}.", "",
+                "| scenario | " + " | ".join(short[n] for n in names) + f" | {vs} |",
+                "|---|" + "---:|" * (len(names) + 1)]
+        swung = {}
+        for sc in swings:
+            s = rows[sc]
+            swung[sc] = s[DEFAULT_ESTIMATOR].inclination_rms_deg / s[YARDSTICK].inclination_rms_deg
+            out.append(f"| {sc} | " + " | ".join(f"{s[n].inclination_rms_deg:.2f}" for n in names)
+                       + f" | {swung[sc]:.2f} |")
+        group_ratios["swung"] = _vqf_checks("swung", swung, failures, SWING_MARGIN, None)
     costs = {n: float(np.median([r.cost_us for scores in rows.values() for r in [scores[n]]])) for n in names}
     out += ["", "Median cost of one `update()` (µs, this machine, Python): "
             + ", ".join(f"{n} {costs[n]:.1f}" for n in names) + "."]
+    out += ["", f"**{DEFAULT_ESTIMATOR} ÷ {YARDSTICK}**, geometric mean of inclination RMS per group: "
+            + ", ".join(f"{g} {r}" for g, r in group_ratios.items()) + "."]
     if costs[DEFAULT_ESTIMATOR] > MAX_COST_US:
         failures.append(f"{DEFAULT_ESTIMATOR} costs {costs[DEFAULT_ESTIMATOR]:.1f} µs per sample (> {MAX_COST_US})")
     return "\n".join(out) + "\n", failures

@@ -409,3 +409,63 @@ def knocked_still_trial(knocks: list[tuple[float, float]], seconds: float, rate_
 
 
 KNOCK_RATE_DPS = 400.0
+
+
+def _rotations(axis: int, angle_rad: np.ndarray) -> np.ndarray:
+    """N×3×3 rotations by ``angle_rad`` about coordinate ``axis`` (0 x, 1 y, 2 z)."""
+    c, s = np.cos(angle_rad), np.sin(angle_rad)
+    out = np.zeros((len(angle_rad), 3, 3))
+    i, j = (axis + 1) % 3, (axis + 2) % 3
+    out[:, axis, axis] = 1.0
+    out[:, i, i], out[:, j, j] = c, c
+    out[:, i, j], out[:, j, i] = -s, s
+    return out
+
+
+SWING_ARM_M = 0.65              # shoulder to hand
+
+
+def swinging_arm_trial(rate_hz: float, seed: int, seconds: float = 30.0) -> ReferenceTrial:
+    """A board in a hand swung at the end of an arm by a runner: centripetal and impact acceleration of g's.
+
+    Rigid-body kinematics, nothing from any estimator: the arm (:data:`SWING_ARM_M`) swings
+    about the shoulder in a vertical plane, ±40–60° at 0.8–1.3 Hz, the plane turning slowly with
+    the runner's heading; the board sits in the hand at a random mounting; footfalls at twice the
+    swing rate jolt the shoulder up and down (zero-mean pulses, ~1.5 g peaks). Hanging still for
+    3 s, the motion fading in over 2 s. Gyro bias within ±2 °/s, noise as the other simulations.
+    """
+    rng = np.random.default_rng(seed)
+    n = int(round(seconds * rate_hz))
+    t = np.arange(n) / rate_hz
+    env, env_rate = _fade_in(t, 3.0, 2.0)
+    amp, freq = rng.uniform(40.0, 60.0) * _RAD, rng.uniform(0.8, 1.3)
+    w, phase = 2 * np.pi * freq, rng.uniform(0, 2 * np.pi)
+    # θ = env · A sin(w t + φ) and its exact rate
+    s, c = amp * np.sin(w * t + phase), amp * w * np.cos(w * t + phase)
+    theta = env * s
+    dtheta = env_rate * s + env * c
+    heading_rate = env * _tones(rng, 20.0 * _RAD, 8).value(t)
+    heading = np.concatenate([[0.0], np.cumsum(0.5 * (heading_rate[1:] + heading_rate[:-1]) / rate_hz)])
+    mount = dcm_body_to_ned(*(np.full(1, a) for a in rng.uniform(-np.pi, np.pi, 3) * (1.0, 0.5, 1.0)))[0]
+    arm = _rotations(1, theta)
+    yaw_r = _rotations(2, heading)
+    body_to_ned = yaw_r @ arm @ mount
+    # the hand relative to the shoulder: (L sin θ, 0, L cos θ) in the swing plane, turned with the heading,
+    # differentiated twice (centripetal, tangential, and the turn's Coriolis parts)
+    L = SWING_ARM_M
+    hand_ned = np.einsum("nij,nj->ni", yaw_r, np.stack([L * np.sin(theta), np.zeros(n), L * np.cos(theta)], axis=1))
+    accel_ms2 = np.gradient(np.gradient(hand_ned, 1.0 / rate_hz, axis=0), 1.0 / rate_hz, axis=0)
+    # footfalls: Gaussian pulses at twice the swing rate, their mean removed (the runner does not take off)
+    step = np.exp(-0.5 * (((t * 2 * freq + rng.uniform()) % 1.0 - 0.5) / 0.04) ** 2)
+    accel_ms2[:, 2] += env * 1.5 * G_MS2 * (step - step.mean()) / step.max()
+    f_ned = accel_ms2 / G_MS2 - np.array([0.0, 0.0, 1.0])
+    accel_g = np.einsum("nji,nj->ni", body_to_ned, f_ned) + rng.normal(0.0, 0.01, (n, 3))
+    # body rates: the heading's turn seen through the arm and mount, plus the swing about the plane's y
+    yaw_axis = np.einsum("nji,j->ni", arm @ mount, np.array([0.0, 0.0, 1.0])) * heading_rate[:, None]
+    swing_axis = np.einsum("ji,j->i", mount, np.array([0.0, 1.0, 0.0]))[None, :] * dtheta[:, None]
+    rates_dps = (yaw_axis + swing_axis) / _RAD
+    gyro_dps = rates_dps + rng.uniform(-2.0, 2.0, 3) + rng.normal(0.0, 0.5, (n, 3))
+    down = body_to_ned[:, 2, :]
+    yaw = np.degrees(np.arctan2(body_to_ned[:, 1, 0], body_to_ned[:, 0, 0]))
+    return ReferenceTrial(f"swinging arm {rate_hz:g} Hz seed {seed}", rate_hz, t, accel_g, gyro_dps, down, yaw,
+                          t >= SCORED_AFTER_S, 3.0)
