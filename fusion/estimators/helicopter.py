@@ -63,8 +63,12 @@ _SQRT2 = math.sqrt(2.0)
 # Documented constants (docs/estimator.md says when one would change them).
 INITIAL_S = 0.25                # the first samples level fast on the unfiltered specific force …
 INITIAL_GAIN_PER_S = 10.0       # … at this rate (≈ a 0.1 s mean: a vibrating first sample is far off)
-UNSURE_GAIN_PER_S = 1.0         # tilt correction rate (times the motion weight) until a still period gave the bias
-UNSURE_BIAS_GAIN_PER_S2 = 0.25  # … and the bias integral's gain (≈ critically damped with the gain above)
+BIAS_SIGMA0_DPS = 6.0           # the bias's uncertainty at start: a consumer gyro's 5–6 °/s must be learnt in motion
+BIAS_TILT_RAD = 0.1             # while the bias is uncertain the tilt gain is ≥ σ_b / this (the tilt σ_b would cost)
+BIAS_NOISE_DPS2_S = 540.0       # σ_b² falls as a Kalman variance observed at this noise density (times the weight):
+                                # the smallest that keeps a simulated moving start within 2° after 5 s
+BIAS_WALK_DPS2_PER_S = 4e-4     # the variance's growth: a gyro bias's random walk (0.02 °/s/√s)
+STILL_BIAS_SIGMA_DPS = 0.1      # the bias's uncertainty after a still period's mean
 RAIL_RECOVERY_GAIN_PER_S = 1.0  # … and for RAIL_RECOVERY_S after a railed gyro sample (bias learning stays slow)
 MOTION_RATE_DPS = 200.0         # body rate at which the tilt correction halves (centripetal and lever-arm acceleration)
 STILL_LOWPASS_HZ = 1.0          # corner of each of the two 1st-order low-passes on gyro and accelerometer for stillness
@@ -199,6 +203,7 @@ class Helicopter:
         self.q: tuple[float, float, float, float] | None = None
         self.gyro_bias_dps = [0.0, 0.0, 0.0]
         self.bias_from_still = False
+        self.bias_var_dps2 = BIAS_SIGMA0_DPS * BIAS_SIGMA0_DPS
         self.still = StillDetector()
         self._lp_state = [0.0] * 6      # z1, z2 of the N, E, D low-passes
         self._lp = (0.0, 0.0, 0.0)
@@ -255,6 +260,7 @@ class Helicopter:
             if mean is not None:
                 bias[0], bias[1], bias[2] = mean
                 self.bias_from_still = True
+                self.bias_var_dps2 = STILL_BIAS_SIGMA_DPS * STILL_BIAS_SIGMA_DPS
                 logged = self._logged_bias_dps
                 if max(abs(bias[0] - logged[0]), abs(bias[1] - logged[1]), abs(bias[2] - logged[2])) > 0.1:
                     log.info("gyro bias from %.1f s still: %.2f %.2f %.2f deg/s", still_for, *bias)
@@ -328,11 +334,21 @@ class Helicopter:
             dev = (magnitude - 1.0) / s.motion_g
             rate_sq = (gx * gx + gy * gy + gz * gz) * (1.0 / (MOTION_RATE_DPS * MOTION_RATE_DPS))
             weight = 1.0 / (1.0 + dev * dev + rate_sq)
-            gain, bias_gain = s.tilt_gain_per_s * weight, s.bias_gain_per_s2 * weight
-            if not self.bias_from_still:
-                # no still period yet, so the bias is a guess: lean on the accelerometer, learn the bias
-                gain, bias_gain = UNSURE_GAIN_PER_S * weight, UNSURE_BIAS_GAIN_PER_S2 * weight
-            elif self._t_s < self._recover_until_s:
+            # the bias's own uncertainty (a Kalman variance: it grows by the bias's random walk and falls as
+            # the tilt observes the bias, at a rate set by the motion weight) sets how fast the tilt must be
+            # corrected (an unknown bias b costs a tilt of b / gain) and how fast the bias integral learns:
+            # k_I = k² / 4 at every weight, critically damped (with k_I ∝ w the loop rings where the weight
+            # is low, and takes thrust and centripetal acceleration for bias there)
+            var = self.bias_var_dps2
+            var += (BIAS_WALK_DPS2_PER_S - weight * var * var * (1.0 / BIAS_NOISE_DPS2_S)) * dt_s
+            self.bias_var_dps2 = var
+            bias_rate = math.sqrt(var) * (_RAD / BIAS_TILT_RAD)
+            gain = max(s.tilt_gain_per_s, bias_rate) * weight
+            bias_gain = 0.25 * bias_rate * bias_rate * weight * weight
+            if self.bias_from_still:
+                # a still period's bias is good to ~0.1 °/s: the integral in motion only tracks its drift
+                bias_gain = max(bias_gain, s.bias_gain_per_s2 * weight)
+            if self._t_s < self._recover_until_s:
                 gain = max(gain, RAIL_RECOVERY_GAIN_PER_S * weight)
         if holding:
             gain = bias_gain = 0.0
