@@ -69,6 +69,8 @@ BIAS_NOISE_DPS2_S = 540.0       # σ_b² falls as a Kalman variance observed at 
                                 # the smallest that keeps a simulated moving start within 2° after 5 s
 BIAS_WALK_DPS2_PER_S = 4e-4     # the variance's growth: a gyro bias's random walk (0.02 °/s/√s)
 STILL_BIAS_SIGMA_DPS = 0.1      # the bias's uncertainty after a still period's mean
+BIAS_MOTION_G = 0.03            # before a still period the bias integral's weight halves where the low-passed |f|
+                                # is this far from 1 g: thrust in a climb or a turn's centripetal pull is not bias
 RAIL_RECOVERY_GAIN_PER_S = 1.0  # … and for RAIL_RECOVERY_S after a railed gyro sample (bias learning stays slow)
 MOTION_RATE_DPS = 200.0         # body rate at which the tilt correction halves (centripetal and lever-arm acceleration)
 STILL_LOWPASS_HZ = 1.0          # corner of each of the two 1st-order low-passes on gyro and accelerometer for stillness
@@ -344,7 +346,9 @@ class Helicopter:
             self.bias_var_dps2 = var
             bias_rate = math.sqrt(var) * (_RAD / BIAS_TILT_RAD)
             gain = max(s.tilt_gain_per_s, bias_rate) * weight
-            bias_gain = 0.25 * bias_rate * bias_rate * weight * weight
+            bias_dev = (magnitude - 1.0) / BIAS_MOTION_G
+            bias_weight = 1.0 / (1.0 + bias_dev * bias_dev + rate_sq)
+            bias_gain = 0.25 * bias_rate * bias_rate * bias_weight * bias_weight
             if self.bias_from_still:
                 # a still period's bias is good to ~0.1 °/s: the integral in motion only tracks its drift
                 bias_gain = max(bias_gain, s.bias_gain_per_s2 * weight)
