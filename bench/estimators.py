@@ -58,7 +58,17 @@ import numpy as np
 
 from fusion.boards import load_board
 from fusion.estimators import DEFAULT_ESTIMATOR, ESTIMATORS
-from fusion.evaluation import Run, Score, errors, fed_from_calibration, peer_start, run, score, settled_after_s
+from fusion.evaluation import (
+    Run,
+    Score,
+    errors,
+    fed_from_calibration,
+    first_and_last_rms_deg,
+    peer_start,
+    run,
+    score,
+    settled_after_s,
+)
 from fusion.peers import PEERS, TUNED, PeerSettings, make_peer
 from fusion.recordings import (
     BLACKBIRD_CITATION,
@@ -169,17 +179,9 @@ def _task(task: tuple[TrialSpec, tuple[str, ...]]) -> tuple[TrialSpec, list[Scor
     calibration = load_board("ts2").calibration("4g")
     replay = replay_through_gateway(trial, calibration)
     runs = [run(name, trial, replay.fed) for name in names]
-    windows = {r.estimator: flight_windows(r, trial) for r in runs} if spec.kind == "blackbird" else {}
+    windows = ({r.estimator: first_and_last_rms_deg(r, trial, FLIGHT_WARMUP_S, WINDOW_S) for r in runs}
+               if spec.kind == "blackbird" else {})
     return spec, [score(r, trial) for r in runs], windows
-
-
-def flight_windows(result: Run, trial: ReferenceTrial) -> tuple[float, float]:
-    """Inclination RMS (°) over the first :data:`WINDOW_S` after the warm-up and over the last :data:`WINDOW_S`."""
-    err = errors(result, trial)[:, 0]
-    t = trial.t_s
-    first = (t >= FLIGHT_WARMUP_S) & (t < FLIGHT_WARMUP_S + WINDOW_S)
-    last = t > t[-1] - WINDOW_S
-    return float(np.sqrt(np.mean(err[first] ** 2))), float(np.sqrt(np.mean(err[last] ** 2)))
 
 
 def _rows(results: list[tuple[TrialSpec, list[Score], Windows]], names: list[str]) -> dict[str, dict[str, Score]]:

@@ -119,6 +119,16 @@ def score(result: Run, trial: ReferenceTrial) -> Score:
     return Score(result.estimator, float(rms[0]), float(rms[1]), float(rms[2]), result.cost_us)
 
 
+def first_and_last_rms_deg(result: Run, trial: ReferenceTrial, warmup_s: float, window_s: float
+                           ) -> tuple[float, float]:
+    """Inclination RMS (°) over the ``window_s`` after ``warmup_s`` and over the last ``window_s``: does it grow?"""
+    err = errors(result, trial)[:, 0]
+    t = trial.t_s
+    first = (t >= warmup_s) & (t < warmup_s + window_s)
+    last = t > t[-1] - window_s
+    return float(np.sqrt(np.mean(err[first] ** 2))), float(np.sqrt(np.mean(err[last] ** 2)))
+
+
 def settled_after_s(error_deg: np.ndarray, t_s: np.ndarray, event_s: float, limit_deg: float) -> float:
     """Seconds from ``event_s`` until ``error_deg`` stays within ``limit_deg`` to the end (inf: never)."""
     after = t_s >= event_s

@@ -17,7 +17,8 @@ import pytest
 from fusion.boards import load_board
 from fusion.estimators import DEFAULT_ESTIMATOR, ESTIMATORS, make_estimator
 from fusion.estimators.helicopter import Helicopter, HelicopterSettings
-from fusion.evaluation import errors, fed_from_calibration, run, score, settled_after_s
+from fusion.evaluation import Run, errors, fed_from_calibration, first_and_last_rms_deg, run, score, settled_after_s
+from fusion.recordings import FLIGHT_WARMUP_S, read_blackbird
 from fusion.sim import (
     BROADBAND_STYLES,
     KNOCK_RATE_DPS,
@@ -27,8 +28,9 @@ from fusion.sim import (
     knocked_still_trial,
     railed_flip_trial,
     scenario_trial,
+    swinging_arm_trial,
 )
-from tests.support import SCIENCE_GROUP
+from tests.support import ROOT, SCIENCE_GROUP
 from tools.evaluate import replay_through_gateway
 
 pytestmark = SCIENCE_GROUP
@@ -306,3 +308,66 @@ def test_complementary_time_constant_sets_how_far_a_gyro_bias_pulls():
         errors.append(math.degrees(attitude.roll_rad))
     assert errors[0] == pytest.approx(5.0 * 0.2, abs=0.3)
     assert errors[1] == pytest.approx(5.0 * 1.0, abs=0.5)
+
+
+FLIGHT = ROOT.parent / "shared" / "datasets" / "blackbird" / "clover_5mps_last91s.csv"
+
+
+@pytest.mark.skipif(not FLIGHT.exists(), reason=f"{FLIGHT} not found: the shared development flight "
+                                                "(a real quadrotor, never still) is not on this machine")
+def test_in_real_flight_with_no_still_moment_the_error_does_not_grow():
+    """Blackbird (A. Antonini et al., IJRR 2020, MIT): airborne from the first sample, thrust and drag in the
+    accelerometer. The default must neither learn them as bias nor drift: the last 30 s no worse than the first."""
+    trial = read_blackbird(FLIGHT)
+    fed = replay_through_gateway(trial, CAL).fed
+    result = run(DEFAULT_ESTIMATOR, trial, fed)
+    first, last = first_and_last_rms_deg(result, trial, FLIGHT_WARMUP_S, 30.0)
+    print(f"\ndevelopment flight: inclination RMS {first:.2f}° in the first 30 s after the warm-up, {last:.2f}° "
+          f"in the last 30 s, {score(result, trial).inclination_rms_deg:.2f}° overall")
+    assert last <= first
+    assert score(result, trial).inclination_rms_deg < 8.0
+
+
+def _biased_moving_start(position_rms_m: float, bias_dps: tuple[float, float, float], seconds: float = 60.0):
+    style = dataclasses.replace(BROADBAND_STYLES["handheld"], still_start_s=0.0, gyro_bias_dps=0.0,
+                                position_rms_m=position_rms_m)
+    trial = broadband_trial(style, seconds, RATE_HZ, seed=5)
+    trial.gyro_dps = trial.gyro_dps + np.array(bias_dps)
+    return trial
+
+
+@pytest.mark.parametrize("bias_dps", [(6.0, -6.0, 5.0), (-6.0, 4.0, -6.0)])
+def test_a_6_dps_gyro_bias_is_learnt_in_motion(bias_dps):
+    """A consumer gyro's 5–6 °/s, moving from the first sample (never still): VQF's defaults clip theirs at 2 °/s."""
+    trial = _biased_moving_start(0.0, bias_dps)
+    estimator = Helicopter()
+    out = [estimator.update(tuple(s), dt) for s, dt in zip(fed_from_calibration(trial, CAL).samples.tolist(),
+                                                           [DT] * len(trial.t_s), strict=True)]
+    assert not estimator.bias_from_still
+    miss = np.abs(np.array(estimator.gyro_bias_dps) - bias_dps)
+    # the body z (yaw) bias shows in the tilt only as far as the board leans: less of it is learnt
+    assert miss[0] < 0.5 and miss[1] < 0.5 and miss[2] < 1.0, estimator.gyro_bias_dps
+    err = errors(Run(DEFAULT_ESTIMATOR, np.degrees(np.array(out)), 0.0), trial)[:, 0]
+    assert np.sqrt(np.mean(err[trial.t_s > 40.0] ** 2)) < 1.0
+
+
+def test_a_6_dps_bias_is_learnt_while_the_hand_also_moves_the_board_to_and_fro():
+    trial = _biased_moving_start(BROADBAND_STYLES["handheld"].position_rms_m, (6.0, -6.0, 5.0))
+    estimator = Helicopter()
+    out = [estimator.update(tuple(s), DT) for s in fed_from_calibration(trial, CAL).samples.tolist()]
+    learnt = np.array(estimator.gyro_bias_dps) / np.array((6.0, -6.0, 5.0))
+    assert (learnt > 0.7).all(), estimator.gyro_bias_dps
+    err = errors(Run(DEFAULT_ESTIMATOR, np.degrees(np.array(out)), 0.0), trial)[:, 0]
+    assert np.sqrt(np.mean(err[trial.t_s > 40.0] ** 2)) < 3.5
+
+
+@pytest.mark.parametrize(("rate_hz", "seed"), [(200.0, 0), (510.0, 11)])
+def test_swung_at_the_end_of_an_arm_within_vqf_and_never_taking_the_swing_for_bias(rate_hz, seed):
+    """fusion.sim.swinging_arm_trial: 2–4 g of centripetal and footfall acceleration for 25 s."""
+    trial = swinging_arm_trial(rate_hz, seed)
+    fed = replay_through_gateway(trial, CAL).fed
+    default = score(run(DEFAULT_ESTIMATOR, trial, fed), trial).inclination_rms_deg
+    vqf = score(run("vqf", trial, fed), trial).inclination_rms_deg
+    print(f"\nswinging arm {rate_hz:g} Hz: inclination RMS {default:.2f}° (vqf {vqf:.2f}°)")
+    assert default <= 1.5 * vqf
+    assert default < 1.5
