@@ -121,3 +121,30 @@ def test_lowpass_coefficients_are_scipys_butterworth(corner_hz, rate_hz):
     b, a = signal.butter(2, corner_hz, fs=rate_hz)
     assert np.allclose([b0, 2 * b0, b0], b, rtol=1e-9, atol=1e-15)
     assert np.allclose([1.0, a1, a2], a, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("weight", [1.0, 0.3])
+def test_the_default_estimators_bias_variance_matches_filterpy(weight):
+    """The scalar Kalman variance of the gyro bias (fusion.estimators.helicopter.bias_variance_step)
+    against filterpy's KalmanFilter for a random constant observed at noise N / (w Δt): 20 s at 510 Hz."""
+    from filterpy.kalman import KalmanFilter
+
+    from fusion.estimators import helicopter
+
+    dt = 1.0 / 510.0
+    kf = KalmanFilter(dim_x=1, dim_z=1)
+    kf.x = np.zeros((1, 1))
+    kf.P = np.array([[helicopter.BIAS_SIGMA0_DPS ** 2]])
+    kf.F = np.eye(1)
+    kf.H = np.eye(1)
+    kf.Q = np.array([[helicopter.BIAS_WALK_DPS2_PER_S * dt]])
+    kf.R = np.array([[helicopter.BIAS_NOISE_DPS2_S / (weight * dt)]])
+    var = helicopter.BIAS_SIGMA0_DPS ** 2
+    for k in range(int(20 * 510)):
+        kf.predict()
+        kf.update(np.zeros((1, 1)))
+        var = helicopter.bias_variance_step(var, weight, dt)
+        if k % 1000 == 0:
+            assert var == pytest.approx(float(kf.P[0, 0]), rel=2e-3)
+    assert var == pytest.approx(float(kf.P[0, 0]), rel=2e-3)
+    assert var < 0.75 * helicopter.BIAS_SIGMA0_DPS ** 2    # it did fall: the bias was observed

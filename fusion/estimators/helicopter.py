@@ -128,6 +128,17 @@ def butterworth_lowpass(corner_hz: float, dt_s: float) -> tuple[float, float, fl
     return k * k * norm, 2.0 * (k * k - 1.0) * norm, (1.0 - _SQRT2 * k + k * k) * norm
 
 
+def bias_variance_step(var_dps2: float, weight: float, dt_s: float) -> float:
+    """One sample of the bias's Kalman variance: a random constant (plus a random walk) observed through the tilt.
+
+    ``Ṗ = Q − w P² / N``: a scalar Kalman filter's predict (``+ Q Δt``) and update (measurement variance
+    ``N / (w Δt)``) to first order in Δt. Written out because filterpy's KalmanFilter costs ~60 µs per
+    predict and update on the per-frame path, this ~0.2 µs; tests/test_estimators.py keeps filterpy as the
+    reference.
+    """
+    return var_dps2 + (BIAS_WALK_DPS2_PER_S - weight * var_dps2 * var_dps2 * (1.0 / BIAS_NOISE_DPS2_S)) * dt_s
+
+
 class StillDetector:
     """Is the board still, and what is its mean gyro over the still period (°/s)?
 
@@ -341,9 +352,7 @@ class Helicopter:
             # corrected (an unknown bias b costs a tilt of b / gain) and how fast the bias integral learns:
             # k_I = k² / 4 at every weight, critically damped (with k_I ∝ w the loop rings where the weight
             # is low, and takes thrust and centripetal acceleration for bias there)
-            var = self.bias_var_dps2
-            var += (BIAS_WALK_DPS2_PER_S - weight * var * var * (1.0 / BIAS_NOISE_DPS2_S)) * dt_s
-            self.bias_var_dps2 = var
+            var = self.bias_var_dps2 = bias_variance_step(self.bias_var_dps2, weight, dt_s)
             bias_rate = math.sqrt(var) * (_RAD / BIAS_TILT_RAD)
             gain = max(s.tilt_gain_per_s, bias_rate) * weight
             bias_dev = (magnitude - 1.0) / BIAS_MOTION_G
