@@ -335,7 +335,8 @@ def test_the_wheel_ships_the_page(tmp_path):
         assert f"gateway/web/static/{shipped}" in names
 
 
-def test_the_tap_keeps_30_s_at_30_points_a_second_with_the_vibration_the_simulator_put_in():
+def _tapped_pipeline():
+    """The gateway's pipeline (TS2 at 4 g, default config) with the web view's tap on it."""
     from fusion.boards import load_board
     from gateway.config import load_config
     from gateway.pipeline import build_pipeline
@@ -346,6 +347,11 @@ def test_the_tap_keeps_30_s_at_30_points_a_second_with_the_vibration_the_simulat
     pipeline = build_pipeline(cfg, calibration, None)
     tap = WebTap(pipeline, cfg.rate_hz, cfg.estimator)
     pipeline.add_tap(tap.on_sample)
+    return cfg, calibration, pipeline, tap
+
+
+def test_the_tap_keeps_30_s_at_30_points_a_second_with_the_vibration_the_simulator_put_in():
+    cfg, calibration, pipeline, tap = _tapped_pipeline()
     sim = FlightSimulator(SCENARIOS["hover"], calibration, cfg.rate_hz, 0)
     tap.watch("complementary")
     for _ in range(40):
@@ -363,16 +369,10 @@ def test_the_tap_keeps_30_s_at_30_points_a_second_with_the_vibration_the_simulat
 
 
 def test_vqf_is_in_the_compare_with_list_and_runs_beside_the_configured_estimator():
-    from fusion.boards import load_board
-    from gateway.config import load_config
-    from gateway.pipeline import build_pipeline
-    from gateway.web.tap import WebTap
+    from fusion.estimators import ESTIMATORS
 
-    cfg = load_config(None, {"board": "ts2", "accel_range": "4g"})
-    calibration = load_board("ts2").calibration("4g")
-    pipeline = build_pipeline(cfg, calibration, None)
-    tap = WebTap(pipeline, cfg.rate_hz, cfg.estimator)
-    pipeline.add_tap(tap.on_sample)
+    assert "vqf" in ESTIMATORS            # the page's list is ESTIMATORS (gateway/web/view.py)
+    cfg, calibration, pipeline, tap = _tapped_pipeline()
     tap.watch("vqf")
     sim = FlightSimulator(SCENARIOS["bench"], calibration, cfg.rate_hz, 0)
     for _ in range(3):
