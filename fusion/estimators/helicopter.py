@@ -23,15 +23,19 @@ docs/estimator.md):
   1 / (1 + (Δ|f| / motion_g)² + (|ω| / MOTION_RATE_DPS)²).
 - Gyro bias: the mean gyro of every still period (gyro and accelerometer
   steady for ``still_s``, less the last :data:`STILL_GUARD_S`, where a motion
-  may already have begun), and in motion a slow integral of the tilt
+  may already have begun), and in motion an integral of the tilt
   correction (Mahony's, in body axes; it only moves the components
   perpendicular to gravity). Never a start-up mean taken without checking
-  stillness.
+  stillness. The bias keeps its own uncertainty (:func:`bias_variance_step`,
+  a scalar Kalman variance): it sets the tilt gain an unknown bias needs and
+  the integral's gain, critically damped at every motion weight; until a
+  still period has come, the integral learns only where the low-passed |f|
+  is within :data:`BIAS_MOTION_G` of 1 g (a climb's thrust, a turn's
+  centripetal pull are not bias).
 - Every still period re-levels at ``still_gain_per_s``. The first
   :data:`INITIAL_S` level fast on the unfiltered specific force; until a
-  still period has given the bias, the tilt correction and bias integral run
-  at :data:`UNSURE_GAIN_PER_S` and :data:`UNSURE_BIAS_GAIN_PER_S2` (a moving
-  start converges within seconds); for :data:`RAIL_RECOVERY_S` after the gyro
+  still period has given the bias, the correction stays on the unfiltered
+  force (a moving start converges within seconds); for :data:`RAIL_RECOVERY_S` after the gyro
   railed (the integrated angle is lost there) the tilt correction is at least
   :data:`RAIL_RECOVERY_GAIN_PER_S`.
 - Railed accelerometer samples (the pipeline's mask) never reach the tilt:
@@ -108,7 +112,7 @@ class HelicopterSettings(Settings):
         "deviation of the low-passed |specific force| from 1 g at which the tilt correction halves")
     bias_gain_per_s2: float = _setting(
         0.02, "1/s²", 0.0, 10.0, "EST_BIAS_GAIN",
-        "integral gain of the gyro-bias tracking in motion (0: bias only from still periods)")
+        "integral gain of the gyro-bias tracking in motion once a still period gave the bias (0: none)")
     still_gain_per_s: float = _setting(
         3.0, "1/s", 0.0, 50.0, "EST_STILL_GAIN", "re-levelling rate while the board is still")
     still_s: float = _setting(
