@@ -102,7 +102,7 @@ class HelicopterSettings(Settings):
     """The ground station's EST_ parameters: each a physical quantity with its unit."""
 
     accel_lowpass_hz: float = _setting(
-        0.5, "Hz", 0.05, 50.0, "EST_ACC_LPF",
+        0.3, "Hz", 0.05, 50.0, "EST_ACC_LPF",
         "corner of the 2nd-order low-pass on the NED specific force: lower rejects more motion, lags more")
     tilt_gain_per_s: float = _setting(
         0.3, "1/s", 0.0, 20.0, "EST_TILT_GAIN",
