@@ -12,7 +12,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from fusion.recordings import read_broad, read_reference_csv
+from fusion.recordings import read_blackbird, read_broad, read_reference_csv
 from fusion.validation import InputError
 from gateway.files import EXTENSIONS, open_recording
 from gateway.files.capture import MAGIC
@@ -70,6 +70,15 @@ def test_any_capture_header_reads_or_raises_the_projects_error(tmp_path, header,
                           lambda b: b"t_s,ax_g,ay_g,az_g,wx_dps,wy_dps,wz_dps,qw,qx,qy,qz\n" + b)))
 def test_any_bytes_read_as_a_reference_csv_or_raise_the_projects_error(tmp_path, data):
     reads_or_refuses(read_reference_csv, tmp_path / "any.csv", data)
+
+
+@ANY_BYTES
+@given(data=st.one_of(st.binary(max_size=400),
+                      numbers_text("0123456789.-e,\n").map(
+                          lambda b: b"t_s,acc_x_mps2,acc_y_mps2,acc_z_mps2,gyr_x_rps,gyr_y_rps,gyr_z_rps,"
+                                    b"q_w,q_x,q_y,q_z\n" + b)))
+def test_any_bytes_read_as_a_blackbird_flight_or_raise_the_projects_error(tmp_path, data):
+    reads_or_refuses(read_blackbird, tmp_path / "any.csv", data)
 
 
 @ANY_BYTES

@@ -23,15 +23,19 @@ docs/estimator.md):
   1 / (1 + (Δ|f| / motion_g)² + (|ω| / MOTION_RATE_DPS)²).
 - Gyro bias: the mean gyro of every still period (gyro and accelerometer
   steady for ``still_s``, less the last :data:`STILL_GUARD_S`, where a motion
-  may already have begun), and in motion a slow integral of the tilt
+  may already have begun), and in motion an integral of the tilt
   correction (Mahony's, in body axes; it only moves the components
   perpendicular to gravity). Never a start-up mean taken without checking
-  stillness.
+  stillness. The bias keeps its own uncertainty (:func:`bias_variance_step`,
+  a scalar Kalman variance): it sets the tilt gain an unknown bias needs and
+  the integral's gain, critically damped at every motion weight; until a
+  still period has come, the integral learns only where the low-passed |f|
+  is within :data:`BIAS_MOTION_G` of 1 g (a climb's thrust, a turn's
+  centripetal pull are not bias).
 - Every still period re-levels at ``still_gain_per_s``. The first
   :data:`INITIAL_S` level fast on the unfiltered specific force; until a
-  still period has given the bias, the tilt correction and bias integral run
-  at :data:`UNSURE_GAIN_PER_S` and :data:`UNSURE_BIAS_GAIN_PER_S2` (a moving
-  start converges within seconds); for :data:`RAIL_RECOVERY_S` after the gyro
+  still period has given the bias, the correction stays on the unfiltered
+  force (a moving start converges within seconds); for :data:`RAIL_RECOVERY_S` after the gyro
   railed (the integrated angle is lost there) the tilt correction is at least
   :data:`RAIL_RECOVERY_GAIN_PER_S`.
 - Railed accelerometer samples (the pipeline's mask) never reach the tilt:
@@ -63,8 +67,14 @@ _SQRT2 = math.sqrt(2.0)
 # Documented constants (docs/estimator.md says when one would change them).
 INITIAL_S = 0.25                # the first samples level fast on the unfiltered specific force …
 INITIAL_GAIN_PER_S = 10.0       # … at this rate (≈ a 0.1 s mean: a vibrating first sample is far off)
-UNSURE_GAIN_PER_S = 1.0         # tilt correction rate (times the motion weight) until a still period gave the bias
-UNSURE_BIAS_GAIN_PER_S2 = 0.25  # … and the bias integral's gain (≈ critically damped with the gain above)
+BIAS_SIGMA0_DPS = 6.0           # the bias's uncertainty at start: a consumer gyro's 5–6 °/s must be learnt in motion
+BIAS_TILT_RAD = 0.1             # while the bias is uncertain the tilt gain is ≥ σ_b / this (the tilt σ_b would cost)
+BIAS_NOISE_DPS2_S = 540.0       # σ_b² falls as a Kalman variance observed at this noise density (times the weight):
+                                # the smallest that keeps a simulated moving start within 2° after 5 s
+BIAS_WALK_DPS2_PER_S = 4e-4     # the variance's growth: a gyro bias's random walk (0.02 °/s/√s)
+STILL_BIAS_SIGMA_DPS = 0.1      # the bias's uncertainty after a still period's mean
+BIAS_MOTION_G = 0.03            # before a still period the bias integral's weight halves where the low-passed |f|
+                                # is this far from 1 g: thrust in a climb or a turn's centripetal pull is not bias
 RAIL_RECOVERY_GAIN_PER_S = 1.0  # … and for RAIL_RECOVERY_S after a railed gyro sample (bias learning stays slow)
 MOTION_RATE_DPS = 200.0         # body rate at which the tilt correction halves (centripetal and lever-arm acceleration)
 STILL_LOWPASS_HZ = 1.0          # corner of each of the two 1st-order low-passes on gyro and accelerometer for stillness
@@ -92,7 +102,7 @@ class HelicopterSettings(Settings):
     """The ground station's EST_ parameters: each a physical quantity with its unit."""
 
     accel_lowpass_hz: float = _setting(
-        0.5, "Hz", 0.05, 50.0, "EST_ACC_LPF",
+        0.3, "Hz", 0.05, 50.0, "EST_ACC_LPF",
         "corner of the 2nd-order low-pass on the NED specific force: lower rejects more motion, lags more")
     tilt_gain_per_s: float = _setting(
         0.3, "1/s", 0.0, 20.0, "EST_TILT_GAIN",
@@ -102,7 +112,7 @@ class HelicopterSettings(Settings):
         "deviation of the low-passed |specific force| from 1 g at which the tilt correction halves")
     bias_gain_per_s2: float = _setting(
         0.02, "1/s²", 0.0, 10.0, "EST_BIAS_GAIN",
-        "integral gain of the gyro-bias tracking in motion (0: bias only from still periods)")
+        "integral gain of the gyro-bias tracking in motion once a still period gave the bias (0: none)")
     still_gain_per_s: float = _setting(
         3.0, "1/s", 0.0, 50.0, "EST_STILL_GAIN", "re-levelling rate while the board is still")
     still_s: float = _setting(
@@ -120,6 +130,17 @@ def butterworth_lowpass(corner_hz: float, dt_s: float) -> tuple[float, float, fl
     k = math.tan(math.pi * min(corner_hz * dt_s, 0.45))
     norm = 1.0 / (1.0 + _SQRT2 * k + k * k)
     return k * k * norm, 2.0 * (k * k - 1.0) * norm, (1.0 - _SQRT2 * k + k * k) * norm
+
+
+def bias_variance_step(var_dps2: float, weight: float, dt_s: float) -> float:
+    """One sample of the bias's Kalman variance: a random constant (plus a random walk) observed through the tilt.
+
+    ``Ṗ = Q − w P² / N``: a scalar Kalman filter's predict (``+ Q Δt``) and update (measurement variance
+    ``N / (w Δt)``) to first order in Δt. Written out because filterpy's KalmanFilter costs ~60 µs per
+    predict and update on the per-frame path, this ~0.2 µs; tests/test_estimators.py keeps filterpy as the
+    reference.
+    """
+    return var_dps2 + (BIAS_WALK_DPS2_PER_S - weight * var_dps2 * var_dps2 * (1.0 / BIAS_NOISE_DPS2_S)) * dt_s
 
 
 class StillDetector:
@@ -193,12 +214,16 @@ class Helicopter:
     """Roll, pitch and yaw from a 6-channel IMU; rates are the bias-corrected gyro."""
 
     name = "helicopter"
+    summary = ("a quaternion complementary filter: the gyro, pulled towards gravity from the accelerometer "
+               "low-passed in NED at a rate that falls with motion; gyro bias from still periods and, "
+               "where |f| is near 1 g, in motion (docs/estimator.md)")
 
     def __init__(self, settings: HelicopterSettings | None = None) -> None:
         self.settings = settings or HelicopterSettings()
         self.q: tuple[float, float, float, float] | None = None
         self.gyro_bias_dps = [0.0, 0.0, 0.0]
         self.bias_from_still = False
+        self.bias_var_dps2 = BIAS_SIGMA0_DPS * BIAS_SIGMA0_DPS
         self.still = StillDetector()
         self._lp_state = [0.0] * 6      # z1, z2 of the N, E, D low-passes
         self._lp = (0.0, 0.0, 0.0)
@@ -255,6 +280,7 @@ class Helicopter:
             if mean is not None:
                 bias[0], bias[1], bias[2] = mean
                 self.bias_from_still = True
+                self.bias_var_dps2 = STILL_BIAS_SIGMA_DPS * STILL_BIAS_SIGMA_DPS
                 logged = self._logged_bias_dps
                 if max(abs(bias[0] - logged[0]), abs(bias[1] - logged[1]), abs(bias[2] - logged[2])) > 0.1:
                     log.info("gyro bias from %.1f s still: %.2f %.2f %.2f deg/s", still_for, *bias)
@@ -328,11 +354,21 @@ class Helicopter:
             dev = (magnitude - 1.0) / s.motion_g
             rate_sq = (gx * gx + gy * gy + gz * gz) * (1.0 / (MOTION_RATE_DPS * MOTION_RATE_DPS))
             weight = 1.0 / (1.0 + dev * dev + rate_sq)
-            gain, bias_gain = s.tilt_gain_per_s * weight, s.bias_gain_per_s2 * weight
-            if not self.bias_from_still:
-                # no still period yet, so the bias is a guess: lean on the accelerometer, learn the bias
-                gain, bias_gain = UNSURE_GAIN_PER_S * weight, UNSURE_BIAS_GAIN_PER_S2 * weight
-            elif self._t_s < self._recover_until_s:
+            # the bias's own uncertainty (a Kalman variance: it grows by the bias's random walk and falls as
+            # the tilt observes the bias, at a rate set by the motion weight) sets how fast the tilt must be
+            # corrected (an unknown bias b costs a tilt of b / gain) and how fast the bias integral learns:
+            # k_I = k² / 4 at every weight, critically damped (with k_I ∝ w the loop rings where the weight
+            # is low, and takes thrust and centripetal acceleration for bias there)
+            var = self.bias_var_dps2 = bias_variance_step(self.bias_var_dps2, weight, dt_s)
+            bias_rate = math.sqrt(var) * (_RAD / BIAS_TILT_RAD)
+            gain = max(s.tilt_gain_per_s, bias_rate) * weight
+            bias_dev = (magnitude - 1.0) / BIAS_MOTION_G
+            bias_weight = 1.0 / (1.0 + bias_dev * bias_dev + rate_sq)
+            bias_gain = 0.25 * bias_rate * bias_rate * bias_weight * bias_weight
+            if self.bias_from_still:
+                # a still period's bias is good to ~0.1 °/s: the integral in motion only tracks its drift
+                bias_gain = max(bias_gain, s.bias_gain_per_s2 * weight)
+            if self._t_s < self._recover_until_s:
                 gain = max(gain, RAIL_RECOVERY_GAIN_PER_S * weight)
         if holding:
             gain = bias_gain = 0.0
