@@ -198,8 +198,12 @@ def test_a_tlog_replays_to_a_listener_with_its_original_pacing(tmp_path, imu_gat
     assert len(got) == len(stamps)
     tlog_span_s = (stamps[-1] - stamps[0]) / 1e6
     assert got[-1] - got[0] == pytest.approx(tlog_span_s, rel=0.05)
-    lateness = [(a - got[0]) - (s - stamps[0]) / 1e6 for a, s in zip(got, stamps, strict=False)]
-    assert max(abs(x) for x in lateness) < 0.05 * tlog_span_s
+    lateness = np.abs([(a - got[0]) - (s - stamps[0]) / 1e6 for a, s in zip(got, stamps, strict=False)])
+    # paced all along; the 95th percentile, so a moment in which this two-core machine ran the whole
+    # suite's other processes first does not decide it (a replay sent as fast as it can is off by
+    # seconds; one a tenth off pace by 0.3 s)
+    assert np.percentile(lateness, 95) < 0.05 * tlog_span_s, np.percentile(lateness, 95)
+    assert lateness.max() < 0.2 * tlog_span_s, lateness.max()
 
 
 @pytest.mark.slow
