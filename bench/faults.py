@@ -175,9 +175,14 @@ def hostile_peers(datagrams: int = 10_000, ports: int = 200, seconds: float = 2.
         for i, s in enumerate(socks):
             while True:
                 try:
-                    n = len(s.recv(65536))
+                    data, source = s.recvfrom(65536)
                 except (BlockingIOError, InterruptedError):
                     break
+                if source != ("127.0.0.1", port):
+                    # another gateway still sending to a client whose port this socket was given again
+                    # (the suite runs many at once): not this gateway's amplification
+                    continue
+                n = len(data)
                 if admitted[i]:
                     got_after[i] += n
                 else:
