@@ -158,7 +158,8 @@ def test_mavsdk_reads_every_parameter_sets_float_and_integer_and_hears_a_refusal
         check.mav.param_set_send(1, 1, b"CAL_AX_BIAS", 9.0, 9)
         assert check.recv_match(type="PARAM_ERROR", blocking=True, timeout=2) is not None
     check.close()
-    gw.wait_for_log("CAL_AX_BIAS 9 out of range")
+    # MAVSDK's refusal above opened the peer log's 10 s window: these come in its summary line
+    gw.wait_for_log("CAL_AX_BIAS 9 out of range", timeout_s=20.0)
     assert gw.stderr().count("CAL_AX_BIAS 9 out of range") == 1
 
 
