@@ -1,4 +1,4 @@
-"""``imu-gateway export``: per-sample rows a spreadsheet or the report's MATLAB scripts read."""
+"""``imu-gateway export``: per-sample rows a spreadsheet or MATLAB reads (docs/recordings.md)."""
 
 from __future__ import annotations
 

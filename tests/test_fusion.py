@@ -74,7 +74,8 @@ def test_the_default_estimator_is_the_helicopter_filter():
 
 
 def test_report_ordering_on_the_bench_rig():
-    """Tables 6.9: gyro-only ≫ accelerometer-only > the report's Kalman, and the default is as good."""
+    """The bench rig's ordering (docs/conventions.md §6): gyro-only ≫ accelerometer-only > the report's
+    Kalman, and the default is as good."""
     gyro, accel, kalman, default = (tilt_rms(n, "bench")[0]
                                     for n in ("gyro-only", "accel-only", "angular-kalman", DEFAULT_ESTIMATOR))
     assert gyro > 5 * accel
@@ -298,7 +299,8 @@ def test_configure_of_the_report_filter_keeps_its_state():
 
 
 def test_complementary_time_constant_sets_how_far_a_gyro_bias_pulls():
-    """A bias b leaves a tilt error of about b · τ: the trade the report's future work names."""
+    """A bias b leaves a tilt error of about b · τ: the trade of the complementary filter the report
+    names as future work (docs/conventions.md §6)."""
     errors = []
     for tau in (0.2, 1.0):
         estimator = make_estimator("complementary")

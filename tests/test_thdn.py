@@ -42,7 +42,7 @@ def test_thdn_of_a_sine_with_known_harmonics_is_within_one_percent(freq_hz):
 
 
 def test_a_distorted_sine_like_table_6_4_at_250_hz():
-    # 0.35 of the fundamental's power elsewhere, as the report measured at 250 Hz; the
+    # 0.35 of the fundamental's power elsewhere, as measured at 250 Hz (docs/conventions.md §5); the
     # harmonics alias (500 Hz to 10 Hz, 750 Hz to 240 Hz, 1 kHz to 20 Hz) and still count
     volts, true = sine(250.0, harmonics=((2, 0.5), (3, 0.3), (4, 0.07)), noise_v=0.01)
     assert true == pytest.approx(0.35, abs=0.01)
