@@ -52,6 +52,7 @@ def rig_volts(axis: str, reference: str = "wz", seed: int = 1):
     return rec, rec.counts * TS1_4G.volts_per_count
 
 
+@pytest.mark.slow(seconds=2)
 def test_potentiometer_fit_from_marks_recovers_the_reports_instrument():
     rec, volts = rig_volts("ax")
     pot = fit_potentiometer(volts[:, CHANNELS.index("wz")], RATE_HZ, list(REPORT_MARKS_DEG))
@@ -188,6 +189,7 @@ def bench(tmp_path_factory):
     return tmp_path
 
 
+@pytest.mark.slow(seconds=5)
 def test_cli_calibrates_a_board_and_replay_accepts_it(bench, tmp_path, capsys):
     out = str(tmp_path / "mine.yaml")
     assert run_cli("calibrate", "rig", str(bench / "pitch.bin"), "--reference-channel", "wz", "--axis", "ax",

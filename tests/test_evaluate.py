@@ -87,6 +87,7 @@ def test_reference_smoothing_is_a_centred_21_sample_average():
     assert smooth(step)[50] == pytest.approx(11 / 21)
 
 
+@pytest.mark.slow(seconds=2)
 def test_peers_run_with_the_conventions_right(capsys):
     pytest.importorskip("imufusion")
     pytest.importorskip("ahrs")

@@ -398,6 +398,7 @@ HOSTILE = st.lists(
 ).map(b"".join)
 
 
+@pytest.mark.slow(seconds=2)
 @settings(max_examples=300)
 @given(HOSTILE, st.lists(st.integers(0, 2000)), st.sampled_from([1, 2]), st.sampled_from([None, 9, 10]))
 def test_feed_never_raises_and_stats_add_up(stream, cuts, protocol, variant):

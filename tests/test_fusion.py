@@ -73,6 +73,7 @@ def test_the_default_estimator_is_the_helicopter_filter():
     assert isinstance(make_estimator(DEFAULT_ESTIMATOR), Helicopter)
 
 
+@pytest.mark.slow(seconds=2)
 def test_report_ordering_on_the_bench_rig():
     """The bench rig's ordering (docs/conventions.md §6): gyro-only ≫ accelerometer-only > the report's
     Kalman, and the default is as good."""
@@ -84,6 +85,7 @@ def test_report_ordering_on_the_bench_rig():
     assert default < accel
 
 
+@pytest.mark.slow(seconds=2)
 @pytest.mark.parametrize("scenario", ["hover", "aggressive"])
 def test_default_beats_the_report_filter_in_flight(scenario):
     default = tilt_rms(DEFAULT_ESTIMATOR, scenario, seconds=30.0)
@@ -244,6 +246,7 @@ def test_relevels_in_every_still_period():
         assert err[window].max() < 1.0, start_s
 
 
+@pytest.mark.slow(seconds=2)
 def test_railed_flip_is_detected_and_back_within_1_degree_5_s_after():
     """A 900 °/s flip on a ±500 °/s gyro, through the gateway's decoder and rail detector."""
     trial = railed_flip_trial(RATE_HZ, seed=0)
@@ -271,6 +274,7 @@ def test_railed_accelerometer_samples_stay_out_of_the_tilt():
     assert final[0] == pytest.approx(30.0, abs=1.0)
 
 
+@pytest.mark.slow(seconds=2)
 def test_clipping_under_vibration_is_detected_and_the_tilt_holds():
     from fusion.sim import clipped_vibration_trial
     trial = clipped_vibration_trial(RATE_HZ, seed=0)
@@ -279,6 +283,7 @@ def test_clipping_under_vibration_is_detected_and_the_tilt_holds():
     assert score(run(DEFAULT_ESTIMATOR, trial, replay.fed), trial).inclination_rms_deg < 1.0
 
 
+@pytest.mark.slow(seconds=2)
 @pytest.mark.parametrize("rate_hz", [100.0, 286.0, 1000.0])
 def test_default_runs_from_100_to_1000_hz(rate_hz):
     trial = broadband_trial("handheld", 20.0, rate_hz, seed=4)
@@ -317,6 +322,7 @@ FLIGHT = ROOT.parent / "shared" / "datasets" / "blackbird" / "clover_5mps_last91
 
 @pytest.mark.skipif(not FLIGHT.exists(), reason=f"{FLIGHT} not found: the shared development flight "
                                                 "(a real quadrotor, never still) is not on this machine")
+@pytest.mark.slow(seconds=2)
 def test_in_real_flight_with_no_still_moment_the_error_does_not_grow():
     """Blackbird (A. Antonini et al., IJRR 2020, MIT): airborne from the first sample, thrust and drag in the
     accelerometer. The default must neither learn them as bias nor drift: the last 30 s no worse than the first."""
@@ -338,6 +344,7 @@ def _biased_moving_start(position_rms_m: float, bias_dps: tuple[float, float, fl
     return trial
 
 
+@pytest.mark.slow(seconds=2)
 @pytest.mark.parametrize("bias_dps", [(6.0, -6.0, 5.0), (-6.0, 4.0, -6.0)])
 def test_a_6_dps_gyro_bias_is_learnt_in_motion(bias_dps):
     """A consumer gyro's 5–6 °/s, moving from the first sample (never still): VQF's defaults clip theirs at 2 °/s."""
@@ -353,6 +360,7 @@ def test_a_6_dps_gyro_bias_is_learnt_in_motion(bias_dps):
     assert np.sqrt(np.mean(err[trial.t_s > 40.0] ** 2)) < 1.0
 
 
+@pytest.mark.slow(seconds=2)
 def test_a_6_dps_bias_is_learnt_while_the_hand_also_moves_the_board_to_and_fro():
     trial = _biased_moving_start(BROADBAND_STYLES["handheld"].position_rms_m, (6.0, -6.0, 5.0))
     estimator = Helicopter()
@@ -363,6 +371,7 @@ def test_a_6_dps_bias_is_learnt_while_the_hand_also_moves_the_board_to_and_fro()
     assert np.sqrt(np.mean(err[trial.t_s > 40.0] ** 2)) < 3.5
 
 
+@pytest.mark.slow(seconds=2)
 @pytest.mark.parametrize(("rate_hz", "seed"), [(200.0, 0), (510.0, 11)])
 def test_swung_at_the_end_of_an_arm_within_vqf_and_never_taking_the_swing_for_bias(rate_hz, seed):
     """fusion.sim.swinging_arm_trial: 2–4 g of centripetal and footfall acceleration for 25 s."""

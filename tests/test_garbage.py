@@ -30,6 +30,7 @@ def test_a_replay_of_random_bytes_of_any_size_exits_1_with_the_hint(tmp_path, ca
     assert code == 1 and NO_FRAMES_HINT in err.splitlines()[-1], err
 
 
+@pytest.mark.slow(seconds=6)
 def test_a_real_recording_with_1_percent_of_its_bytes_replaced_replays(tmp_path, capsys):
     name, counts = faults.real_recordings(limit=1)[0]
     frames = [encode_protocol1(c, i % 256) for i, c in enumerate(counts.astype(int).tolist())]

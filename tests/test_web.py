@@ -352,6 +352,7 @@ def _tapped_pipeline():
     return cfg, calibration, pipeline, tap
 
 
+@pytest.mark.slow(seconds=2)
 def test_the_tap_keeps_30_s_at_30_points_a_second_with_the_vibration_the_simulator_put_in():
     cfg, calibration, pipeline, tap = _tapped_pipeline()
     sim = FlightSimulator(SCENARIOS["hover"], calibration, cfg.rate_hz, 0)
