@@ -16,7 +16,7 @@ from fusion.boards import ACCEL_RANGES
 from fusion.estimators import ESTIMATORS
 from fusion.yamlfile import parse_yaml, read_text
 from gateway.errors import UserError
-from gateway.mavlink.publisher import PUBLISHED
+from gateway.mavlink.schedule import PUBLISHED
 
 COMPONENTS = ("vehicle", "imu")
 

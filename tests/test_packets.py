@@ -9,8 +9,10 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from fusion.estimators.base import Attitude
 from gateway.framing import DecoderStats
+from gateway.mavlink.packer import FORMATS, Identity
 from gateway.mavlink.packets import PacketFormat
-from gateway.mavlink.publisher import FORMATS, PUBLISHED, Identity, Publisher
+from gateway.mavlink.publisher import Publisher
+from gateway.mavlink.schedule import PUBLISHED
 
 # field values as the publisher gives them, in encode order; the trailing ones left out take encode's defaults
 SAMPLES: dict[str, tuple] = {

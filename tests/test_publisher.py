@@ -9,7 +9,9 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from fusion.estimators.base import Attitude
 from gateway.framing import DecoderStats
-from gateway.mavlink.publisher import DEFAULT_RATES_HZ, Identity, Publisher
+from gateway.mavlink.packer import Identity
+from gateway.mavlink.publisher import Publisher
+from gateway.mavlink.schedule import DEFAULT_RATES_HZ
 
 
 class Collect:
@@ -118,7 +120,7 @@ def test_every_link_counts_its_own_sequence_without_gaps():
     pub.set_rate(slow, "ATTITUDE", 10.0)
     for i in range(3 * 510):
         pub.on_sample(i / 510, None, (0, 0, -1, 0, 0, 0), Attitude(0, 0, 0, 0, 0, 0))
-    pub.send_to(pub.mav.statustext_encode(6, b"a reply"), slow, None)
+    pub.packers.send_to(pub.packers.mav.statustext_encode(6, b"a reply"), slow, None)   # the responder's way
     for end in (slow, fast):
         seqs = [m.get_seq() for m in end.messages]
         assert len(seqs) > 100

@@ -21,8 +21,9 @@ from gateway.mavlink.accel_calibration import (
 )
 from gateway.mavlink.component_metadata import GENERAL_PATH, ComponentMetadata, ComponentMetadataMessage, uri
 from gateway.mavlink.gyro_calibration import GyroCalibration
-from gateway.mavlink.publisher import MESSAGE_IDS, Publisher
+from gateway.mavlink.publisher import Publisher
 from gateway.mavlink.responder import Request, Responder
+from gateway.mavlink.telemetry import MESSAGE_IDS
 from gateway.peerlog import peer_log
 
 log = logging.getLogger("imu-gateway")

@@ -15,7 +15,7 @@ from typing import Hashable
 from pymavlink.dialects.v20 import common as mavlink
 
 from gateway.mavlink.endpoints import Endpoint
-from gateway.mavlink.publisher import Publisher
+from gateway.mavlink.packer import LinkPackers
 
 
 @dataclass(frozen=True)
@@ -34,19 +34,19 @@ class Request:
 
 
 class Responder:
-    """Sends handlers' answers through the publisher (each link's packer and sequence)."""
+    """Sends handlers' answers with each link's packer and sequence, the telemetry's own."""
 
-    def __init__(self, publisher: Publisher) -> None:
-        self.publisher = publisher
-        self.mav = publisher.mav      # the *_encode methods
+    def __init__(self, packers: LinkPackers) -> None:
+        self.packers = packers
+        self.mav = packers.mav        # the *_encode methods
         self.sent = 0                 # messages sent on behalf of requests, for the poll budget
 
     def reply(self, request: Request, msg: mavlink.MAVLink_message) -> None:
-        self.publisher.send_to(msg, request.endpoint, request.client)
+        self.packers.send_to(msg, request.endpoint, request.client)
         self.sent += 1
 
     def broadcast(self, msg: mavlink.MAVLink_message) -> None:
-        self.publisher.send(msg)
+        self.packers.send(msg)
         self.sent += 1
 
     def statustext(self, request: Request | None, severity: int, text: str) -> None:

@@ -101,7 +101,7 @@ class MavlinkService:
                     admission.require_signature(signing_key)
         self.router = Router(publisher.identity, self.endpoints, signing_key, lambda: publisher.time_us)
         self.stats = self.router.stats
-        self.responder = Responder(publisher)
+        self.responder = Responder(publisher.packers)
         self.param_protocol = ParamProtocol(params, self.responder)
         self.gyro = GyroCalibration(pipeline, calibration, params, self.responder, sample_rate_hz,
                                     self.param_protocol.broadcast)
