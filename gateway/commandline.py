@@ -20,7 +20,7 @@ from fusion.estimators import summary as estimator_summary
 from gateway.config import COMPONENTS, GatewayConfig, load_config
 from gateway.errors import UserError
 from gateway.mavlink.endpoints import Endpoint, open_endpoint
-from gateway.mavlink.parameters import default_params_path
+from gateway.mavlink.param_file import default_params_path
 from gateway.mavlink.service import build_service, load_signing_key
 from gateway.pipeline import Pipeline, build_pipeline
 from gateway.runner import Service

@@ -18,7 +18,7 @@ import pytest
 from fusion.estimators import DEFAULT_ESTIMATOR, ESTIMATORS, make_estimator
 from fusion.estimators import summary as estimator_summary
 from gateway.cli import build_parser
-from gateway.mavlink.parameters import estimator_params
+from gateway.mavlink.estimator_params import estimator_params
 from gateway.mavlink.service import load_signing_key
 from tests.support import ROOT, chunks_of, flight, free_udp_port, write_capture
 

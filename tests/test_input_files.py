@@ -108,18 +108,18 @@ def test_a_non_ascii_byte_in_a_text_recording_names_its_line(tmp_path):
     ("calibration: {ts2: [1, 2]}\n", "calibration: expected a mapping of parameters per board"),
 ])
 def test_a_parameters_file_with_a_typo_a_duplicate_or_a_wrong_type_is_refused(tmp_path, text, message):
-    from gateway.mavlink.parameters import _read_overrides
+    from gateway.mavlink.param_file import read_overrides
     path = tmp_path / "params.yaml"
     path.write_text(text)
     with pytest.raises(InputError, match=message):
-        _read_overrides(path)
+        read_overrides(path)
 
 
 @ANY_BYTES
 @given(data=st.binary(max_size=300))
 def test_any_bytes_read_as_a_parameters_file_or_raise_the_projects_error(tmp_path, data):
-    from gateway.mavlink.parameters import _read_overrides
-    reads_or_refuses(_read_overrides, tmp_path / "params.yaml", data)
+    from gateway.mavlink.param_file import read_overrides
+    reads_or_refuses(read_overrides, tmp_path / "params.yaml", data)
 
 
 @ANY_BYTES

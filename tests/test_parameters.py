@@ -13,7 +13,7 @@ from fusion.boards import load_board
 from fusion.estimators import ESTIMATORS
 from gateway.config import load_config
 from gateway.errors import UserError
-from gateway.mavlink.parameters import from_wire, to_wire
+from gateway.mavlink.param_wire import from_wire, to_wire
 from gateway.mavlink.service import build_service
 from gateway.pipeline import build_pipeline
 
@@ -33,6 +33,13 @@ def test_every_estimator_gives_short_unique_names_with_units(tmp_path, estimator
         if p.name.startswith("EST_"):
             assert p.unit and p.doc, p.name
             assert p.minimum < p.get() < p.maximum or p.minimum <= p.get() <= p.maximum
+
+
+def test_every_published_message_has_its_documented_rate_parameter(tmp_path):
+    _, store = table(tmp_path)
+    assert [p.name for p in store.params if p.name.startswith("SR_")] == [
+        "SR_HEARTBEAT", "SR_SYS_STATUS", "SR_SYSTEM_TIME", "SR_ATTITUDE", "SR_ATT_QUAT", "SR_RAW_IMU",
+        "SR_SCALED_IMU", "SR_HIGHRES_IMU", "SR_VIBRATION"]          # README's names, one per message sent
 
 
 def test_estimator_parameters_retune_the_running_estimator(tmp_path):
@@ -126,17 +133,17 @@ def test_a_gyro_override_holds_at_every_accelerometer_range(tmp_path):
 def test_a_burst_of_changes_is_saved_in_few_writes_and_completely(tmp_path, monkeypatch):
     import time
 
-    from gateway.mavlink import parameters
+    from gateway.mavlink import param_file
 
     _, store = table(tmp_path)
     writes = []
-    real_save = parameters.ParamStore.save
+    real_write = param_file.OverridesFile.write
 
-    def counted(self, mine=None):
+    def counted(self, mine):
         writes.append(time.monotonic())
-        real_save(self, mine)
+        real_write(self, mine)
 
-    monkeypatch.setattr(parameters.ParamStore, "save", counted)
+    monkeypatch.setattr(param_file.OverridesFile, "write", counted)
     for i in range(200):                                    # 200 changes in about 0.4 s
         assert store.set("SR_RAW_IMU", float(1 + i % 50)) is None
         time.sleep(0.002)

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 
 from gateway.commandline import add_pipeline_options, load_pipeline_config
-from gateway.mavlink.parameters import INT32, default_params_path
+from gateway.mavlink.param_file import default_params_path
+from gateway.mavlink.parameters import INT32
 from gateway.mavlink.service import build_service
 from gateway.pipeline import build_pipeline
 

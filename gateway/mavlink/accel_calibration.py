@@ -31,8 +31,8 @@ from typing import Sequence
 from pymavlink.dialects.v20 import common as mavlink
 
 from fusion.boards import AXES
+from gateway.mavlink.calibration_params import MAX_TRIM_DEG
 from gateway.mavlink.gyro_calibration import Exchange, StillWindow, mean_accel_g, motion
-from gateway.mavlink.parameters import MAX_TRIM_DEG
 from gateway.mavlink.responder import Request
 from gateway.peerlog import peer_log
 

@@ -17,7 +17,8 @@ from typing import Hashable
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from gateway.mavlink.parameters import ParamStore, Refusal, from_wire, to_wire
+from gateway.mavlink.param_wire import from_wire, to_wire
+from gateway.mavlink.parameters import ParamStore, Refusal
 from gateway.mavlink.responder import Request, Responder
 from gateway.peerlog import escape_peer_text, peer_log
 

@@ -17,11 +17,12 @@ from fusion.saturation import RailDetector
 from gateway.framing import DecoderStats
 from gateway.mavlink.endpoints import Endpoint
 from gateway.mavlink.packer import FORMATS, Identity, LinkPackers
-from gateway.mavlink.schedule import DEFAULT_RATES_HZ, PUBLISHED, LinkRates, Schedule
+from gateway.mavlink.schedule import DEFAULT_RATES_HZ, LinkRates, Schedule
 from gateway.mavlink.telemetry import Telemetry
 
-# the names callers took from this module before it was split: bench/pipeline.py, gateway/config.py
-__all__ = ["DEFAULT_RATES_HZ", "PUBLISHED", "Identity", "Publisher"]
+# DEFAULT_RATES_HZ and Identity are still taken from here by bench/pipeline.py, gateway/pipeline.py,
+# gateway/mavlink/routing.py and tests/test_config.py (their homes: schedule.py, packer.py)
+__all__ = ["DEFAULT_RATES_HZ", "Identity", "Publisher"]
 
 
 class Publisher:

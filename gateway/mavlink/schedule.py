@@ -1,4 +1,4 @@
-"""What is due: each link's message rates on the sample clock.
+"""What is due: each link's message rates on the sample clock, and the SR_ parameters that set them.
 
 Messages go out on the sample clock (every N-th sample, N fractional so 50 Hz from 510 Hz is 50 Hz,
 not 51), so a replay's output is the same every time. Each link has rates of its own: the defaults
@@ -7,14 +7,17 @@ not 51), so a replay's output is the same every time. Each link has rates of its
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Callable, Sequence
 
 from gateway.mavlink.endpoints import Endpoint
+from gateway.mavlink.parameters import REAL32, Param
 
 DEFAULT_RATES_HZ = {"HEARTBEAT": 1.0, "SYS_STATUS": 1.0, "SYSTEM_TIME": 1.0, "ATTITUDE": 50.0,
                     "ATTITUDE_QUATERNION": 0.0, "RAW_IMU": 10.0, "SCALED_IMU": 10.0, "HIGHRES_IMU": 10.0,
                     "VIBRATION": 2.0}
 PUBLISHED = tuple(DEFAULT_RATES_HZ)
+# SR_ and the message's name, shortened where it would pass MAVLink's 16 characters
+RATE_PARAM_NAMES = {name: "SR_" + {"ATTITUDE_QUATERNION": "ATT_QUAT"}.get(name, name) for name in PUBLISHED}
 _NEVER = float("inf")
 
 
@@ -97,3 +100,10 @@ class Schedule:
         """Samples until the next one a message goes out on (inf: none): the live loop need not wake before."""
         return self._next_due - self.index
 
+
+def rate_params(defaults_hz: dict[str, float], set_default: Callable[[str, float], None]) -> list[Param]:
+    """SR_*: each message's rate on every link (a link's own MAV_CMD_SET_MESSAGE_INTERVAL comes on top)."""
+    def param(name: str) -> Param:
+        return Param(RATE_PARAM_NAMES[name], REAL32, "Hz", f"{name} messages per second, 0 off",
+                     lambda: defaults_hz[name], lambda hz: set_default(name, hz), 0.0, 1000.0)
+    return [param(name) for name in PUBLISHED]

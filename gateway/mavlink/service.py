@@ -33,16 +33,19 @@ from fusion.boards import Calibration
 from gateway.errors import UserError
 from gateway.mavlink.accel_calibration import AccelCalibration, LevelCalibration
 from gateway.mavlink.admission import dropped_summary
+from gateway.mavlink.calibration_params import CalibrationParams
 from gateway.mavlink.commands import CommandProtocol, QuietProtocols
 from gateway.mavlink.component_metadata import ComponentMetadata
 from gateway.mavlink.endpoints import Endpoint
+from gateway.mavlink.estimator_params import estimator_params
 from gateway.mavlink.ftp import FtpProtocol
 from gateway.mavlink.gyro_calibration import GyroCalibration, Tappable
 from gateway.mavlink.param_protocol import ParamProtocol
-from gateway.mavlink.parameters import CalibrationParams, ParamStore, estimator_params, rate_params
+from gateway.mavlink.parameters import ParamStore
 from gateway.mavlink.publisher import Publisher
 from gateway.mavlink.responder import Request, Responder
 from gateway.mavlink.routing import Router
+from gateway.mavlink.schedule import rate_params
 from gateway.peerlog import peer_log
 
 log = logging.getLogger("imu-gateway")
