@@ -28,7 +28,7 @@ from gateway.peerlog import peer_log
 
 log = logging.getLogger("imu-gateway")
 
-# what AUTOPILOT_VERSION advertises: parameters are REAL32 holding their numbers (see parameters.to_wire),
+# what AUTOPILOT_VERSION advertises: parameters are REAL32 holding their numbers (see param_wire.to_wire),
 # which a client that casts reads right
 CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)

@@ -53,7 +53,7 @@ def parameter_entry(param: Param, default: float) -> dict:
     short = param.doc.split(":")[0].split(" (")[0]
     entry: dict = {
         "name": param.name,
-        # REAL32, the type PARAM_VALUE carries (parameters.to_wire); whole numbers say so by their
+        # REAL32, the type PARAM_VALUE carries (param_wire.to_wire); whole numbers say so by their
         # decimal places and increment. QGroundControl takes the type from here and the value from
         # PARAM_VALUE, so the two must agree.
         "type": "Float",

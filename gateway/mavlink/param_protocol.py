@@ -1,6 +1,6 @@
 """The parameter protocol: PARAM_REQUEST_LIST, PARAM_REQUEST_READ and PARAM_SET over a ParamStore.
 
-Every value travels as REAL32 holding its number (see ``parameters.to_wire``). A list request is
+Every value travels as REAL32 holding its number (see ``param_wire.to_wire``). A list request is
 streamed a few values per poll, not answered in one go, so a client that asks
 again and again cannot stall the telemetry. A refused PARAM_SET is answered at
 once with PARAM_ERROR (what MAVSDK and current ground stations wait for) and
