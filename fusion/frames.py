@@ -8,6 +8,7 @@ The accelerometer reads specific force, so a level board at rest reads
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -16,6 +17,17 @@ _MIN_COS_PITCH = 1e-6
 # the one degree ↔ radian factor of the project
 RAD_PER_DEG = math.pi / 180.0
 DEG_PER_RAD = 180.0 / math.pi
+
+
+class Attitude(NamedTuple):
+    """ZYX Euler angles of body FRD in NED (rad) and body rates (rad/s), as MAVLink ATTITUDE."""
+
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    rollspeed_rads: float
+    pitchspeed_rads: float
+    yawspeed_rads: float
 
 
 def accel_tilt_rad(ax: float, ay: float, az: float) -> tuple[float, float]:

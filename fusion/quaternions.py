@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from fusion.estimators.base import Attitude
+from fusion.frames import Attitude
 
 
 def tilt_quaternion(ax: float, ay: float, az: float, yaw_rad: float = 0.0) -> tuple[float, float, float, float]:

@@ -8,20 +8,10 @@ description serves config files, MAVLink parameters and ``--help``.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, NamedTuple, Protocol, Sequence
+from typing import Any, Protocol, Sequence
 
 from fusion import validation as check
-
-
-class Attitude(NamedTuple):
-    """ZYX Euler angles of body FRD in NED (rad) and body rates (rad/s), as MAVLink ATTITUDE."""
-
-    roll_rad: float
-    pitch_rad: float
-    yaw_rad: float
-    rollspeed_rads: float
-    pitchspeed_rads: float
-    yawspeed_rads: float
+from fusion.frames import Attitude
 
 
 class Estimator(Protocol):
