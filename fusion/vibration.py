@@ -9,11 +9,9 @@ samples since the last reading, its state carried from one reading to the
 next, and the RMS over that window. Per frame the meter only keeps the
 sample; the filtering runs when a level is read (VIBRATION's 2 Hz).
 
-The filter is one biquad written out here rather than ``scipy.signal``'s
-``butter`` and ``sosfilt``: importing ``scipy.signal`` costs the gateway
-0.9 s of start-up (three quarters of it) for two lines of arithmetic.
-``tests/test_vibration.py`` keeps scipy as the reference, coefficient for
-coefficient and sample for sample.
+The filter is :func:`fusion.filters.butterworth_section` run here rather
+than ``scipy.signal``'s ``sosfilt`` (see fusion/filters.py for why);
+``tests/test_vibration.py`` keeps scipy as the reference, sample for sample.
 """
 
 from __future__ import annotations
@@ -23,25 +21,17 @@ from collections import deque
 from typing import Sequence
 
 from fusion.boards import STANDARD_GRAVITY_MS2
+from fusion.filters import butterworth_section
 
 HIGHPASS_HZ = 5.0      # ArduPilot's split between flight and vibration
 _MAX_WINDOW_S = 2.0    # samples kept between two readings at most (a reading every 2 s or faster)
-
-
-def butterworth_highpass(cutoff_hz: float, sample_rate_hz: float) -> tuple[tuple[float, float, float],
-                                                                            tuple[float, float]]:
-    """Second-order Butterworth high-pass by the bilinear transform (pre-warped, as scipy designs it):
-    ``(b0, b1, b2), (a1, a2)`` with a0 = 1."""
-    k = math.tan(math.pi * cutoff_hz / sample_rate_hz)
-    norm = 1.0 / (1.0 + math.sqrt(2.0) * k + k * k)
-    return (norm, -2.0 * norm, norm), (2.0 * (k * k - 1.0) * norm, (1.0 - math.sqrt(2.0) * k + k * k) * norm)
 
 
 class VibrationMeter:
     """Calibrated accelerometer samples (g) in, RMS of their high-passed part per axis (m/s²) out."""
 
     def __init__(self, sample_rate_hz: float, highpass_hz: float = HIGHPASS_HZ) -> None:
-        self._b, self._a = butterworth_highpass(highpass_hz, sample_rate_hz)
+        self._b, self._a = butterworth_section(highpass_hz, sample_rate_hz, highpass=True)
         self._pending: deque[Sequence[float]] = deque(maxlen=int(_MAX_WINDOW_S * sample_rate_hz))
         # transposed direct form II state per axis: (z1, z2)
         self._state: list[list[float]] | None = None

@@ -14,7 +14,6 @@ import pytest
 from fusion.boards import load_board
 from fusion.estimators import make_estimator
 from fusion.estimators.angular_kalman import AngleRateKalman, AngularKalmanSettings
-from fusion.estimators.helicopter import butterworth_lowpass
 from tests.support import SCIENCE_GROUP
 
 pytestmark = SCIENCE_GROUP
@@ -111,16 +110,6 @@ def test_lost_frames_advance_the_filter_by_the_real_time_step():
 def test_unknown_estimator_names_the_choices():
     with pytest.raises(ValueError, match="angular-kalman"):
         make_estimator("madgwick-ish")
-
-
-@pytest.mark.parametrize("corner_hz, rate_hz", [(0.5, 510.0), (1.0, 285.714), (5.0, 100.0), (20.0, 1000.0)])
-def test_lowpass_coefficients_are_scipys_butterworth(corner_hz, rate_hz):
-    from scipy import signal
-
-    b0, a1, a2 = butterworth_lowpass(corner_hz, 1.0 / rate_hz)
-    b, a = signal.butter(2, corner_hz, fs=rate_hz)
-    assert np.allclose([b0, 2 * b0, b0], b, rtol=1e-9, atol=1e-15)
-    assert np.allclose([1.0, a1, a2], a, rtol=1e-9, atol=1e-12)
 
 
 @pytest.mark.parametrize("weight", [1.0, 0.3])

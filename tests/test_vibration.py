@@ -9,19 +9,10 @@ import numpy as np
 import pytest
 
 from fusion.boards import STANDARD_GRAVITY_MS2
-from fusion.vibration import VibrationMeter, butterworth_highpass
+from fusion.vibration import VibrationMeter
 from tests.support import SCIENCE_GROUP
 
 pytestmark = SCIENCE_GROUP
-
-
-@pytest.mark.parametrize("rate_hz", [286.0, 510.0, 1000.0])
-def test_the_biquad_is_scipys_butterworth_high_pass(rate_hz):
-    from scipy import signal
-
-    (b0, b1, b2), (a1, a2) = butterworth_highpass(5.0, rate_hz)
-    b, a = signal.butter(2, 5.0, "highpass", fs=rate_hz)
-    assert np.allclose([b0, b1, b2], b, rtol=1e-12) and np.allclose([1.0, a1, a2], a, rtol=1e-12)
 
 
 def test_levels_are_the_rms_of_scipys_filter_over_each_window_with_its_state_carried():

@@ -56,13 +56,12 @@ from dataclasses import dataclass
 from typing import Any, Sequence
 
 from fusion.estimators.base import Attitude, Settings
+from fusion.filters import butterworth_lowpass
 from fusion.frames import DEG_PER_RAD as _DEG
 from fusion.frames import RAD_PER_DEG as _RAD
 from fusion.quaternions import quaternion_attitude, tilt_quaternion
 
 log = logging.getLogger("imu-gateway")
-
-_SQRT2 = math.sqrt(2.0)
 
 # Documented constants (docs/estimator.md says when one would change them).
 INITIAL_S = 0.25                # the first samples level fast on the unfiltered specific force …
@@ -120,16 +119,6 @@ class HelicopterSettings(Settings):
     still_rate_dps: float = _setting(
         0.5, "deg/s", 0.01, 50.0, "EST_STILL_RATE",
         "largest change of the low-passed gyro within a still period")
-
-
-def butterworth_lowpass(corner_hz: float, dt_s: float) -> tuple[float, float, float]:
-    """(b0, a1, a2) of a 2nd-order Butterworth low-pass by the bilinear transform (b1 = 2 b0, b2 = b0).
-
-    tests/test_estimators.py keeps ``scipy.signal.butter`` as the reference.
-    """
-    k = math.tan(math.pi * min(corner_hz * dt_s, 0.45))
-    norm = 1.0 / (1.0 + _SQRT2 * k + k * k)
-    return k * k * norm, 2.0 * (k * k - 1.0) * norm, (1.0 - _SQRT2 * k + k * k) * norm
 
 
 def bias_variance_step(var_dps2: float, weight: float, dt_s: float) -> float:
