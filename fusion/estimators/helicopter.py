@@ -60,6 +60,7 @@ from fusion.filters import butterworth_lowpass
 from fusion.frames import DEG_PER_RAD as _DEG
 from fusion.frames import RAD_PER_DEG as _RAD
 from fusion.quaternions import quaternion_attitude, tilt_quaternion
+from fusion.saturation import ACCEL_MASK, GYRO_MASK
 
 log = logging.getLogger("imu-gateway")
 
@@ -86,8 +87,6 @@ ACTIVITY_WINDOW_S = 0.5         # averaging time of that RMS
 RAIL_HOLD_S = 0.25              # no tilt correction this long after a railed accelerometer sample
 RAIL_RECOVERY_S = 5.0           # how long the faster correction lasts after a railed gyro sample
 BIAS_MAX_DPS = 20.0             # the bias integral stays within this (a larger offset is a calibration fault)
-ACCEL_MASK = 0b000111
-GYRO_MASK = 0b111000
 
 
 def _setting(default: float, unit: str, low: float, high: float, param: str, doc: str) -> Any:
