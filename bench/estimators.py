@@ -19,7 +19,7 @@ evaluate`` does):
   over 0.05–5 Hz, rotor vibration) at 510 and 286 Hz; a flip that rails the
   gyro; accelerometer clipping under vibration bursts. Scored by roll and
   pitch RMS;
-- a board swung at the end of a runner's arm (``fusion.sim.swinging_arm_trial``,
+- a board swung at the end of a runner's arm (``fusion.trials.swinging_arm_trial``,
   rigid-body kinematics: centripetal and footfall acceleration of 2–4 g) at 200 and 510 Hz.
 
 Peers get one tuning each for the whole benchmark (``fusion.peers.TUNED``,
@@ -78,10 +78,10 @@ from fusion.recordings import (
     read_blackbird,
     read_broad,
 )
-from fusion.sim import (
+from fusion.sim import SCENARIOS
+from fusion.trials import (
     BROADBAND_STYLES,
     KNOCK_RATE_DPS,
-    SCENARIOS,
     broadband_trial,
     clipped_vibration_trial,
     knocked_still_trial,
@@ -309,7 +309,7 @@ def report(results: list[tuple[TrialSpec, list[Score], Windows]], names: list[st
         group_ratios["simulated flights"] = _vqf_checks("simulated", to_vqf, failures)
     swings = [sc for sc in rows if kinds[sc] == "swing"]
     if swings:
-        out += ["", f"**Swung at the end of an arm** (`fusion.sim.swinging_arm_trial`: a runner's arm, 2–4 g of "
+        out += ["", f"**Swung at the end of an arm** (`fusion.trials.swinging_arm_trial`: a runner's arm, 2–4 g of "
                 f"centripetal and footfall acceleration) — inclination RMS (°); target ≤ {SWING_MARGIN:g} × "
                 f"{YARDSTICK}.", "",
                 "| scenario | " + " | ".join(short[n] for n in names) + f" | {vs} |",

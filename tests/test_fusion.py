@@ -19,11 +19,10 @@ from fusion.estimators import DEFAULT_ESTIMATOR, ESTIMATORS, make_estimator
 from fusion.estimators.helicopter import Helicopter, HelicopterSettings
 from fusion.evaluation import Run, errors, fed_from_calibration, first_and_last_rms_deg, run, score, settled_after_s
 from fusion.recordings import FLIGHT_WARMUP_S, read_blackbird
-from fusion.sim import (
+from fusion.sim import SCENARIOS, FlightSimulator
+from fusion.trials import (
     BROADBAND_STYLES,
     KNOCK_RATE_DPS,
-    SCENARIOS,
-    FlightSimulator,
     broadband_trial,
     knocked_still_trial,
     railed_flip_trial,
@@ -52,7 +51,7 @@ def tilt_rms(name: str, scenario: str, seconds: float = 20.0, seeds: tuple[int, 
 
 def knocked_samples(knocks: list[tuple[float, float]], seconds: float, roll_deg: float = 20.0,
                     pitch_deg: float = -10.0, bias_dps=(1.0, -1.5, 0.8), seed: int = 3) -> list:
-    """Calibrated samples of fusion.sim.knocked_still_trial through the ADC."""
+    """Calibrated samples of fusion.trials.knocked_still_trial through the ADC."""
     trial = knocked_still_trial(knocks, seconds, RATE_HZ, roll_deg, pitch_deg, tuple(bias_dps), seed)
     return fed_from_calibration(trial, CAL).samples.tolist()
 
@@ -271,7 +270,7 @@ def test_railed_accelerometer_samples_stay_out_of_the_tilt():
 
 
 def test_clipping_under_vibration_is_detected_and_the_tilt_holds():
-    from fusion.sim import clipped_vibration_trial
+    from fusion.trials import clipped_vibration_trial
     trial = clipped_vibration_trial(RATE_HZ, seed=0)
     replay = replay_through_gateway(trial, CAL)
     assert replay.clip_counts[2] > 100 and replay.rail_episodes > 10
@@ -363,7 +362,7 @@ def test_a_6_dps_bias_is_learnt_while_the_hand_also_moves_the_board_to_and_fro()
 
 @pytest.mark.parametrize(("rate_hz", "seed"), [(200.0, 0), (510.0, 11)])
 def test_swung_at_the_end_of_an_arm_within_vqf_and_never_taking_the_swing_for_bias(rate_hz, seed):
-    """fusion.sim.swinging_arm_trial: 2–4 g of centripetal and footfall acceleration for 25 s."""
+    """fusion.trials.swinging_arm_trial: 2–4 g of centripetal and footfall acceleration for 25 s."""
     trial = swinging_arm_trial(rate_hz, seed)
     fed = replay_through_gateway(trial, CAL).fed
     default = score(run(DEFAULT_ESTIMATOR, trial, fed), trial).inclination_rms_deg

@@ -23,7 +23,8 @@ from fusion.estimators.base import Attitude
 from fusion.evaluation import AXES, Fed, Run, Score, format_table, potentiometer_trial, run, score
 from fusion.peers import PEER_MODULES, PEERS
 from fusion.recordings import BROAD_CITATION, RecordingError, ReferenceTrial, read_trials
-from fusion.sim import SCENARIOS, scenario_trial
+from fusion.sim import SCENARIOS
+from fusion.trials import scenario_trial
 from gateway.commandline import positive_float
 from gateway.config import load_config
 from gateway.errors import UserError
