@@ -14,8 +14,8 @@ How each is given a fair chance:
 - The accelerometer goes in as the gravity direction (minus the specific
   force) in body FRD, which is what each library's NED (or frame-agnostic
   [0, 0, 1]) reference expects, so every quaternion is body FRD → NED.
-- Gains are one set for the whole benchmark, chosen by ``bench/estimators.py
-  --tune-peers``: a grid on the benchmark's own trials (BROAD and simulated),
+- Gains are one set for the whole benchmark, chosen by
+  ``bench/peer_tuning.py``: a grid on the benchmark's own trials (BROAD and simulated),
   which favours them.
 """
 
@@ -144,7 +144,7 @@ class Ekf(_Peer):
         return tuple(self._q)
 
 
-# one gain set for the whole benchmark, from ``bench/estimators.py --tune-peers`` (the lowest geometric
+# one gain set for the whole benchmark, from ``bench/peer_tuning.py`` (the lowest geometric
 # mean error over one seed of each simulated scenario and the first minute of three BROAD recordings)
 TUNED: dict[str, PeerSettings] = {
     FusionAhrs.name: PeerSettings(gain=0.5),
