@@ -40,12 +40,15 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from bench.harness import GATEWAY_ROOT, RATE_HZ, SCENARIOS, Gateway, Listener, PtyDevice, flight_frames, workdir
 from fusion.boards import load_board
+from fusion.sim import SCENARIOS
 from gateway.config import load_config
 from gateway.files import iter_capture_chunks
 from gateway.framing import END, ESCAPE, START, Protocol1Decoder, encode_protocol1, encode_protocol2, make_decoder
 from gateway.pipeline import build_pipeline
+from harness.device import RATE_HZ, PtyDevice, flight_frames
+from harness.listeners import Listener
+from harness.process import GATEWAY_ROOT, Gateway, workdir
 
 SENSORS_HEALTHY = 0b11   # MAV_SYS_STATUS_SENSOR_3D_GYRO | _3D_ACCEL
 

@@ -24,12 +24,9 @@ Target (issues 10 and 11): every gap ≤ 100 ms. Timing on a shared machine is n
 from __future__ import annotations
 
 import argparse
-import os
 import random
-import signal
 import socket
 import struct
-import subprocess
 import sys
 import tempfile
 import threading
@@ -38,18 +35,14 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
-ROOT = Path(__file__).resolve().parents[1]
+from harness.process import Gateway, free_port
+
 FLOODS = ("param-requests", "64k-datagrams", "param-set-burst", "garbage", "wrong-mavlink", "idle-tcp")
 ENDPOINTS = ("udpout", "udpin", "tcpin")
 TARGET_GAP_S = 0.100
+PARAMS_FILE = "params.yaml"
 # Linux's SO_TIMESTAMPNS (the ancillary message has the same number); Python does not export it
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
-
-
-def free_port(kind: int = socket.SOCK_DGRAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Watcher(threading.Thread):
@@ -103,32 +96,10 @@ class Watcher(threading.Thread):
         self.sock.close()
 
 
-class Gateway:
-    def __init__(self, tmp: Path, watch_port: int, udpin_port: int, tcpin_port: int) -> None:
-        self.params = tmp / "params.yaml"
-        self.args = [sys.executable, "-m", "gateway.cli", "run", "--out", f"udpout:127.0.0.1:{watch_port}",
-                     "--out", f"udpin:127.0.0.1:{udpin_port}", "--out", f"tcpin:127.0.0.1:{tcpin_port}",
-                     "--params-file", str(self.params)]
-        self.env = {**os.environ, "HOME": str(tmp), "XDG_CONFIG_HOME": str(tmp)}
-        self.log = open(tmp / "gateway.log", "ab")
-        self.proc: subprocess.Popen | None = None
-
-    def start(self) -> None:
-        self.proc = subprocess.Popen(self.args, cwd=ROOT, env=self.env, stdin=subprocess.DEVNULL,
-                                     stdout=self.log, stderr=self.log)
-
-    def kill9(self) -> None:
-        assert self.proc is not None
-        self.proc.send_signal(signal.SIGKILL)
-        self.proc.wait(5)
-
-    def stop(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(5)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
+def start_gateway(tmp: Path, watch_port: int, udpin_port: int, tcpin_port: int) -> Gateway:
+    """The gateway with the three inbound endpoints; its overrides in ``tmp/params.yaml``, kept across restarts."""
+    return Gateway(["--out", f"udpout:127.0.0.1:{watch_port}", "--out", f"udpin:127.0.0.1:{udpin_port}",
+                    "--out", f"tcpin:127.0.0.1:{tcpin_port}", "--params-file", str(tmp / PARAMS_FILE)], tmp)
 
 
 class Sender:
@@ -281,8 +252,7 @@ def run(seconds: float, floods: list[str], endpoints: list[str]) -> list[dict]:
         watch, udpin, tcpin = free_port(), free_port(), free_port(socket.SOCK_STREAM)
         watcher = Watcher(watch)
         watcher.start()
-        gateway = Gateway(tmp, watch, udpin, tcpin)
-        gateway.start()
+        gateway = start_gateway(tmp, watch, udpin, tcpin)
         try:
             deadline = time.monotonic() + 15
             while watcher.gateway_addr is None or len(watcher.stamps) < 50:
@@ -316,9 +286,9 @@ def run(seconds: float, floods: list[str], endpoints: list[str]) -> list[dict]:
                         gateway.kill9()
                         result["kill_after_s"] = time.time() - watcher.accepted_at
                         accepted = {n: watcher.accepted[n] for n in info["names"] if n in watcher.accepted}
-                        result["lost"] = lost_values(gateway, accepted)
+                        result["lost"] = lost_values(tmp / PARAMS_FILE, accepted)
                         result["accepted"] = len(accepted)
-                        gateway.start()
+                        gateway = start_gateway(tmp, watch, udpin, tcpin)
                         deadline = time.monotonic() + 15
                         count = len(watcher.stamps)
                         while len(watcher.stamps) < count + 50 and time.monotonic() < deadline:
@@ -332,16 +302,16 @@ def run(seconds: float, floods: list[str], endpoints: list[str]) -> list[dict]:
         finally:
             gateway.stop()
             watcher.stop()
-            gateway.log.close()
-            # the gateway's log outlives the temporary folder, for a look at what went wrong
-            Path(tempfile.gettempdir(), "imu-inbound-gateway.log").write_bytes((tmp / "gateway.log").read_bytes())
+            # the gateways' logs outlive the temporary folder, for a look at what went wrong
+            Path(tempfile.gettempdir(), "imu-inbound-gateway.log").write_bytes(
+                b"".join(path.read_bytes() for path in sorted(tmp.glob("gateway*.stderr"))))
     return results
 
 
-def lost_values(gateway: Gateway, last: dict[str, float]) -> list[str]:
+def lost_values(params: Path, last: dict[str, float]) -> list[str]:
     """The accepted values the overrides file does not hold after the kill."""
     import yaml
-    saved = (yaml.safe_load(gateway.params.read_text()) or {}).get("settings", {}) if gateway.params.exists() else {}
+    saved = (yaml.safe_load(params.read_text()) or {}).get("settings", {}) if params.exists() else {}
     return [f"{name}={value:g} (file: {saved.get(name)})" for name, value in last.items() if saved.get(name) != value]
 
 

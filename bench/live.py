@@ -34,15 +34,22 @@ import re
 import threading
 import time
 
-from bench.harness import RATE_HZ, Gateway, Listener, PtyDevice, flight_frames, percentile, workdir
 from bench.pipeline import stage_costs
 from fusion.boards import load_board
 from fusion.estimators import DEFAULT_ESTIMATOR
 from gateway.config import load_config
 from gateway.pipeline import build_pipeline
+from harness.device import RATE_HZ, PtyDevice, flight_frames
+from harness.listeners import Listener
+from harness.process import Gateway, workdir
 
 ATTITUDE_HZ = 50.0
 _ATTITUDE_ID = 30
+
+
+def percentile(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(q / 100 * len(ordered)))]
 
 
 def attitude_samples(count: int, rate_hz: float = RATE_HZ, attitude_hz: float = ATTITUDE_HZ) -> list[int]:

@@ -11,9 +11,6 @@ pymavlink for a few seconds after a short settling time.
 from __future__ import annotations
 
 import argparse
-import os
-import socket
-import subprocess
 import sys
 import tempfile
 import time
@@ -23,8 +20,7 @@ from pymavlink import mavutil
 
 from fusion.boards import STANDARD_GRAVITY_MS2
 from fusion.sim import SCENARIOS
-
-ROOT = Path(__file__).resolve().parents[1]
+from harness.process import Gateway, free_port
 
 
 def truth_ms2(scenario: str) -> float:
@@ -36,15 +32,9 @@ def truth_ms2(scenario: str) -> float:
 
 
 def measure(scenario: str, seconds: float) -> dict:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     with tempfile.TemporaryDirectory(prefix="imu-vibration-") as tmp:
-        env = {**os.environ, "HOME": tmp, "XDG_CONFIG_HOME": tmp}
-        proc = subprocess.Popen([sys.executable, "-m", "gateway.cli", "run", "--source", f"sim:{scenario}",
-                                 "--out", f"udpout:127.0.0.1:{port}", "--params-file", f"{tmp}/params.yaml", "-q"],
-                                cwd=ROOT, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                stderr=subprocess.DEVNULL)
+        gateway = Gateway(["--source", f"sim:{scenario}", "--out", f"udpout:127.0.0.1:{port}", "-q"], Path(tmp))
         conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="common")
         try:
             if conn.wait_heartbeat(timeout=15) is None:
@@ -57,8 +47,7 @@ def measure(scenario: str, seconds: float) -> dict:
                 if msg is not None:
                     rows.append(msg)
         finally:
-            proc.terminate()
-            proc.wait(10)
+            gateway.stop()
             conn.close()
     if not rows:
         raise SystemExit(f"sim:{scenario}: no VIBRATION")

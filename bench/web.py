@@ -18,27 +18,9 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-
-from tests.webtools import (  # noqa: E402
-    AttitudeListener,
-    Gateway,
-    browser_missing,
-    close_browser,
-    free_port,
-    number,
-    open_browser,
-    read_page,
-    wait_for,
-)
-
-_TICKS_PER_S = os.sysconf("SC_CLK_TCK")
-
-
-def cpu_s(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / _TICKS_PER_S
+from harness.listeners import AttitudeListener
+from harness.process import free_port, wait_for
+from harness.web import WebGateway, browser_missing, close_browser, number, open_browser, read_page
 
 
 def tap_cost_us(samples: int = 51_000) -> float:
@@ -65,10 +47,9 @@ def tap_cost_us(samples: int = 51_000) -> float:
 
 def gateway_cpu(home: Path, seconds: float, web: bool, page: bool, stuck: bool = False) -> dict[str, float]:
     """CPU share of one core of a gateway on sim:flight over ``seconds``, and what else was measured."""
-    web_port, out_port = free_port(), free_port(socket.SOCK_DGRAM)
+    web_port, out_port = free_port(socket.SOCK_STREAM), free_port()
     result: dict[str, float] = {}
-    with AttitudeListener(out_port) as mav, Gateway(home, web_port, out_port, "flight", web=web) as gateway:
-        assert gateway.process is not None
+    with AttitudeListener(out_port) as mav, WebGateway(home, web_port, out_port, "flight", web=web) as gateway:
         browser = open_browser() if page else None
         sockets = []
         try:
@@ -82,14 +63,14 @@ def gateway_cpu(home: Path, seconds: float, web: bool, page: bool, stuck: bool =
                 sock.sendall(b"GET /events HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
                 sockets.append(sock)
             time.sleep(4)
-            start_wall, start_cpu = time.monotonic(), cpu_s(gateway.process.pid)
+            start_wall, start_cpu = time.monotonic(), gateway.cpu_s()
             rates = []
             while time.monotonic() - start_wall < seconds:
                 time.sleep(1)
                 if browser is not None:
                     rates.append(float(read_page(browser)["update-rate"]))
             end_wall = time.monotonic()
-            result["cpu_pct"] = 100 * (cpu_s(gateway.process.pid) - start_cpu) / (end_wall - start_wall)
+            result["cpu_pct"] = 100 * (gateway.cpu_s() - start_cpu) / (end_wall - start_wall)
             result["attitude_hz"] = mav.rate_hz(start_wall, end_wall)
             if rates:
                 result["page_updates_hz"] = sum(rates[5:]) / max(len(rates[5:]), 1)

@@ -1,4 +1,5 @@
-"""What the subprocess tests share: the gateway as a user starts it, and free loopback ports."""
+"""What the tests share beyond harness/ (the gateway subprocess, ports, pty, listeners, browser):
+the science tests' worker group, recordings in capture files, and MAVProxy as a ground station."""
 
 from __future__ import annotations
 
@@ -6,8 +7,6 @@ import os
 import re
 import select
 import shutil
-import signal
-import socket
 import subprocess
 import sys
 import time
@@ -15,13 +14,10 @@ from pathlib import Path
 
 import pytest
 
-from fusion.boards import load_board
-from fusion.sim import SCENARIOS, FlightSimulator, SimBlock
+from fusion.sim import SimBlock
 from gateway.files.capture import CaptureHeader, CaptureWriter
 from gateway.links.sim import encode_block
-
-ROOT = Path(__file__).parents[1]
-START_TIMEOUT_S = 10.0   # interpreter + numpy + pymavlink import on a loaded 2-core machine
+from harness.device import RATE_HZ
 
 # The modules that run scipy, filterpy or matplotlib in the test process run on one test worker:
 # importing that stack costs about 1.5 s of CPU in each worker that needs it, and the suite's wall
@@ -29,68 +25,10 @@ START_TIMEOUT_S = 10.0   # interpreter + numpy + pymavlink import on a loaded 2-
 SCIENCE_GROUP = pytest.mark.xdist_group("science")
 
 
-def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 nobody holds now (so no test touches a ground station on 14550)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Gateway:
-    """``python -m gateway.cli ARGS`` with stdout and stderr in files (never a full pipe).
-
-    ``run`` gets a ``--params-file`` in ``log_dir`` unless the test names one, so no gateway a test
-    starts reads or writes the user's overrides (HOME is a temporary folder too: tests/conftest.py).
-    """
-
-    def __init__(self, args: list[str], log_dir: Path, n: int) -> None:
-        if args[:1] == ["run"] and "--params-file" not in args:
-            args = [*args, "--params-file", str(log_dir / f"gateway{n}.params.yaml")]
-        self.args = args
-        self.out_path = log_dir / f"gateway{n}.stdout"
-        self.err_path = log_dir / f"gateway{n}.stderr"
-        with open(self.out_path, "wb") as out, open(self.err_path, "wb") as err:
-            self.proc = subprocess.Popen([sys.executable, "-m", "gateway.cli", *args], cwd=ROOT,
-                                         stdin=subprocess.DEVNULL, stdout=out, stderr=err)
-
-    def stderr(self) -> str:
-        return self.err_path.read_text(errors="replace")
-
-    def wait_for_log(self, text: str, timeout_s: float = START_TIMEOUT_S) -> None:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if text in self.stderr():
-                return
-            assert self.proc.poll() is None, f"gateway exited {self.proc.returncode}:\n{self.stderr()}"
-            time.sleep(0.02)
-        raise AssertionError(f"no {text!r} in the gateway's log within {timeout_s} s:\n{self.stderr()}")
-
-    def terminate(self, timeout_s: float = 5.0) -> int:
-        """SIGTERM, then the exit status; fails (and kills) if it does not stop in time."""
-        self.proc.send_signal(signal.SIGTERM)
-        try:
-            return self.proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            self.kill()
-            raise AssertionError(f"gateway still running {timeout_s} s after SIGTERM:\n{self.stderr()}") from None
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait(5)
-
-
 # ---------------------------------------------------------------- recordings
 
-RATE_HZ = 510.0
 CHUNK_FRAMES = 10           # ~20 ms of frames per chunk, as a live read delivers them
 HEADER = CaptureHeader("ts2", "4g", 1, None, RATE_HZ, 1_800_000_000.0)
-
-
-def flight(seconds: float, seed: int = 5) -> SimBlock:
-    """A simulated flight on TS2 at 4 g."""
-    sim = FlightSimulator(SCENARIOS["flight"], load_board("ts2").calibration("4g"), RATE_HZ, seed)
-    return sim.next_block(int(seconds * RATE_HZ))
 
 
 def chunks_of(block: SimBlock, frames: int = CHUNK_FRAMES) -> list[tuple[float, bytes]]:

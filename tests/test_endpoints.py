@@ -12,7 +12,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from gateway.mavlink import endpoints
 from gateway.mavlink.admission import dropped_summary
 from gateway.mavlink.endpoints import EndpointError, open_endpoint
-from tests.support import free_udp_port
+from harness.process import free_port
 
 
 def poll_until(endpoint, predicate, timeout_s: float = 2.0):
@@ -28,7 +28,7 @@ def poll_until(endpoint, predicate, timeout_s: float = 2.0):
 
 def test_udpin_sends_to_clients_it_heard_and_drops_silent_ones(monkeypatch):
     monkeypatch.setattr(endpoints, "CLIENT_TIMEOUT_S", 0.3)
-    port = free_udp_port()
+    port = free_port()
     ep = open_endpoint(f"udpin:{port}")            # a bare port listens on 127.0.0.1 only
     assert ep.sock.getsockname() == ("127.0.0.1", port)
     a, b = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
@@ -87,7 +87,7 @@ def _stranger_gets(ep, port: int, datagrams: list[bytes]) -> bytes:
 
 
 def test_udpin_sends_nothing_to_an_address_before_a_valid_mavlink_packet_and_counts_why():
-    port = free_udp_port()
+    port = free_port()
     ep = open_endpoint(f"udpin:{port}")
     try:
         unknown_id = bytearray(HEARTBEAT)
@@ -106,7 +106,7 @@ def test_udpin_sends_nothing_to_an_address_before_a_valid_mavlink_packet_and_cou
 
 def test_with_signing_a_udpin_address_becomes_a_client_only_by_a_good_fresh_signature():
     key = bytes(range(32))
-    port = free_udp_port()
+    port = free_port()
     ep = open_endpoint(f"udpin:{port}")
     ep.admission.require_signature(key)
     ep.signed_listeners_only = True
@@ -124,7 +124,7 @@ def test_with_signing_a_udpin_address_becomes_a_client_only_by_a_good_fresh_sign
 
 
 def test_tcpin_serves_several_clients_and_forgets_a_closed_one():
-    port = free_udp_port()
+    port = free_port()
     ep = open_endpoint(f"tcpin:127.0.0.1:{port}")
     a = socket.create_connection(("127.0.0.1", port), timeout=1)
     b = socket.create_connection(("127.0.0.1", port), timeout=1)
@@ -153,7 +153,7 @@ def test_tlog_records_are_big_endian_microseconds_then_the_packet(tmp_path):
 
 
 def test_udpout_keeps_sending_until_the_ground_station_comes_up():
-    port = free_udp_port()
+    port = free_port()
     ep = open_endpoint(f"udpout:127.0.0.1:{port}")
     for _ in range(5):
         ep.send(b"nobody listens", 0)
@@ -179,7 +179,7 @@ def test_bad_urls_say_what_is_accepted(url):
 
 
 def test_a_reply_goes_to_the_udpin_client_that_asked_only():
-    port = free_udp_port()
+    port = free_port()
     ep = open_endpoint(f"udpin:{port}")
     asker, bystander = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
     try:
@@ -198,7 +198,7 @@ def test_a_reply_goes_to_the_udpin_client_that_asked_only():
 
 def test_a_full_udpin_table_makes_room_by_dropping_the_longest_silent(monkeypatch):
     monkeypatch.setattr(endpoints, "MAX_CLIENTS", 2)
-    port = free_udp_port()
+    port = free_port()
     ep = open_endpoint(f"udpin:{port}")
     a, b, c = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(3))
     try:
@@ -216,7 +216,7 @@ def test_a_full_udpin_table_makes_room_by_dropping_the_longest_silent(monkeypatc
 def test_idle_tcpin_clients_are_dropped_and_a_full_table_admits_a_newcomer(monkeypatch):
     monkeypatch.setattr(endpoints, "MAX_CLIENTS", 3)
     monkeypatch.setattr(endpoints, "TCP_IDLE_TIMEOUT_S", 0.5)
-    port = free_udp_port()
+    port = free_port()
     ep = open_endpoint(f"tcpin:127.0.0.1:{port}")
     idle = [socket.create_connection(("127.0.0.1", port), timeout=1) for _ in range(3)]
     try:
@@ -241,7 +241,7 @@ def test_idle_tcpin_clients_are_dropped_and_a_full_table_admits_a_newcomer(monke
 
 def test_a_flood_from_new_addresses_cannot_push_out_a_ground_station_that_has_been_talking(monkeypatch):
     monkeypatch.setattr(endpoints, "MAX_CLIENTS", 3)
-    port = free_udp_port()
+    port = free_port()
     ep = open_endpoint(f"udpin:{port}")
     station = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     spoofers = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(20)]

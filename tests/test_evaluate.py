@@ -13,7 +13,8 @@ from fusion.calibration import REPORT_POTENTIOMETER, smooth
 from fusion.recordings import read_broad
 from fusion.sim import SCENARIOS, FlightSimulator
 from gateway.links.sim import encode_block
-from tests.support import ROOT, SCIENCE_GROUP
+from harness.process import ROOT
+from tests.support import SCIENCE_GROUP
 from tools import evaluate as evaluate_tool
 
 pytestmark = SCIENCE_GROUP

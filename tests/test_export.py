@@ -9,7 +9,8 @@ import pytest
 
 from fusion.boards import STANDARD_GRAVITY_MS2, load_board
 from gateway.files.text import CSV_COLUMNS
-from tests.support import chunks_of, flight, write_capture
+from harness.device import flight
+from tests.support import chunks_of, write_capture
 
 
 @pytest.fixture

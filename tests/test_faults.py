@@ -19,9 +19,11 @@ from pathlib import Path
 import pytest
 
 from bench import faults
-from bench.harness import RATE_HZ, Gateway, Listener, PtyDevice, flight_frames
 from gateway.framing import encode_protocol1
 from gateway.runner import NO_FRAMES_HINT
+from harness.device import RATE_HZ, PtyDevice, flight_frames
+from harness.listeners import Listener
+from harness.process import Gateway
 
 ROOT = Path(__file__).parents[1]
 
@@ -200,8 +202,8 @@ def test_tcp_ground_stations_one_after_another_are_answered_from_the_same_wait(t
     """A TCP client that leaves frees its descriptor number for the next one; that one is served too."""
     from pymavlink import mavutil
 
-    from tests.support import free_udp_port
-    port = free_udp_port()
+    from harness.process import free_port
+    port = free_port()
     gateway = Gateway(["--out", f"tcpin:127.0.0.1:{port}"], tmp_path)
     try:
         for _ in range(2):

@@ -20,7 +20,8 @@ from gateway.files.replay import _Pacer
 from gateway.files.text import CSV_HEADER_LINE
 from gateway.files.tlog import MIN_PART_BYTES, TlogWriter, open_tlog, read_tlog
 from gateway.links.sim import encode_block
-from tests.support import HEADER, chunks_of, flight, write_capture
+from harness.device import flight
+from tests.support import HEADER, chunks_of, write_capture
 
 
 def test_capture_chunks_and_header_read_back_exactly(tmp_path):

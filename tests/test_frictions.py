@@ -20,7 +20,9 @@ from fusion.estimators import summary as estimator_summary
 from gateway.cli import build_parser
 from gateway.mavlink.parameters import estimator_params
 from gateway.mavlink.service import load_signing_key
-from tests.support import ROOT, chunks_of, flight, free_udp_port, write_capture
+from harness.device import flight
+from harness.process import ROOT, free_port
+from tests.support import chunks_of, write_capture
 
 README = (ROOT / "README.md").read_text(encoding="utf-8")
 
@@ -78,19 +80,13 @@ def test_the_readme_says_how_to_make_a_good_signing_key(tmp_path):
     assert any(load_signing_key(str(path)))
 
 
-def _free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.mark.slow(seconds=4)
 def test_a_replay_with_web_keeps_the_page_up_after_the_end_until_ctrl_c(tmp_path):
     capture = write_capture(tmp_path / "short.imucap", chunks_of(flight(0.5)))
-    port = _free_tcp_port()
+    port = free_port(socket.SOCK_STREAM)
     env = {**os.environ, "HOME": str(tmp_path), "XDG_CONFIG_HOME": str(tmp_path / ".config")}
     proc = subprocess.Popen([sys.executable, "-m", "gateway.cli", "replay", str(capture), "--speed", "0", "--web",
-                             str(port), "--out", f"udpout:127.0.0.1:{free_udp_port()}"], cwd=ROOT, env=env,
+                             str(port), "--out", f"udpout:127.0.0.1:{free_port()}"], cwd=ROOT, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 20

@@ -29,7 +29,8 @@ from fusion.trials import (
     scenario_trial,
     swinging_arm_trial,
 )
-from tests.support import ROOT, SCIENCE_GROUP
+from harness.process import ROOT
+from tests.support import SCIENCE_GROUP
 from tools.evaluate import replay_through_gateway
 
 pytestmark = SCIENCE_GROUP

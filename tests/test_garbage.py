@@ -10,11 +10,11 @@ from pathlib import Path
 import pytest
 
 from bench import faults
-from bench.harness import flight_frames
 from gateway import cli
 from gateway.framing import MIN_FRAME_SHARE, encode_protocol1
 from gateway.runner import NO_FRAMES_HINT
 from gateway.screen import LinkLock
+from harness.device import flight_frames
 
 
 def replay_exit(tmp_path: Path, path: Path, capsys) -> tuple[int, str]:

@@ -15,7 +15,8 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from tests.support import Gateway, MavProxy, free_udp_port, needs_mavproxy
+from harness.process import Gateway, free_port
+from tests.support import MavProxy, needs_mavproxy
 
 mavsdk = pytest.importorskip("mavsdk", reason="MAVSDK not installed (make test installs the test extra)")
 from mavsdk.plugins.param import Param, ParamError, ParamResult  # noqa: E402
@@ -74,7 +75,7 @@ def until(predicate, timeout_s: float, what: str):
 
 
 def test_mavsdk_finds_an_autopilot_with_the_attitude_imu_and_health_the_gateway_sent(start, ground_station):
-    sdk_port, check_port = free_udp_port(), free_udp_port()
+    sdk_port, check_port = free_port(), free_port()
     sdk = ground_station(sdk_port)
     check = mavutil.mavlink_connection(f"udpin:127.0.0.1:{check_port}", dialect="common")
     start("run", "--source", "sim:still", "--out", f"udpout:127.0.0.1:{sdk_port}",
@@ -114,7 +115,7 @@ def test_mavsdk_finds_an_autopilot_with_the_attitude_imu_and_health_the_gateway_
 
 def test_mavsdk_reads_every_parameter_sets_float_and_integer_and_hears_a_refusal_at_once(start, ground_station,
                                                                                          tmp_path):
-    port, check_port = free_udp_port(), free_udp_port()
+    port, check_port = free_port(), free_port()
     sdk = ground_station(port)
     check = mavutil.mavlink_connection(f"udpin:127.0.0.1:{check_port}", dialect="common", source_system=254)
     gw = start("run", "--out", f"udpout:127.0.0.1:{port}", "--out", f"udpout:127.0.0.1:{check_port}")
@@ -164,7 +165,7 @@ def test_mavsdk_reads_every_parameter_sets_float_and_integer_and_hears_a_refusal
 
 
 def test_mavsdk_changes_a_message_rate(start, ground_station):
-    port = free_udp_port()
+    port = free_port()
     sdk = ground_station(port)
     start("run", "--out", f"udpout:127.0.0.1:{port}")
     system = sdk.first_autopilot(10.0)
@@ -186,7 +187,7 @@ def test_mavsdk_changes_a_message_rate(start, ground_station):
 @needs_mavproxy
 @pytest.mark.slow(seconds=17)
 def test_mavproxy_counts_no_loss_sets_and_shows_both_kinds_and_sees_no_fence(start, ground_station, tmp_path):
-    port, sdk_port = free_udp_port(), free_udp_port()
+    port, sdk_port = free_port(), free_port()
     proxy = MavProxy([f"--master=udpin:127.0.0.1:{port}"], tmp_path / "proxy")
     sdk = ground_station(sdk_port)
     try:
@@ -234,8 +235,8 @@ def test_three_gateways_behind_mavproxy_are_three_vehicles_to_two_ground_station
     pymavlink ground station; both see three vehicles, and MAVSDK reads each one's own parameters."""
     # every listener is up before any gateway starts: a gateway's own socket takes an ephemeral port,
     # which could otherwise be one picked here
-    vehicles = {sysid: free_udp_port() for sysid in (1, 2, 3)}
-    sdk_port, gcs_port = free_udp_port(), free_udp_port()
+    vehicles = {sysid: free_port() for sysid in (1, 2, 3)}
+    sdk_port, gcs_port = free_port(), free_port()
     masters = [f"--master=udpin:127.0.0.1:{port}" for port in vehicles.values()]
     proxy = MavProxy([*masters, f"--out=udpout:127.0.0.1:{sdk_port}", f"--out=udpout:127.0.0.1:{gcs_port}"],
                      tmp_path / "proxy")
@@ -270,7 +271,7 @@ def test_three_gateways_behind_mavproxy_are_three_vehicles_to_two_ground_station
 @pytest.mark.slow(seconds=12)
 def test_mavproxy_started_with_streamrate_minus_1_keeps_50_hz_attitude(start, tmp_path):
     """The README's advice: MAVProxy asks no stream rates, so its link keeps the gateway's 50 Hz."""
-    port, out_port = free_udp_port(), free_udp_port()
+    port, out_port = free_port(), free_port()
     behind = mavutil.mavlink_connection(f"udpin:127.0.0.1:{out_port}", dialect="common")
     proxy = MavProxy([f"--master=udpin:127.0.0.1:{port}", f"--out=udpout:127.0.0.1:{out_port}",
                       "--streamrate=-1"], tmp_path / "proxy")
@@ -405,7 +406,7 @@ def test_mavproxy_accelcal_refuses_a_wrong_pose_then_finds_the_simulated_bias_an
     import numpy as np
     shipped, truth = true_board()
     feeder = pose_feeder(truth.calibration("4g"))
-    port = free_udp_port()
+    port = free_port()
     proxy = MavProxy([f"--master=udpin:127.0.0.1:{port}", "--streamrate=-1"], tmp_path / "proxy")
     try:
         proxy.wait_for(r"Waiting for heartbeat", 15)
@@ -472,7 +473,7 @@ def test_accel_calibration_that_goes_wrong_says_why_fails_and_changes_nothing(st
     from pymavlink.dialects.v20 import common as mavlink2
     _, truth = true_board()
     feeder = pose_feeder(truth.calibration("4g"))
-    port = free_udp_port()
+    port = free_port()
     gw = start("run", "--source", feeder.source, "--out", f"udpout:127.0.0.1:{port}")
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="common", source_system=255,
                                       source_component=190)
@@ -521,7 +522,7 @@ def test_mavproxy_ahrstrim_levels_a_tilted_board_and_is_refused_while_it_moves(s
     roll, pitch = math.radians(4.0), math.radians(-3.0)
     tilted = (math.sin(pitch), -math.sin(roll) * math.cos(pitch), -math.cos(roll) * math.cos(pitch))
     feeder = pose_feeder(true_board()[0].calibration("4g"), tilted)
-    port, check_port = free_udp_port(), free_udp_port()
+    port, check_port = free_port(), free_port()
     check = mavutil.mavlink_connection(f"udpin:127.0.0.1:{check_port}", dialect="common")
     proxy = MavProxy([f"--master=udpin:127.0.0.1:{port}", "--streamrate=-1"], tmp_path / "proxy")
 
@@ -572,7 +573,7 @@ def test_an_accel_calibration_left_unanswered_times_out_and_changes_nothing(tmp_
     from gateway.pipeline import build_pipeline
     monkeypatch.setattr(accel_calibration, "ANSWER_TIMEOUT_S", 0.5)
     shipped, _ = true_board()
-    port = free_udp_port()
+    port = free_port()
     endpoint = open_endpoint(f"udpout:127.0.0.1:{port}")
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="common", source_system=255,
                                       source_component=190)
@@ -608,7 +609,7 @@ def test_mavsdk_component_metadata_downloads_both_files_and_finds_every_paramete
     import json
 
     from mavsdk.plugins.component_metadata import ComponentMetadata, ComponentMetadataError, MetadataType
-    port = free_udp_port()
+    port = free_port()
     sdk = ground_station(port)
     start("run", "--out", f"udpout:127.0.0.1:{port}")
     system = sdk.first_autopilot(10.0)

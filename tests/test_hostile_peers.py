@@ -8,7 +8,7 @@ import pytest
 
 from bench import faults
 from gateway.peerlog import PeerLog, escape_peer_text
-from tests.support import Gateway, free_udp_port
+from harness.process import Gateway, free_port
 from tests.test_mavlink_peer import connect, wait
 
 
@@ -54,7 +54,7 @@ def test_a_reason_logs_its_first_line_then_one_summary_per_window(caplog):
 
 
 def test_a_forged_parameter_name_is_escaped_in_the_log_and_in_the_statustext(tmp_path):
-    port = free_udp_port()
+    port = free_port()
     gw = Gateway(["run", "--out", f"udpout:127.0.0.1:{port}"], tmp_path, 0)
     try:
         conn = connect(port)

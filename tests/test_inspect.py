@@ -10,7 +10,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from fusion.sim import SimBlock
 from gateway.files.tlog import TlogWriter
 from gateway.links.sim import encode_block
-from tests.support import CHUNK_FRAMES, RATE_HZ, chunks_of, flight, write_capture
+from harness.device import RATE_HZ, flight
+from tests.support import CHUNK_FRAMES, chunks_of, write_capture
 
 
 def _number_after(text: str, pattern: str) -> float:

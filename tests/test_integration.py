@@ -33,7 +33,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from fusion.boards import load_board
 from fusion.sim import SCENARIOS, FlightSimulator, SimBlock
 from gateway.links.sim import encode_block
-from tests.support import ROOT, START_TIMEOUT_S, Gateway
+from harness.process import ROOT, START_TIMEOUT_S, Gateway
 
 # real time: gateway subprocesses and their sockets
 pytestmark = pytest.mark.slow

@@ -1,4 +1,5 @@
-"""Layers point down only: ``bench/ → tools/ → gateway/ → fusion/``, with no cycle and no hidden arrow.
+"""Layers point down only: ``tests/ → bench/ → harness/ → tools/ → gateway/ → fusion/``, with no cycle and no
+hidden arrow (harness/ is what the tests and the benchmarks share; nothing imports tests/).
 
 Every import in the four packages (top-level or inside a function) is read with ``ast``; an import
 that points up fails with the file and line. An import inside a function hides an arrow from the
@@ -22,7 +23,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-LAYERS = ("fusion", "gateway", "tools", "bench")   # bottom to top
+LAYERS = ("fusion", "gateway", "tools", "harness", "bench")   # bottom to top; tests/ sits above them all
 
 # (file, module it imports inside a function): why the import cannot sit at the module's top
 ALLOWED_FUNCTION_IMPORTS: dict[tuple[str, str], str] = {
@@ -67,7 +68,7 @@ def _project_files(root: Path) -> list[Path]:
 
 def _layer(module: str) -> int | None:
     top = module.split(".")[0]
-    return LAYERS.index(top) if top in LAYERS else None
+    return LAYERS.index(top) if top in LAYERS else len(LAYERS) if top == "tests" else None
 
 
 def upward_imports(root: Path = ROOT) -> set[tuple[str, str, int]]:
@@ -188,6 +189,9 @@ def test_the_check_sees_an_upward_import(tmp_path):
     module.parent.mkdir()
     module.write_text("def f():\n    from gateway.cli import main\nfrom . import y\n")
     assert sorted(imports_of(module, tmp_path)) == [(2, "gateway.cli"), (3, "fusion")]
+    (tmp_path / "bench").mkdir()
+    (tmp_path / "bench" / "web.py").write_text("from tests.support import ROOT\nfrom harness.web import WebGateway\n")
+    assert upward_imports(tmp_path) == {("fusion/x.py", "gateway.cli", 2), ("bench/web.py", "tests.support", 1)}
 
 
 def test_the_check_sees_a_hidden_sideways_import_but_not_a_lazy_lower_or_third_party_one(tmp_path):

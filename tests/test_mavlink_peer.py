@@ -23,7 +23,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from fusion.boards import load_board
 from fusion.sim import SCENARIOS, FlightSimulator
-from tests.support import Gateway, MavProxy, free_udp_port, needs_mavproxy
+from harness.process import Gateway, free_port
+from tests.support import MavProxy, needs_mavproxy
 
 # real time: gateway subprocesses and their sockets
 pytestmark = pytest.mark.slow
@@ -87,7 +88,7 @@ def start(tmp_path):
 
 
 def test_param_list_read_and_set_apply_persist_and_survive_a_restart(start, tmp_path):
-    port = free_udp_port()
+    port = free_port()
     gw = start("run", "--out", f"udpout:127.0.0.1:{port}")
     conn = connect(port)
     params = all_params(conn)
@@ -126,7 +127,7 @@ def test_param_list_read_and_set_apply_persist_and_survive_a_restart(start, tmp_
 
 def test_param_set_changes_the_running_pipeline(start):
     """Flipping body z by MNT_SIGNS turns the level board's −1 g into +1 g on SCALED_IMU at once."""
-    port = free_udp_port()
+    port = free_port()
     start("run", "--source", "sim:still", "--out", f"udpout:127.0.0.1:{port}")
     conn = connect(port)
     assert wait(conn, "SCALED_IMU").zacc == pytest.approx(-1000, abs=60)
@@ -136,7 +137,7 @@ def test_param_set_changes_the_running_pipeline(start):
 
 
 def test_commands_are_always_acknowledged(start):
-    port = free_udp_port()
+    port = free_port()
     start("run", "--out", f"udpout:127.0.0.1:{port}")
     conn = connect(port)
     assert command(conn, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink2.MAV_RESULT_UNSUPPORTED
@@ -160,7 +161,7 @@ def test_commands_are_always_acknowledged(start):
 
 
 def test_mavftp_is_refused_at_once_with_file_not_found(start):
-    port = free_udp_port()
+    port = free_port()
     start("run", "--out", f"udpout:127.0.0.1:{port}")
     conn = connect(port)
     payload = [7, 0, 0, 4, 0, 0, 0, 0, 0, 0, 0, 0] + [0] * 239   # seq 7, OpenFileRO
@@ -182,7 +183,7 @@ def _rate_hz(conn: mavutil.mavfile, seconds: float) -> float:
 
 @pytest.mark.slow(seconds=8)
 def test_set_message_interval_is_per_link(start):
-    slow, fast = free_udp_port(), free_udp_port()
+    slow, fast = free_port(), free_port()
     gw = start("run", "--out", f"udpout:127.0.0.1:{slow}", "--out", f"udpout:127.0.0.1:{fast}")
     slow_conn, fast_conn = connect(slow), connect(fast)
     ack = command(slow_conn, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE, 100_000)
@@ -207,7 +208,7 @@ def test_set_message_interval_is_per_link(start):
 
 @pytest.mark.slow(seconds=12)
 def test_a_stream_rate_request_is_said_once_with_the_link_and_the_rates_before_and_after(start):
-    port = free_udp_port()
+    port = free_port()
     gw = start("run", "--out", f"udpout:127.0.0.1:{port}")
     conn = connect(port)
     for _ in range(3):      # MAVProxy sends its request again every 15 s
@@ -225,7 +226,7 @@ def test_a_stream_rate_request_is_said_once_with_the_link_and_the_rates_before_a
 
 
 def test_gyro_preflight_calibration_finds_the_true_bias(start, tmp_path):
-    port = free_udp_port()
+    port = free_port()
     start("run", "--source", "sim:still", "--out", f"udpout:127.0.0.1:{port}")
     conn = connect(port)
     cal = load_board("ts2").calibration("4g")
@@ -248,7 +249,7 @@ def test_gyro_preflight_calibration_finds_the_true_bias(start, tmp_path):
 
 
 def test_gyro_calibration_is_refused_when_the_board_moves(start):
-    port = free_udp_port()
+    port = free_port()
     start("run", "--source", "sim:aggressive", "--out", f"udpout:127.0.0.1:{port}")
     conn = connect(port)
     before = all_params(conn)["CAL_WX_BIAS"].param_value
@@ -260,7 +261,7 @@ def test_gyro_calibration_is_refused_when_the_board_moves(start):
 
 
 def test_messages_not_for_the_gateway_are_forwarded_to_the_other_links(start):
-    a, b = free_udp_port(), free_udp_port()
+    a, b = free_port(), free_port()
     start("run", "--out", f"udpout:127.0.0.1:{a}", "--out", f"udpout:127.0.0.1:{b}")
     gcs_a, gcs_b = connect(a), connect(b)
     gcs_a.mav.statustext_send(mavlink2.MAV_SEVERITY_INFO, b"hello from A")
@@ -275,7 +276,7 @@ def test_messages_not_for_the_gateway_are_forwarded_to_the_other_links(start):
 
 
 def test_hostile_datagrams_are_survived(start):
-    port = free_udp_port()
+    port = free_port()
     gw = start("run", "--out", f"udpout:127.0.0.1:{port}")
     conn = connect(port)
     gateway_addr = next(iter(conn.clients))
@@ -308,7 +309,7 @@ def _signed(conn: mavutil.mavfile, key: bytes) -> None:
 
 def test_signing_refuses_unsigned_and_badly_signed_writes(start, tmp_path):
     key = bytes(range(32))
-    port = free_udp_port()
+    port = free_port()
     start("run", "--out", f"udpout:127.0.0.1:{port}", "--signing-key", _key_file(tmp_path, key))
     conn = connect(port)
     hb = wait(conn, "HEARTBEAT")
@@ -333,7 +334,7 @@ def test_signing_refuses_unsigned_and_badly_signed_writes(start, tmp_path):
 
 def test_signing_keeps_unsigned_udpin_listeners_out_by_default(start, tmp_path, monkeypatch):
     key = bytes(range(32))
-    port = free_udp_port()
+    port = free_port()
     gw = start("run", "--out", f"udpin:127.0.0.1:{port}", "--signing-key", _key_file(tmp_path, key))
     gw.wait_for_log(f"-> udpin:127.0.0.1:{port}")      # its socket is open: what is sent from now on arrives
     # MAVLink 2 from the first packet: this client hears nothing it could switch versions on, and a
@@ -363,7 +364,7 @@ def test_bad_signing_key_file_is_a_clear_error(tmp_path):
 
 @needs_mavproxy
 def test_mavproxy_loads_every_parameter_and_its_param_set_persists(start, tmp_path):
-    port = free_udp_port()
+    port = free_port()
     gw = start("run", "--out", f"udpout:127.0.0.1:{port}")
     proxy = MavProxy([f"--master=udpin:127.0.0.1:{port}"], tmp_path / "home")
     try:
@@ -396,7 +397,7 @@ def test_mavproxy_loads_every_parameter_and_its_param_set_persists(start, tmp_pa
 
 
 def test_nan_and_infinite_command_parameters_are_denied_not_fatal(start):
-    port = free_udp_port()
+    port = free_port()
     gw = start("run", "--out", f"udpout:127.0.0.1:{port}")
     conn = connect(port)
     for cmd in (mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL):
@@ -409,7 +410,7 @@ def test_nan_and_infinite_command_parameters_are_denied_not_fatal(start):
 
 def test_a_signed_write_replayed_from_another_port_is_refused(start, tmp_path):
     key = bytes(range(32))
-    port = free_udp_port()
+    port = free_port()
     start("run", "--out", f"udpout:127.0.0.1:{port}", "--signing-key", _key_file(tmp_path, key))
     conn = connect(port)
     _signed(conn, key)
@@ -428,7 +429,7 @@ def test_a_signed_write_replayed_from_another_port_is_refused(start, tmp_path):
 
 
 def test_an_overrides_file_broken_while_running_keeps_the_gateway_up(start, tmp_path):
-    port = free_udp_port()
+    port = free_port()
     gw = start("run", "--out", f"udpout:127.0.0.1:{port}")
     conn = connect(port)
     (tmp_path / "params.yaml").write_text("settings: [\n")
@@ -474,7 +475,7 @@ def _gateway_packets(conn: mavutil.mavfile, seconds: float) -> list:
 
 def test_every_link_sees_its_own_sequence_without_a_gap(start):
     """Packets counted 0, 1, 2 … per link, replies included, even when one link gets a fifth of the other's."""
-    slow, fast = free_udp_port(), free_udp_port()
+    slow, fast = free_port(), free_port()
     start("run", "--out", f"udpout:127.0.0.1:{slow}", "--out", f"udpout:127.0.0.1:{fast}")
     slow_conn, fast_conn = connect(slow), connect(fast)
     command(slow_conn, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE, 100_000)
@@ -487,7 +488,7 @@ def test_every_link_sees_its_own_sequence_without_a_gap(start):
 
 
 def test_a_reply_goes_only_to_the_udpin_client_that_asked(start):
-    port = free_udp_port()
+    port = free_port()
     start("run", "--out", f"udpin:127.0.0.1:{port}")
     asker, bystander = (mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", dialect="common",
                                                    source_system=sysid) for sysid in (250, 251))
@@ -515,7 +516,7 @@ def all_params_after_request(conn: mavutil.mavfile) -> dict[str, mavlink2.MAVLin
 
 def test_with_signing_nothing_unsigned_is_forwarded(start, tmp_path):
     key = bytes(range(32))
-    a, b = free_udp_port(), free_udp_port()
+    a, b = free_port(), free_port()
     start("run", "--out", f"udpout:127.0.0.1:{a}", "--out", f"udpout:127.0.0.1:{b}",
           "--signing-key", _key_file(tmp_path, key))
     gcs_a, gcs_b = connect(a), connect(b)
@@ -530,7 +531,7 @@ def test_with_signing_nothing_unsigned_is_forwarded(start, tmp_path):
 
 
 def test_undecodable_datagrams_are_counted_and_never_forwarded(start):
-    port, tcp_port = free_udp_port(), free_udp_port()
+    port, tcp_port = free_port(), free_port()
     gw = start("run", "--out", f"udpout:127.0.0.1:{port}", "--out", f"tcpin:127.0.0.1:{tcp_port}")
     conn = connect(port)
     gateway_addr = next(iter(conn.clients))
@@ -571,7 +572,7 @@ def test_component_metadata_points_to_files_mavftp_serves_byte_for_byte_and_both
     from pymavlink import mavftp
     from pymavlink.generator import mavcrc
 
-    port = free_udp_port()
+    port = free_port()
     start("run", "--out", f"udpout:127.0.0.1:{port}")
     conn = connect(port)
     # COMPONENT_METADATA (397): pymavlink 2.4.50 cannot decode it, so its frame is checked here by hand

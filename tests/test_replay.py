@@ -31,7 +31,9 @@ from fusion.sim import SimBlock
 from gateway.files import iter_capture_chunks, open_recording
 from gateway.files.tlog import read_tlog
 from gateway.links.sim import encode_block
-from tests.support import CHUNK_FRAMES, RATE_HZ, chunks_of, flight, free_udp_port, write_capture
+from harness.device import RATE_HZ, flight
+from harness.process import free_port
+from tests.support import CHUNK_FRAMES, chunks_of, write_capture
 
 ROOT = Path(__file__).parents[1]
 START_TIMEOUT_S = 15.0
@@ -312,7 +314,7 @@ def test_a_tlog_replays_to_a_udpin_output_once_a_client_has_spoken(tmp_path, imu
     capture = write_capture(tmp_path / "f.imucap", chunks_of(flight(3.0)))
     tlog = tmp_path / "f.tlog"
     imu_gateway("replay", str(capture), "--speed", "0", "--out", f"tlog:{tlog}", "-q")
-    port = free_udp_port()
+    port = free_port()
     client = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255)
     got = 0
     with closing(client), child_process("replay", str(tlog), "--speed", "1", "-q", "--out",

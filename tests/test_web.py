@@ -32,20 +32,9 @@ from gateway import cli
 from gateway.framing import DecoderStats
 from gateway.links.sim import encode_block
 from gateway.web import web_address
-from tests.webtools import (
-    ROOT,
-    AttitudeListener,
-    Gateway,
-    angle_error_deg,
-    browser_missing,
-    close_browser,
-    free_port,
-    number,
-    open_browser,
-    read_page,
-    sample_page,
-    wait_for,
-)
+from harness.listeners import AttitudeListener, angle_error_deg
+from harness.process import ROOT, free_port, wait_for
+from harness.web import WebGateway, browser_missing, close_browser, number, open_browser, read_page, sample_page
 
 ARTIFACTS = Path(__file__).parent / "artifacts"
 
@@ -80,7 +69,7 @@ def hover(tmp_path_factory):
     """One gateway on sim:hover (rotor vibration) for the page tests, and its MAVLink output heard."""
     out_port = free_port(socket.SOCK_DGRAM)
     with AttitudeListener(out_port) as mav, \
-            Gateway(tmp_path_factory.mktemp("hover"), free_port(), out_port, "hover") as gateway:
+            WebGateway(tmp_path_factory.mktemp("hover"), free_port(socket.SOCK_STREAM), out_port, "hover") as gateway:
         yield gateway, mav
 
 
@@ -157,18 +146,18 @@ def test_the_right_hand_slot_runs_another_estimator_for_this_page_only(browser, 
     t_ms = float(state["sample-time"]) * 1000
     sent = wait_for(lambda: mav.at(t_ms), 3, "ATTITUDE")
     assert angle_error_deg(float(state["fused-roll"]), sent[0]) <= 1.0
-    assert "complementary" in gateway.log_text()
+    assert "complementary" in gateway.stderr()
 
 
 @pytest.mark.slow
 @BROWSER_GROUP
 def test_the_page_reconnects_when_the_gateway_restarts(browser, tmp_path):
-    web_port, out_port = free_port(), free_port(socket.SOCK_DGRAM)
-    with Gateway(tmp_path / "first", web_port, out_port, "aggressive"):
+    web_port, out_port = free_port(socket.SOCK_STREAM), free_port(socket.SOCK_DGRAM)
+    with WebGateway(tmp_path / "first", web_port, out_port, "aggressive"):
         _open_page(browser, f"http://127.0.0.1:{web_port}/")
         wait_for(lambda: float(read_page(browser)["sample-time"]) > 4, 10, "4 s of flight on the page")
     wait_for(lambda: "reconnecting" in read_page(browser)["connection"], 10, "the page to see the gateway gone")
-    with Gateway(tmp_path / "second", web_port, out_port, "aggressive"):
+    with WebGateway(tmp_path / "second", web_port, out_port, "aggressive"):
         # the new gateway's clock starts again: its first seconds on the same page, without a reload
         wait_for(lambda: _showing_data(browser) and read_page(browser)["connection"] == "connected"
                  and float(read_page(browser)["sample-time"]) < 4, 15,
@@ -196,8 +185,8 @@ def _count_events(url: str, seconds: float, counts: list[int]) -> None:
 @pytest.mark.slow(seconds=13)
 def test_a_stuck_page_does_not_slow_the_live_loop(tmp_path):
     read_s = 4  # how long another page reads while one is stuck
-    web_port, out_port = free_port(), free_port(socket.SOCK_DGRAM)
-    with AttitudeListener(out_port) as mav, Gateway(tmp_path, web_port, out_port, "flight"):
+    web_port, out_port = free_port(socket.SOCK_STREAM), free_port(socket.SOCK_DGRAM)
+    with AttitudeListener(out_port) as mav, WebGateway(tmp_path, web_port, out_port, "flight"):
         time.sleep(1)
         start = time.monotonic()
         time.sleep(5)  # also 6 s of history, more than the stuck page's socket buffers hold
@@ -250,7 +239,7 @@ def test_replay_web_shows_a_recording_and_nothing_on_the_page_writes(tmp_path):
     sim = FlightSimulator(SCENARIOS["flight"], _calibration(), 510.0, 0)
     recording = tmp_path / "flight.bin"
     recording.write_bytes(encode_block(sim.next_block(510 * 20)))
-    web_port = free_port()
+    web_port = free_port(socket.SOCK_STREAM)
     env = {**os.environ, "HOME": str(tmp_path), "XDG_CONFIG_HOME": str(tmp_path / ".config")}
     process = subprocess.Popen([sys.executable, "-m", "gateway.cli", "replay", str(recording), "--speed", "2",
                                 "--web", str(web_port), "--out", f"udpout:127.0.0.1:{free_port(socket.SOCK_DGRAM)}"],
@@ -388,8 +377,8 @@ def test_vqf_is_in_the_compare_with_list_and_runs_beside_the_configured_estimato
 @pytest.mark.slow
 def test_link_health_says_where_the_flight_is_recorded(tmp_path):
     capture = tmp_path / "flight.imucap"
-    web_port = free_port()
-    with Gateway(tmp_path, web_port, free_port(socket.SOCK_DGRAM), "flight", extra=["--record", str(capture)]):
+    web_port = free_port(socket.SOCK_STREAM)
+    with WebGateway(tmp_path, web_port, free_port(socket.SOCK_DGRAM), "flight", extra=["--record", str(capture)]):
         events = _events(f"http://127.0.0.1:{web_port}/events", 2.5)
     health = [data["health"] for name, data in events if "health" in data][-1]
     assert health["recording"]["path"] == str(capture) and not health["recording"]["failed"]
