@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import csv
 import functools
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, TypeVar
@@ -277,19 +276,3 @@ def inclination_error_deg(down_true: np.ndarray, down_est: np.ndarray) -> np.nda
     cross = np.linalg.norm(np.cross(down_true, down_est), axis=1)
     dot = np.einsum("ij,ij->i", down_true, down_est)
     return np.degrees(np.arctan2(cross, dot))
-
-
-def still_tilt_check_deg(trial: ReferenceTrial, seconds: float = 1.0) -> float:
-    """Angle (°) between mean accelerometer and reference gravity over the first ``seconds`` with a reference.
-
-    A still board's specific force is −down: a sign or axis mistake in a
-    reader shows here as tens of degrees, a good conversion as one or two.
-    """
-    known = np.flatnonzero(np.isfinite(trial.down_body).all(axis=1))
-    if not len(known):
-        return math.nan
-    first = known[:max(1, int(seconds * trial.rate_hz))]
-    acc = -trial.accel_g[first].mean(axis=0)
-    ref = trial.down_body[first].mean(axis=0)
-    cos = float(np.dot(acc, ref) / (np.linalg.norm(acc) * np.linalg.norm(ref)))
-    return math.degrees(math.acos(max(-1.0, min(1.0, cos))))

@@ -3,6 +3,7 @@ the science tests' worker group, recordings in capture files, and MAVProxy as a 
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import select
@@ -12,8 +13,10 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from fusion.recordings import ReferenceTrial
 from fusion.sim import SimBlock
 from gateway.files.capture import CaptureHeader, CaptureWriter
 from gateway.links.sim import encode_block
@@ -39,6 +42,22 @@ def chunks_of(block: SimBlock, frames: int = CHUNK_FRAMES) -> list[tuple[float, 
         # read just after its last frame was sampled
         out.append((float(piece.t_s[-1]) + 1 / RATE_HZ, encode_block(piece)))
     return out
+
+
+def still_tilt_check_deg(trial: ReferenceTrial, seconds: float = 1.0) -> float:
+    """Angle (°) between mean accelerometer and reference gravity over the first ``seconds`` with a reference.
+
+    A still board's specific force is −down: a sign or axis mistake in a
+    reader shows here as tens of degrees, a good conversion as one or two.
+    """
+    known = np.flatnonzero(np.isfinite(trial.down_body).all(axis=1))
+    if not len(known):
+        return math.nan
+    first = known[:max(1, int(seconds * trial.rate_hz))]
+    acc = -trial.accel_g[first].mean(axis=0)
+    ref = trial.down_body[first].mean(axis=0)
+    cos = float(np.dot(acc, ref) / (np.linalg.norm(acc) * np.linalg.norm(ref)))
+    return math.degrees(math.acos(max(-1.0, min(1.0, cos))))
 
 
 def write_capture(path: Path, chunks: list[tuple[float, bytes]], header: CaptureHeader = HEADER) -> Path:

@@ -20,7 +20,9 @@ from fusion.calibration import (
     fit_six_position,
     rig_reference_deg,
 )
-from fusion.calibration_sim import (
+from gateway.files import write_raw
+from gateway.files.text import write_report_text
+from tests.calibration_sim import (
     RATE_HZ,
     REPORT_MARKS_DEG,
     common_bias_board,
@@ -28,8 +30,6 @@ from fusion.calibration_sim import (
     six_pose_recordings,
     still_recording,
 )
-from gateway.files import write_raw
-from gateway.files.text import write_report_text
 from tests.support import SCIENCE_GROUP
 
 pytestmark = SCIENCE_GROUP

@@ -114,7 +114,7 @@ EXCERPT = Path(__file__).parent / "data" / "broad_06_excerpt.mat"
 def test_broad_recording_is_read_in_body_frd_and_cited(capsys):
     """The excerpt's still second: accelerometer and optical tilt agree, so the axis conversion is right."""
     trial = read_broad(EXCERPT)
-    from fusion.recordings import still_tilt_check_deg
+    from tests.support import still_tilt_check_deg
     assert still_tilt_check_deg(trial) < 2.0
     assert trial.accel_g[:100, 2].mean() == pytest.approx(-1.0, abs=0.05)   # level at rest: az = −1 g
     assert 1.0 < trial.still_s < 2.0 and trial.scored.sum() > 500

@@ -321,8 +321,8 @@ class PoseFeeder(threading.Thread):
         self.start()
 
     def _frames(self, n: int, t_s: float) -> bytes:
-        from fusion.calibration_sim import ACCEL_NOISE_G, GYRO_NOISE_DPS
         from gateway.framing import encode_protocol1
+        from tests.calibration_sim import ACCEL_NOISE_G, GYRO_NOISE_DPS
         np = self.np
         accel = np.tile(self.accel_g, (n, 1)) + self.rng.normal(0.0, ACCEL_NOISE_G, (n, 3))
         rates = self.rng.normal(0.0, GYRO_NOISE_DPS, (n, 3))
