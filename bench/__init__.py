@@ -1,1 +1,1 @@
-"""Benchmarks: `make bench` runs them; each prints the figures an issue names."""
+"""Benchmarks: `make bench` runs them; each prints its figures beside the targets it checks them against."""

@@ -329,7 +329,8 @@ def report(results: list[tuple[TrialSpec, list[Score], Windows]], names: list[st
 
 
 def recovery_lines() -> tuple[list[str], list[str]]:
-    """How fast the default comes back (the issue's start, knock and rail targets), on fusion.sim data."""
+    """How fast the default comes back (the start, knock and rail targets of docs/estimator.md's "Tests of
+    the core"), on fusion.trials data."""
     calibration = load_board("ts2").calibration("4g")
     cases = []
     rotation = dataclasses.replace(BROADBAND_STYLES["handheld"], still_start_s=0.0, position_rms_m=0.0,

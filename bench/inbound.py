@@ -15,7 +15,7 @@ turn with:
   MAVLink 1, unknown parameters, unsupported commands
 - ``idle-tcp``: 40 idle TCP connections, then a real client must still get telemetry
 
-Target (issues 10 and 11): every gap ≤ 100 ms. Timing on a shared machine is noisy: rerun on a quiet one.
+Target: every gap ≤ 100 ms. Timing on a shared machine is noisy: rerun on a quiet one.
 
     python bench/inbound.py                  # 3 s per flood and endpoint
     python bench/inbound.py --seconds 1 --floods garbage,idle-tcp

@@ -4,7 +4,7 @@ Makes the flight with the simulator (block by block, streamed to a capture
 file with 20 ms chunks as a live link delivers them), replays it with the
 default estimator and message rates in a child process, and samples the
 child's RSS as the tlog grows, to compare memory after the first minute of
-flight with memory at the last. Targets (issue 5): ≥ 100× real time
+flight with memory at the last. Targets: ≥ 100× real time
 (≤ 36 s for the hour) and RSS growth < 5 MB.
 
     python bench/replay.py                   # the one-hour figure

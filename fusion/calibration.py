@@ -1,4 +1,4 @@
-"""Calibration from recordings: the report's methods (§6.2.3) and the six-position tumble.
+"""Calibration from recordings: the report's methods and the six-position tumble (docs/conventions.md §4).
 
 Everything here works on arrays of volts (one channel, or N×3 for the
 accelerometer) and sample times, so it does not care which file format a
@@ -7,15 +7,15 @@ per axis, as the board files store it.
 
 - :func:`fit_potentiometer`, :class:`RigAccelProblem`, :class:`RigGyroProblem`:
   the report's final method, a potentiometer on a 1-DOF rig as the reference.
-- :func:`fit_sensitivity_bias`: bias by g-select sensitivity variation (Table 6.5).
+- :func:`fit_sensitivity_bias`: bias by g-select sensitivity variation (docs/calibration.md §2).
 - :func:`fit_six_position`: bias and scale so that |a| = 1 g in six still poses.
 
 Rig angle conventions (docs/conventions.md §3, body FRD, specific force): the rig angle θ is
 positive pitch for ``ax`` and ``wy`` (nose up), positive roll for ``ay`` and
 ``wx`` (right side down), positive yaw for ``wz``, and any tilt from level for
 ``az``. The accelerometer then reads ``ax = sin θ``, ``ay = −sin θ``,
-``az = −cos θ`` (g), so the sensor-derived angles are the report's
-eq. 6.9–6.11 with this project's signs: ``asin(ax)``, ``asin(−ay)``, ``acos(−az)``.
+``az = −cos θ`` (g), so the sensor-derived angles are the report's, with this
+project's signs: ``asin(ax)``, ``asin(−ay)``, ``acos(−az)``.
 
 scipy is imported by the functions that use it: importing it whole costs about a second, which
 every command and test that only needs this module's constants or ``smooth`` would pay.
@@ -33,7 +33,7 @@ from fusion.boards import ACCEL_RANGES, AXES
 
 # MMA7260Q datasheet sensitivity at each g-select range, V/g (docs/conventions.md §1).
 ACCEL_SENSITIVITY_V_PER_G = {"1.5g": 0.800, "2g": 0.600, "4g": 0.300, "6g": 0.200}
-# The report smooths the reference with a 21-sample centred moving average.
+# The report smooths the reference with a 21-sample centred moving average (docs/conventions.md §4).
 REFERENCE_SMOOTHING_SAMPLES = 21
 # Rig samples where the angle function is this steep or steeper are left out
 # of the fit: noise through asin near ±90° (acos near 0° and 180°) is
@@ -81,7 +81,7 @@ class PotentiometerFit:
         return self.deg_per_v * np.asarray(volts, dtype=float) + self.offset_deg
 
 
-# The report's rig (§6.2.3.2, Figure 6.43): angle = 69.5 V − 54.3.
+# The report's rig (docs/conventions.md §4): angle = 69.5 V − 54.3.
 REPORT_POTENTIOMETER = PotentiometerFit(69.5, -54.3)
 
 
@@ -109,7 +109,7 @@ def fit_potentiometer(volts: np.ndarray, rate_hz: float, marks_deg: list[float])
 
     Each still plateau of the potentiometer signal is matched to the next
     mark; ``angle = a V + b`` is the least-squares line through them (the
-    minimum of the report's RMS surface, Figure 6.43a, without its grid).
+    minimum of the report's RMS surface, without its grid: docs/calibration.md §3).
     """
     from scipy import stats
     if len(marks_deg) < 2:
@@ -148,7 +148,7 @@ class TiltAxis:
         return self.sign * (np.cos(theta) if self.uses_cos else np.sin(theta))
 
     def angle_deg(self, accel_g: np.ndarray) -> np.ndarray:
-        """The sensor-derived angle (eq. 6.9–6.11), in the range asin/acos give."""
+        """The sensor-derived angle (docs/conventions.md §3), in the range asin/acos give."""
         x = np.clip(self.sign * np.asarray(accel_g, dtype=float), -1.0, 1.0)
         return np.degrees(np.arccos(x) if self.uses_cos else np.arcsin(x))
 
@@ -233,7 +233,7 @@ class GyroWindowFit:
 
 @dataclass(frozen=True)
 class GyroRigFit:
-    """The gyro over N short windows: means as the board stores them, spreads as Table 6.6."""
+    """The gyro over N short windows: means as the board stores them, spreads as docs/calibration.md §3 shows."""
 
     bias_v: float
     k: float
@@ -303,7 +303,7 @@ def error_surface(cost: Callable[[float, float], float], bias_v: np.ndarray, k: 
     return np.array([[cost(b, kk) for kk in k] for b in bias_v])
 
 
-# --- sensitivity variation (Table 6.5) -------------------------------------------------------
+# --- sensitivity variation (docs/calibration.md §2) -------------------------------------------
 
 
 @dataclass(frozen=True)
@@ -322,7 +322,7 @@ def fit_sensitivity_bias(mean_volts: dict[str, np.ndarray]) -> SensitivityFit:
     ``volts = bias + sensitivity * g_along_axis``: at zero sensitivity the
     output would be the bias whatever the pose, so the intercept of the line
     through the ranges is the bias, free of the alignment error of a single
-    "level" reading (eq. 6.8). The k of each range is the datasheet's.
+    "level" reading (docs/calibration.md §2). The k of each range is the datasheet's.
     """
     from scipy import stats
     ranges = tuple(r for r in ACCEL_RANGES if r in mean_volts)

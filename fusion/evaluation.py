@@ -7,7 +7,7 @@ sample, and the railed mask (:class:`Fed`, made by ``tools/evaluate.py``
 through the gateway's decoder, calibration and rail detector). Scores are
 the ones BROAD defines — the inclination error, the angle between true and
 estimated gravity direction, RMS over the scored samples (BROAD: the
-movement phase) — plus roll and pitch RMS, as the report's Tables 6.9–6.10.
+movement phase) — plus roll and pitch RMS, as the report scored its filters (docs/conventions.md §6).
 """
 
 from __future__ import annotations
@@ -150,7 +150,7 @@ def potentiometer_trial(name: str, t_s: np.ndarray, counts: np.ndarray, calibrat
     """
     ch = CHANNELS.index(reference_channel)
     volts = counts[:, ch] * calibration.volts_per_count
-    # the report's potentiometer and its 21-sample smoothing, as the rig calibration reads them
+    # the report's potentiometer and its 21-sample smoothing, as the rig calibration reads them (docs/conventions.md §4)
     angle_rad = np.radians(smooth(REPORT_POTENTIOMETER.angle_deg(volts)))
     sensor_counts = counts.copy()
     # the count that calibrates to zero on the potentiometer's channel

@@ -2,7 +2,7 @@
 
 The accelerometer reads specific force, so a level board at rest reads
 ``az = -1 g`` and ``ax = g sinθ, ay = -g cosθ sinφ, az = -g cosθ cosφ``
-(the report's eq. 3.10-3.11).
+(docs/conventions.md §3).
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ def accel_tilt_rad(ax: float, ay: float, az: float) -> tuple[float, float]:
 
 
 def euler_rates(roll: float, pitch: float, p: float, q: float, r: float) -> tuple[float, float, float]:
-    """Body rates (p, q, r) → Euler rates (φ', θ', ψ'), eq. 3.13; any angle-rate unit."""
+    """Body rates (p, q, r) → Euler rates (φ', θ', ψ') as docs/conventions.md §3 writes them; any angle-rate unit."""
     sr, cr = math.sin(roll), math.cos(roll)
     cp = math.cos(pitch)
     if abs(cp) < _MIN_COS_PITCH:

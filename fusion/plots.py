@@ -1,4 +1,4 @@
-"""Figures like the report's 6.62–6.66: estimates against the reference over time, and their errors.
+"""Figures of estimates against the reference over time, and their errors (as the report drew its filters').
 
 One PNG per trial: roll, pitch and yaw (roll and yaw unwrapped, as their reference) with the
 reference and at most :data:`MAX_ESTIMATES` estimators, the accelerometer-only

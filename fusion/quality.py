@@ -1,13 +1,13 @@
-"""Quality of the acquisition channel: THD+N of a recorded sine (docs/conventions.md §5, report §2.4 and §6.2.2.3).
+"""Quality of the acquisition channel: THD+N of a recorded sine (docs/conventions.md §5, docs/calibration.md §5).
 
-``THD+N = (P_total − P_fo) / P_fo`` (eq. 2.15) from the power spectrum of
-one channel. The report's listing (A.7) uses a plain FFT and takes the
+``THD+N = (P_total − P_fo) / P_fo`` from the power spectrum of
+one channel. The report's listing uses a plain FFT and takes the
 fundamental as the bins within 1 Hz of the peak; with a rectangular window
 the sine's leakage outside that band counts as distortion, which overstates
 THD+N by up to ~1 % of the fundamental's power. A Blackman-Harris window
 keeps the fundamental inside a few bins (side lobes below −92 dB), and the
-band is widened to that main lobe when the record is short. (A.7 also
-divides by the total power instead of P_fo; eq. 2.15 is followed here.)
+band is widened to that main lobe when the record is short. (The listing also
+divides by the total power instead of P_fo; the definition is followed here.)
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ _MAIN_LOBE_HALF_BINS = 5
 
 @dataclass(frozen=True)
 class ThdnResult:
-    thdn: float              # fraction, the report's unit (Table 6.4)
+    thdn: float              # fraction, the report's unit (docs/conventions.md §5)
     test_freq_hz: float      # the fundamental found, power-weighted within its band
     half_band_hz: float      # the band counted as the fundamental, ± around it
     freqs_hz: np.ndarray     # one-sided spectrum

@@ -65,7 +65,7 @@ SCENARIOS: dict[str, Scenario] = {
         Scenario("flight"),
         Scenario("still", roll_amp_deg=0.0, pitch_amp_deg=0.0, yaw_rate_amp_dps=0.0,
                  manoeuvre_amp_g=0.0, vibration_g=(), vibration_gyro_dps=0.0),
-        # the report's 1-DOF rig: a swinging arm, light vibration, gravity only
+        # the report's 1-DOF rig (docs/calibration.md §3): a swinging arm, light vibration, gravity only
         Scenario("bench", roll_amp_deg=25.0, pitch_amp_deg=2.0, motion_freqs_hz=(0.1, 0.23, 0.41),
                  yaw_rate_amp_dps=0.0, manoeuvre_amp_g=0.0, vibration_g=((40.0, 0.02),),
                  vibration_gyro_dps=0.2),

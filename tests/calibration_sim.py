@@ -3,8 +3,8 @@
 A 1-DOF rig with a potentiometer on one channel, still boards at each
 g-select range, and a six-position tumble, all through the inverse of a
 board calibration (12-bit counts) with the report's noise: an accelerometer
-angle variance of 2.682 deg² on the rig (Tables 6.9–6.10), about 0.03 g per
-sample, which gives the 0.017–0.066 g RMS fit errors of Table 6.6.
+angle variance of 2.682 deg² on the rig (docs/conventions.md §6), about 0.03 g per
+sample, which gives the report's 0.017–0.066 g RMS fit errors (docs/conventions.md §4).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ ACCEL_NOISE_G = 0.03
 GYRO_NOISE_DPS = 1.0
 GYRO_BIAS_WALK_DPS_PER_SQRT_S = 0.02
 POT_NOISE_V = 0.002
-# The report's instrument calibration visited these marks (A.8).
+# The report's instrument calibration visited these marks (docs/calibration.md §3's example).
 REPORT_MARKS_DEG = (-30.0, 0.0, 30.0, 60.0, 90.0, 120.0, 90.0, 60.0, 30.0)
 
 

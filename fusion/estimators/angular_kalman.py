@@ -1,4 +1,4 @@
-"""The report's estimator (§3.2.4.3, §6.2.4): three independent angle/rate Kalman filters.
+"""The report's estimator (docs/conventions.md §6): three independent angle/rate Kalman filters.
 
 Each axis has state ``[angle °, rate °/s]``, ``Φ = [[1, Δt], [0, 1]]``,
 ``H = I`` (yaw: rate only) and measurements ``[accelerometer angle,
@@ -19,7 +19,7 @@ from fusion.frames import accel_tilt_rad, euler_rates, wrap_180
 
 @dataclass(frozen=True)
 class AngularKalmanSettings(Settings):
-    """The report's tuning, degree units (Table 6.11)."""
+    """The report's tuning, degree units (docs/conventions.md §6)."""
 
     q_angle_deg2: float = setting(1.02e-5, "deg²", 0.0, 1e4, "process noise of the angle state, per sample")
     q_rate_dps2: float = setting(20.0, "(deg/s)²", 0.0, 1e6, "process noise of the rate state, per sample")
@@ -101,8 +101,8 @@ class AngleRateKalman:
 class AngularKalman:
     """Roll and pitch from accelerometer angle + gyro; yaw from the gyro alone (it drifts).
 
-    The Euler rates fed to the filters come from the body rates through
-    eq. 3.13 at the current estimate; the published body rates are the
+    The Euler rates fed to the filters come from the body rates through the
+    equations of docs/conventions.md §3 at the current estimate; the published body rates are the
     calibrated gyro's (less noisy than the filters' rate states).
     """
 

@@ -1,4 +1,4 @@
-"""The report's two single-sensor references (Tables 6.9-6.10): what fusion must beat."""
+"""The report's two single-sensor references (docs/conventions.md §6): what fusion must beat."""
 
 from __future__ import annotations
 

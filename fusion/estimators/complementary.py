@@ -1,4 +1,4 @@
-"""The report's named future work (§3.2.3): a complementary filter with one time constant.
+"""The report's named future work (docs/conventions.md §6): a complementary filter with one time constant.
 
 Per axis, ``angle = α (angle + Δt · gyro Euler rate) + (1 − α) · accelerometer
 angle`` with ``α = τ / (τ + Δt)``: the integrated gyro high-passed and the
