@@ -2,12 +2,13 @@
 
 The accelerometer reads specific force, so a level board at rest reads
 ``az = -1 g`` and ``ax = g sinθ, ay = -g cosθ sinφ, az = -g cosθ cosφ``
-(the report's eq. 3.10-3.11).
+(docs/conventions.md §3).
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -16,6 +17,17 @@ _MIN_COS_PITCH = 1e-6
 # the one degree ↔ radian factor of the project
 RAD_PER_DEG = math.pi / 180.0
 DEG_PER_RAD = 180.0 / math.pi
+
+
+class Attitude(NamedTuple):
+    """ZYX Euler angles of body FRD in NED (rad) and body rates (rad/s), as MAVLink ATTITUDE."""
+
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    rollspeed_rads: float
+    pitchspeed_rads: float
+    yawspeed_rads: float
 
 
 def accel_tilt_rad(ax: float, ay: float, az: float) -> tuple[float, float]:
@@ -28,7 +40,7 @@ def accel_tilt_rad(ax: float, ay: float, az: float) -> tuple[float, float]:
 
 
 def euler_rates(roll: float, pitch: float, p: float, q: float, r: float) -> tuple[float, float, float]:
-    """Body rates (p, q, r) → Euler rates (φ', θ', ψ'), eq. 3.13; any angle-rate unit."""
+    """Body rates (p, q, r) → Euler rates (φ', θ', ψ') as docs/conventions.md §3 writes them; any angle-rate unit."""
     sr, cr = math.sin(roll), math.cos(roll)
     cp = math.cos(pitch)
     if abs(cp) < _MIN_COS_PITCH:

@@ -13,7 +13,8 @@ from fusion.calibration import REPORT_POTENTIOMETER, smooth
 from fusion.recordings import read_broad
 from fusion.sim import SCENARIOS, FlightSimulator
 from gateway.links.sim import encode_block
-from tests.support import ROOT, SCIENCE_GROUP
+from harness.process import ROOT
+from tests.support import SCIENCE_GROUP
 from tools import evaluate as evaluate_tool
 
 pytestmark = SCIENCE_GROUP
@@ -114,7 +115,7 @@ EXCERPT = Path(__file__).parent / "data" / "broad_06_excerpt.mat"
 def test_broad_recording_is_read_in_body_frd_and_cited(capsys):
     """The excerpt's still second: accelerometer and optical tilt agree, so the axis conversion is right."""
     trial = read_broad(EXCERPT)
-    from fusion.recordings import still_tilt_check_deg
+    from tests.support import still_tilt_check_deg
     assert still_tilt_check_deg(trial) < 2.0
     assert trial.accel_g[:100, 2].mean() == pytest.approx(-1.0, abs=0.05)   # level at rest: az = −1 g
     assert 1.0 < trial.still_s < 2.0 and trial.scored.sum() > 500
