@@ -37,9 +37,10 @@ _G_MS2 = STANDARD_GRAVITY_MS2
 
 @dataclass(frozen=True)
 class PeerSettings(Settings):
-    gain: float = setting(0.1, "library units", 0.0, 1e6,
+    gain: float = setting(0.1, "library units", 0.0, 1e6, "EST_GAIN",
                           "the library's accelerometer gain (Fusion, Madgwick β, Mahony k_P; EKF: acc variance)")
-    integral_gain: float = setting(0.0, "1/s²", 0.0, 10.0, "Mahony's k_I (bias integral); others ignore it")
+    integral_gain: float = setting(0.0, "1/s²", 0.0, 10.0, "EST_INT_GAIN",
+                                   "Mahony's k_I (bias integral); others ignore it")
 
 
 class StillStart(NamedTuple):

@@ -21,12 +21,14 @@ from fusion.frames import accel_tilt_rad, euler_rates, wrap_180
 class AngularKalmanSettings(Settings):
     """The report's tuning, degree units (docs/conventions.md §6)."""
 
-    q_angle_deg2: float = setting(1.02e-5, "deg²", 0.0, 1e4, "process noise of the angle state, per sample")
-    q_rate_dps2: float = setting(20.0, "(deg/s)²", 0.0, 1e6, "process noise of the rate state, per sample")
-    r_angle_deg2: float = setting(0.030827, "deg²", 1e-9, 1e6,
+    q_angle_deg2: float = setting(1.02e-5, "deg²", 0.0, 1e4, "EST_Q_ANG",
+                                  "process noise of the angle state, per sample")
+    q_rate_dps2: float = setting(20.0, "(deg/s)²", 0.0, 1e6, "EST_Q_RATE",
+                                 "process noise of the rate state, per sample")
+    r_angle_deg2: float = setting(0.030827, "deg²", 1e-9, 1e6, "EST_R_ANG",
                                   "accelerometer angle variance: raise it to trust the accelerometer less")
-    r_rate_dps2: float = setting(2.2624, "(deg/s)²", 1e-9, 1e6, "gyro Euler-rate variance")
-    p0: float = setting(0.5, "deg², (deg/s)²", 0.0, 1e6,
+    r_rate_dps2: float = setting(2.2624, "(deg/s)²", 1e-9, 1e6, "EST_R_RATE", "gyro Euler-rate variance")
+    p0: float = setting(0.5, "deg², (deg/s)²", 0.0, 1e6, "EST_P0",
                         "initial variance of both states (applies at the first sample only)")
 
 

@@ -33,9 +33,11 @@ class Estimator(Protocol):
         """Apply new settings from the next sample on, keeping the attitude and bias estimates."""
 
 
-def setting(default: float, unit: str, low: float, high: float, doc: str) -> Any:
-    """A settings field: its default, unit, allowed range [low, high] and what it does."""
-    return dataclasses.field(default=default, metadata={"unit": unit, "min": low, "max": high, "doc": doc})
+def setting(default: float, unit: str, low: float, high: float, param: str, doc: str) -> Any:
+    """A settings field: its default, unit, allowed range [low, high], its parameter name (``EST_…``, at most
+    16 characters: what a ground station and the config call it) and what it does."""
+    return dataclasses.field(default=default, metadata={"unit": unit, "min": low, "max": high, "param": param,
+                                                        "doc": doc})
 
 
 class Settings:

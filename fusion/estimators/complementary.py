@@ -19,7 +19,7 @@ from fusion.frames import accel_tilt_rad, euler_rates, wrap_pi
 
 @dataclass(frozen=True)
 class ComplementarySettings(Settings):
-    time_constant_s: float = setting(1.0, "s", 1e-3, 1e3,
+    time_constant_s: float = setting(1.0, "s", 1e-3, 1e3, "EST_TIME_CONST",
                                      "crossover between accelerometer (slower) and gyro (faster)")
 
 
