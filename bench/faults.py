@@ -35,7 +35,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
@@ -44,7 +44,16 @@ from bench.harness import GATEWAY_ROOT, RATE_HZ, SCENARIOS, Gateway, Listener, P
 from fusion.boards import load_board
 from gateway.config import load_config
 from gateway.files import iter_capture_chunks
-from gateway.framing import END, ESCAPE, START, Protocol1Decoder, encode_protocol1, encode_protocol2, make_decoder
+from gateway.framing import (
+    END,
+    ESCAPE,
+    START,
+    Protocol1Decoder,
+    Protocol2Decoder,
+    encode_protocol1,
+    encode_protocol2,
+    make_decoder,
+)
 from gateway.pipeline import build_pipeline
 
 SENSORS_HEALTHY = 0b11   # MAV_SYS_STATUS_SENSOR_3D_GYRO | _3D_ACCEL
@@ -106,24 +115,34 @@ def fuzz(n_bytes: int, seed: int = 1) -> FuzzResult:
     rng = random.Random(seed)
     result = FuzzResult(len(stream) * 2 + len(text) * 2)
     pipeline = _pipeline(track_arrivals=True)
-    targets = [(pipeline.feed, pipeline.decoder, stream), (make_decoder(1, 9).feed, None, stream),
-               (make_decoder(2).feed, None, text), (make_decoder(2).feed, None, stream[:len(text)])]
-    for feed, decoder, data in targets:
-        decoder = decoder or feed.__self__   # type: ignore[attr-defined]
+    cfg = load_config(None, {})
+    twin = make_decoder(cfg.protocol, cfg.frame_variant)   # fed the same cuts, it holds what the pipeline's holds
+
+    def through_pipeline(data: bytes, t: float) -> int:
+        twin.feed(data)
+        return pipeline.feed(data, t)
+
+    def through(decoder: Protocol1Decoder | Protocol2Decoder) -> Callable[[bytes, float], int]:
+        return lambda data, t: len(decoder.feed(data))
+
+    p1, p2, p2_on_bytes = make_decoder(1, 9), make_decoder(2), make_decoder(2)
+    targets = [(through_pipeline, twin, pipeline.stats, stream), (through(p1), p1, p1.stats, stream),
+               (through(p2), p2, p2.stats, text), (through(p2_on_bytes), p2_on_bytes, p2_on_bytes.stats,
+                                                    stream[:len(text)])]
+    for feed, decoder, stats, data in targets:
         pos, t = 0, 0.0
         while pos < len(data):
             cut = rng.randrange(1, 600)
             t += cut / 12 / RATE_HZ
             try:
-                out = feed(data[pos:pos + cut], t) if feed == pipeline.feed else feed(data[pos:pos + cut])
-                result.frames += out if isinstance(out, int) else len(out)
+                result.frames += feed(data[pos:pos + cut], t)
             except Exception as exc:   # the finding the suite exists for
                 result.exceptions.append(f"{type(exc).__name__}: {exc}")
             pos += cut
-            held = len(decoder._buf)
+            held = decoder.pending_bytes
             result.max_buffer_bytes = max(result.max_buffer_bytes, held)
-            result.max_over_cap_bytes = max(result.max_over_cap_bytes, held - decoder._max_body - 1)
-        result.errors += decoder.stats.errors
+            result.max_over_cap_bytes = max(result.max_over_cap_bytes, held - decoder.max_pending_bytes)
+        result.errors += stats.errors
     return result
 
 
@@ -287,10 +306,10 @@ def corrupted_real_replays(share: float = 0.01, seed: int = 3, limit: int | None
         pipeline = build_pipeline(load_config(None, {}), load_board("ts2").calibration("4g"), None)
         for start in range(0, len(stream), 4096):
             pipeline.feed(stream[start:start + 4096])
-        pipeline.feed_frames(pipeline.decoder.flush())
-        rows.append({"name": name, "frames": len(frames), "kept": pipeline.decoder.stats.frames / len(frames),
+        pipeline.flush()
+        rows.append({"name": name, "frames": len(frames), "kept": pipeline.stats.frames / len(frames),
                      "exit": code,
-                     "frame_share": pipeline.decoder.frame_share, "last": last})
+                     "frame_share": pipeline.frame_share, "last": last})
         path.unlink()
     return {"source": "BROAD" if BROAD_DIR.is_dir() else "tests/data excerpt", "rows": rows}
 
@@ -342,7 +361,7 @@ def damaged_counter_shift(seconds: float = 20.0, at_frame: int = 2000) -> dict:
             pipeline = _pipeline(track_arrivals=track)
             for start in range(0, len(stream), 10):   # reads of ~10 frames, arriving on time
                 pipeline.feed(b"".join(stream[start:start + 10]), (start + 10) / RATE_HZ if track else None)
-            ends.append((pipeline.clock.t_s, pipeline.decoder.stats))
+            ends.append((pipeline.t_s, pipeline.stats))
         out[name] = {"shift_s": ends[1][0] - ends[0][0], "dropped": ends[1][1].dropped,
                      "bad_counter": ends[1][1].bad_counter}
     return out
@@ -370,15 +389,14 @@ def corrupted_stream(seconds: float = 120.0, share: float = 0.01, seed: int = 7)
     block, frames = flight_frames(seconds, seed=seed)
     stream, damaged = corrupt(frames, share, seed)
     pipeline = _pipeline()
-    cal = pipeline.calibration
+    cal = load_board("ts2").calibration("4g")     # the one _pipeline() calibrates with
     passed: list[tuple[int, ...]] = []
     pipeline.add_tap(lambda t, counts, sample, attitude: passed.append(counts))
-    decoder = pipeline.decoder
     original = [Protocol1Decoder().feed(f)[0] for f in frames]
     for start in range(0, len(stream), 120):
         pipeline.feed(stream[start:start + 120])
-    pipeline.feed_frames(decoder.flush())
-    end_error_s = pipeline.clock.t_s - (len(frames) - 1) / RATE_HZ
+    pipeline.flush()
+    end_error_s = pipeline.t_s - (len(frames) - 1) / RATE_HZ
     # walk the output against the input: a sample equal to an input frame near where it should be
     # is that frame; anything else is a damaged frame that passed
     wrong, j = 0, 0
@@ -393,7 +411,7 @@ def corrupted_stream(seconds: float = 120.0, share: float = 0.01, seed: int = 7)
             if j < len(original):
                 true = cal.apply(original[j].counts)
                 worst = [max(w, abs(a - b)) for w, a, b in zip(worst, cal.apply(counts), true, strict=True)]
-    stats = decoder.stats
+    stats = pipeline.stats
     n_damaged = sum(damaged)
     return {"frames": len(frames), "damaged": n_damaged, "passed_damaged": wrong, "end_error_s": end_error_s,
             "worst_accel_g": max(worst[:3]), "worst_rate_dps": max(worst[3:]),
@@ -409,7 +427,7 @@ def clean_rejections(seconds: float = 30.0) -> dict[str, int]:
         _, frames = flight_frames(seconds, seed=9, scenario=name)
         pipeline = _pipeline()
         pipeline.feed(b"".join(frames))
-        out[name] = pipeline.decoder.stats.errors + pipeline.decoder.stats.dropped
+        out[name] = pipeline.stats.errors + pipeline.stats.dropped
     return out
 
 

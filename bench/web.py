@@ -44,6 +44,7 @@ def cpu_s(pid: int) -> float:
 def tap_cost_us(samples: int = 51_000) -> float:
     """WebTap.on_sample per sample, in this process, on the simulator's samples."""
     from fusion.boards import load_board
+    from fusion.estimators import make_estimator
     from fusion.sim import SCENARIOS, FlightSimulator
     from gateway.config import load_config
     from gateway.pipeline import build_pipeline
@@ -55,7 +56,7 @@ def tap_cost_us(samples: int = 51_000) -> float:
     block = FlightSimulator(SCENARIOS["hover"], calibration, cfg.rate_hz, 0).next_block(samples)
     rows = [(i / cfg.rate_hz, tuple(int(c) for c in counts), calibration.apply(counts))
             for i, counts in enumerate(block.counts.tolist())]
-    attitude = pipeline.estimator.update(rows[0][2], 1 / cfg.rate_hz)
+    attitude = make_estimator(cfg.estimator).update(rows[0][2], 1 / cfg.rate_hz)
     tap = WebTap(pipeline, cfg.rate_hz, cfg.estimator)
     start = time.perf_counter()
     for t_s, counts, sample in rows:

@@ -24,7 +24,7 @@ from gateway import __version__
 from gateway.commandline import add_pipeline_options, load_pipeline_config, serve, stopped_by_signal
 from gateway.files.capture import record_link
 from gateway.links import SOURCE_FORMS, open_link
-from gateway.runner import not_frames, run_live, summary
+from gateway.runner import run_live
 from gateway.web import add_web_option
 
 log = logging.getLogger("imu-gateway")
@@ -103,8 +103,8 @@ def _run(args: argparse.Namespace) -> int:
         link = record_link(link, args.record, cfg)
     pipeline = serve(cfg, calibration, link, run_live, track_arrivals=link.realtime, epoch_us=int(time.time() * 1e6),
                      config_path=args.config, overrides_by_default=True, web=args.web)
-    log.info("stopped: %s", summary(pipeline.decoder.stats, pipeline.clock.t_s))
-    why = not_frames(pipeline.decoder) if finite and stopped_by_signal() is None else None
+    log.info("stopped: %s", pipeline.summary())
+    why = pipeline.not_frames() if finite and stopped_by_signal() is None else None
     if why is not None:
         print(f"imu-gateway: error: {link.name}: {why}", file=sys.stderr)
         return 1

@@ -169,7 +169,7 @@ def serve(cfg: GatewayConfig, calibration: Calibration, link: S, loop: Loop[S],
         service = build_service(pipeline, endpoints, params_path, key, cfg.signing_unsigned_listeners)
         if web is not None:
             from gateway.web.view import WebView  # only when asked for: the page's server and its threads
-            view = WebView(web, pipeline, cfg, link)
+            view = WebView(web, pipeline, cfg, calibration.board, link)
     except UserError:
         link.close()
         for endpoint in endpoints:

@@ -41,6 +41,7 @@ _P2_TEXT = b"0123456789.+- "
 # bytes is not a recording of this IMU: random bytes decode a frame now and then (about one in
 # 33 kB), never this share (docs/recordings.md).
 MIN_FRAME_SHARE = 0.5
+NO_FRAMES_HINT = "no IMU frames: wrong baud rate, protocol or device?"
 
 
 class RawFrame(NamedTuple):
@@ -149,6 +150,14 @@ class DecoderStats:
         """The counters by field name, for logs and status messages."""
         return asdict(self)
 
+    def summary(self, span_s: float) -> str:
+        """One line a user reads at the end of a replay and in the live log (``span_s``: the sample clock's)."""
+        kinds = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in self.as_dict().items()
+                          if v and k not in ("frames", "dropped", "garbage_bytes"))
+        errors = f"{self.errors} decoder errors" + (f" ({kinds})" if kinds else "")
+        garbage = f", {self.garbage_bytes} garbage bytes" if self.garbage_bytes else ""
+        return f"{self.frames} frames, {errors}, {self.dropped} dropped{garbage}, span {span_s:.2f} s"
+
 
 class _Deframer:
     """Splits a byte stream into frame bodies and counts framing errors.
@@ -175,6 +184,16 @@ class _Deframer:
     def frame_share(self) -> float:
         """The share of the bytes fed that were accepted frames (1.0 before any byte)."""
         return self.frame_bytes / self.bytes_in if self.bytes_in else 1.0
+
+    @property
+    def pending_bytes(self) -> int:
+        """Bytes of an unfinished frame held for the next ``feed`` (at most ``max_pending_bytes``)."""
+        return len(self._buf)
+
+    @property
+    def max_pending_bytes(self) -> int:
+        """The most bytes ever held: one capped frame body and its start byte."""
+        return self._max_body + 1
 
     def _bodies(self, data: bytes) -> list[bytes]:
         self.bytes_in += len(data)
@@ -397,3 +416,17 @@ def make_decoder(protocol: int, variant: int | None = None) -> Protocol1Decoder 
             raise ValueError("protocol 2 has no variants")
         return Protocol2Decoder()
     raise ValueError(f"unknown protocol {protocol!r}, expected 1 or 2")
+
+
+def not_frames(decoder: Protocol1Decoder | Protocol2Decoder) -> str | None:
+    """Why a file that was read to its end is not a recording of this IMU, or None if it is one.
+
+    No frames at all, or frames that make up less than ``MIN_FRAME_SHARE`` of its bytes: random bytes
+    decode one now and then (docs/recordings.md).
+    """
+    if decoder.stats.frames == 0:
+        return f"{NO_FRAMES_HINT} ({decoder.stats.garbage_bytes} bytes of garbage)"
+    if decoder.frame_share < MIN_FRAME_SHARE:
+        return (f"{NO_FRAMES_HINT} (only {100 * decoder.frame_share:.1f} % of its {decoder.bytes_in} bytes are frames: "
+                f"{decoder.stats.frames} frames; a recording is at least {100 * MIN_FRAME_SHARE:.0f} % frames)")
+    return None

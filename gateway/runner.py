@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import gc
 import logging
-import math
 import select
 import selectors
 import socket
@@ -21,15 +20,12 @@ import threading
 import time
 from typing import Protocol, Sequence
 
-from gateway.framing import MIN_FRAME_SHARE, DecoderStats, Protocol1Decoder, Protocol2Decoder
+from gateway.framing import NO_FRAMES_HINT
 from gateway.links.base import Link
 from gateway.mavlink.endpoints import Endpoint
 from gateway.pipeline import Pipeline
-from gateway.screen import LinkLock
 
 log = logging.getLogger("imu-gateway")
-
-NO_FRAMES_HINT = "no IMU frames: wrong baud rate, protocol or device?"
 
 _MAX_WAIT_S = 0.05          # the loop wakes at least this often (a recording writes its chunk at a read)
 _PACED_READ_S = 0.02        # a source without a descriptor is read with this timeout
@@ -72,6 +68,10 @@ class Service(Pollable, Protocol):
     @property
     def endpoints(self) -> Sequence[Endpoint]: ...
 
+    @property
+    def busy(self) -> bool:
+        """Work left over from the last poll: poll again soon rather than at the next housekeeping."""
+
     def describe(self) -> str: ...
 
 
@@ -86,9 +86,7 @@ def _sockets(peers: Sequence[Service]) -> list[socket.socket]:
     found = []
     for peer in peers:
         for endpoint in peer.endpoints:
-            selectables = getattr(endpoint, "selectables", None)
-            if selectables is not None:
-                found.extend(selectables())
+            found.extend(endpoint.selectables())
     return found
 
 
@@ -155,7 +153,6 @@ class LiveLoop:
     def run(self) -> None:
         """Until ``stop`` is set or a finite source ends: bytes in, MAVLink out."""
         link, pipeline, stop = self.link, self.pipeline, self.stop
-        clock = pipeline.clock
         self.start = start = time.monotonic()
         self.last_frame = start
         self.next_idle = start + _IDLE_AFTER_S
@@ -196,8 +193,8 @@ class LiveLoop:
                         self._plan_wake(now)
                 elif self.was_connected != link.connected:
                     self.was_connected = link.connected
-                    if link.connected and pipeline.lock is not None:
-                        pipeline.lock.reset()      # a device back: its first bytes may be anything
+                    if link.connected:
+                        pipeline.link_back()      # its first bytes may be anything
                     next_timer = self.next_idle = now      # an outage shows at once, not after 1 s
                 if peers_ready:
                     poll_all(self.peers)
@@ -206,13 +203,13 @@ class LiveLoop:
                         self.next_housekeeping = now + _BUSY_REPOLL_S
                         next_timer = min(next_timer, self.next_housekeeping)
                 if not link.realtime:
-                    ahead_s = start + clock.t_s - time.monotonic()
+                    ahead_s = start + pipeline.t_s - time.monotonic()
                     if ahead_s > 0:
                         stop.wait(ahead_s)
                 if now >= next_timer - _TIMER_SLACK_S:
                     next_timer = self._timers(now)
                 if link.at_end:
-                    pipeline.feed_frames(pipeline.decoder.flush())
+                    pipeline.flush()
                     log.info("%s: end of input", link.name)
                     return
         finally:
@@ -235,22 +232,20 @@ class LiveLoop:
         The earliest arrival is the frame's IMU time plus the least lateness seen lately, so a frame
         never waits for the loop; frames between go through together when the loop wakes.
         """
-        publisher, clock = self.pipeline.publisher, self.pipeline.clock
-        lateness_s = now - self.start - clock.t_s
+        pipeline = self.pipeline
+        lateness_s = now - self.start - pipeline.t_s
         floor_s = min(lateness_s, self.lateness_floor_s + (now - self._floor_at) * _FLOOR_RISE)
         self.lateness_floor_s, self._floor_at = floor_s, now
-        ahead = publisher.samples_until_due() if publisher is not None else 0.0
-        if ahead < _DEFER_MIN_SAMPLES:
+        due_s = pipeline.next_due_s(_DEFER_MIN_SAMPLES)
+        if due_s is None:
             self.defer_until = 0.0
             return
-        # the due frame is ceil(ahead) samples after the newest
-        due_in_s = (math.ceil(ahead) if ahead < 1e9 else 1e9) * clock.period_s
-        wake = self.start + clock.t_s + due_in_s + floor_s - _DEFER_MARGIN_S - self.wake_late_s
+        wake = self.start + due_s + floor_s - _DEFER_MARGIN_S - self.wake_late_s
         self.defer_until = min(wake, now + _MAX_DEFER_S)
 
     def _peers_busy(self) -> bool:
         """A service left work for later (its poll budget ran out, a parameter list is streaming)."""
-        return any(getattr(peer, "busy", False) for peer in self.peers)
+        return any(peer.busy for peer in self.peers)
 
     def _feed(self, data: bytes, now: float) -> None:
         try:
@@ -283,7 +278,7 @@ class LiveLoop:
 
     def _timers(self, now: float) -> float:
         """Run what is due within the slack; returns when the next one is due at the latest."""
-        link, publisher, clock = self.link, self.pipeline.publisher, self.pipeline.clock
+        link = self.link
         soon = now + _TIMER_SLACK_S
         if soon >= self.next_idle:
             quiet_s = now - self.last_frame
@@ -295,8 +290,7 @@ class LiveLoop:
                     else:   # a hang-up is seen at once, before any silence to speak of; the link says why
                         log.warning("no frames from %s while it is away: sensors reported unhealthy", link.name)
                     self.warned_quiet = True
-                if publisher is not None:
-                    publisher.on_idle(clock.t_s + quiet_s)
+                self.pipeline.on_idle(quiet_s)
             else:
                 self.next_idle = self.last_frame + _IDLE_AFTER_S + 1e-3
         if soon >= self.next_housekeeping:
@@ -305,8 +299,7 @@ class LiveLoop:
             self.next_housekeeping = now + (_BUSY_REPOLL_S if self._peers_busy() else _HOUSEKEEPING_EVERY_S)
         if soon >= self.next_log:
             self.next_log = now + _STATUS_EVERY_S
-            log.info("%s", "; ".join([summary(self.pipeline.decoder.stats, clock.t_s)]
-                                     + [peer.describe() for peer in self.peers]))
+            log.info("%s", "; ".join([self.pipeline.summary()] + [peer.describe() for peer in self.peers]))
         return min(self.next_idle, self.next_housekeeping, self.next_log)
 
 
@@ -316,28 +309,5 @@ def run_live(link: Link, pipeline: Pipeline, peers: Sequence[Service], stop: thr
     A real-time link's samples go on only once it carries consistent frames (:class:`LinkLock`).
     """
     if link.realtime:
-        pipeline.lock = LinkLock(pipeline.decoder)
+        pipeline.lock_to_link()
     LiveLoop(link, pipeline, peers, stop).run()
-
-
-def not_frames(decoder: Protocol1Decoder | Protocol2Decoder) -> str | None:
-    """Why a file that was read to its end is not a recording of this IMU, or None if it is one.
-
-    No frames at all, or frames that make up less than ``MIN_FRAME_SHARE`` of its bytes: random bytes
-    decode one now and then (docs/recordings.md).
-    """
-    if decoder.stats.frames == 0:
-        return f"{NO_FRAMES_HINT} ({decoder.stats.garbage_bytes} bytes of garbage)"
-    if decoder.frame_share < MIN_FRAME_SHARE:
-        return (f"{NO_FRAMES_HINT} (only {100 * decoder.frame_share:.1f} % of its {decoder.bytes_in} bytes are frames: "
-                f"{decoder.stats.frames} frames; a recording is at least {100 * MIN_FRAME_SHARE:.0f} % frames)")
-    return None
-
-
-def summary(stats: DecoderStats, span_s: float) -> str:
-    """One line a user reads at the end of a replay and in the live log."""
-    kinds = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in stats.as_dict().items()
-                      if v and k not in ("frames", "dropped", "garbage_bytes"))
-    errors = f"{stats.errors} decoder errors" + (f" ({kinds})" if kinds else "")
-    garbage = f", {stats.garbage_bytes} garbage bytes" if stats.garbage_bytes else ""
-    return f"{stats.frames} frames, {errors}, {stats.dropped} dropped{garbage}, span {span_s:.2f} s"

@@ -10,8 +10,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from gateway.mavlink import endpoints
-from gateway.mavlink.admission import dropped_summary
-from gateway.mavlink.endpoints import EndpointError, open_endpoint
+from gateway.mavlink.endpoints import EndpointError, dropped_summary, open_endpoint
 from tests.support import free_udp_port
 
 

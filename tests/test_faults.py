@@ -20,8 +20,7 @@ import pytest
 
 from bench import faults
 from bench.harness import RATE_HZ, Gateway, Listener, PtyDevice, flight_frames
-from gateway.framing import encode_protocol1
-from gateway.runner import NO_FRAMES_HINT
+from gateway.framing import NO_FRAMES_HINT, encode_protocol1
 
 ROOT = Path(__file__).parents[1]
 
@@ -83,8 +82,8 @@ def test_a_real_outage_keeps_its_length_in_time_live():
     for k in list(range(0, 1000, 10)) + list(range(resume, len(frames) - 10, 10)):
         pipeline.feed(b"".join(frames[k:k + 10]), (k + 10) / RATE_HZ)
     last = len(frames) - 11
-    assert abs(pipeline.clock.t_s - last / RATE_HZ) < 0.05
-    assert pipeline.decoder.stats.bad_counter == 0
+    assert abs(pipeline.t_s - last / RATE_HZ) < 0.05
+    assert pipeline.stats.bad_counter == 0
 
 
 def test_a_backlog_read_after_the_gateway_stalled_is_neither_an_outage_nor_a_time_shift():
@@ -101,8 +100,8 @@ def test_a_backlog_read_after_the_gateway_stalled_is_neither_an_outage_nor_a_tim
     stamps = []
     for first, end in reads:
         pipeline.feed(b"".join(frames[first:end]), end / RATE_HZ)   # the newest frame arrives when it is sent
-        stamps.append((end - 1, pipeline.clock.t_s))
-    assert pipeline.clock.index == len(frames) - 1           # the 408 queued frames were not taken for lost ones
+        stamps.append((end - 1, pipeline.t_s))
+    assert pipeline.sample_index == len(frames) - 1          # the 408 queued frames were not taken for lost ones
     assert all(abs(t_s - k / RATE_HZ) < 0.005 for k, t_s in stamps[-1000:])
 
 
@@ -116,9 +115,9 @@ def test_a_spike_in_one_sample_is_rejected_and_the_next_sample_accepted():
     spiked = (2270, 2308, 1950, 1938 + 1200, 1919, 1953)
     stream = b"".join(encode_protocol1(c, k) for k, c in enumerate([level] * 5 + [spiked] + [level] * 5))
     assert pipeline.feed(stream) == 11
-    assert pipeline.decoder.stats.implausible_jump == 1
-    assert pipeline.decoder.stats.frames == 10
-    assert pipeline.clock.index == 10        # the dropped sample keeps its slot in time
+    assert pipeline.stats.implausible_jump == 1
+    assert pipeline.stats.frames == 10
+    assert pipeline.sample_index == 10       # the dropped sample keeps its slot in time
 
 
 # ---------------------------------------------------------------- the device comes and goes

@@ -12,9 +12,7 @@ import pytest
 from bench import faults
 from bench.harness import flight_frames
 from gateway import cli
-from gateway.framing import MIN_FRAME_SHARE, encode_protocol1
-from gateway.runner import NO_FRAMES_HINT
-from gateway.screen import LinkLock
+from gateway.framing import MIN_FRAME_SHARE, NO_FRAMES_HINT, encode_protocol1
 
 
 def replay_exit(tmp_path: Path, path: Path, capsys) -> tuple[int, str]:
@@ -40,8 +38,8 @@ def test_a_real_recording_with_1_percent_of_its_bytes_replaced_replays(tmp_path,
     assert code == 0, err
     pipeline = faults._pipeline()
     pipeline.feed(stream)
-    assert pipeline.decoder.frame_share > MIN_FRAME_SHARE + 0.3
-    assert pipeline.decoder.stats.frames > 0.9 * len(frames)
+    assert pipeline.frame_share > MIN_FRAME_SHARE + 0.3
+    assert pipeline.stats.frames > 0.9 * len(frames)
 
 
 def test_mostly_garbage_around_real_frames_is_refused_too(tmp_path, capsys):
@@ -68,7 +66,7 @@ def test_a_file_source_of_mostly_garbage_exits_1_with_the_hint(tmp_path):
 def _samples(feed_chunks: list[bytes], lock: bool) -> int:
     pipeline = faults._pipeline()
     if lock:
-        pipeline.lock = LinkLock(pipeline.decoder)
+        pipeline.lock_to_link()
     out = []
     pipeline.add_tap(lambda t, counts, sample, attitude: out.append(t))
     for chunk in feed_chunks:

@@ -38,18 +38,18 @@ def test_every_estimator_gives_short_unique_names_with_units(tmp_path, estimator
 def test_estimator_parameters_retune_the_running_estimator(tmp_path):
     pipeline, store = table(tmp_path)
     assert store.set("EST_R_ANG", 300.0) is None
-    assert pipeline.estimator.settings.r_angle_deg2 == 300.0
+    assert pipeline.steering().estimator.settings.r_angle_deg2 == 300.0
 
 
 def test_calibration_parameters_replace_the_pipelines_calibration(tmp_path):
     pipeline, store = table(tmp_path)
-    before = pipeline.calibration.apply([2048] * 6)
+    before = pipeline.steering().calibration.apply([2048] * 6)
     assert store.set("CAL_AX_BIAS", 1.70) is None
-    after = pipeline.calibration.apply([2048] * 6)
+    after = pipeline.steering().calibration.apply([2048] * 6)
     assert after[0] == pytest.approx(3.28 * (2048 * 3.3 / 4096 - 1.70))
     assert after[1:] == before[1:]
     assert store.set("MNT_AXES", 213) is None          # swap x and y
-    swapped = pipeline.calibration.apply([2048] * 6)
+    swapped = pipeline.steering().calibration.apply([2048] * 6)
     assert swapped[0] == pytest.approx(after[1]) and swapped[3] == pytest.approx(after[4])
 
 

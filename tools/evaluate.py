@@ -155,7 +155,7 @@ def replay_through_gateway(trial: ReferenceTrial, calibration: Calibration, boar
 
     def tap(t_s: float, frame_counts: Sequence[int] | None, sample: Sequence[float], attitude: Attitude) -> None:
         samples.append(sample)
-        railed.append(pipeline.rails.mask)
+        railed.append(pipeline.railed_mask)
         stamps.append(t_s)
         attitudes.append(attitude)
 
@@ -168,8 +168,8 @@ def replay_through_gateway(trial: ReferenceTrial, calibration: Calibration, boar
     t = np.array(stamps)
     dt = np.diff(t, prepend=t[0] - 1.0 / trial.rate_hz)
     fed = Fed(np.array(samples, dtype=float), dt, np.array(railed, dtype=np.int64))
-    return GatewayReplay(fed, np.degrees(np.array(attitudes, dtype=float)), pipeline.rails.episodes,
-                         list(pipeline.rails.clip_counts))
+    return GatewayReplay(fed, np.degrees(np.array(attitudes, dtype=float)), pipeline.rail_episodes,
+                         list(pipeline.clip_counts))
 
 
 def _summary(trials: Sequence[ReferenceTrial], scores: dict[str, list[Score]]) -> str:

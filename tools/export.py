@@ -72,7 +72,7 @@ def export_rows(args: argparse.Namespace, out: TextIO) -> int:
         play_pipeline(source, pipeline, [], threading.Event(), Window())
     finally:
         source.close()
-    return pipeline.decoder.stats.frames
+    return pipeline.stats.frames
 
 
 def export(args: argparse.Namespace) -> int:

@@ -12,7 +12,6 @@ from pymavlink.dialects.v20 import common as mavlink
 from gateway.commandline import add_pipeline_options, load_pipeline_config
 from gateway.files import RecordingFile, open_recording, text
 from gateway.framing import DecoderStats, Protocol1Decoder, RawFrame, make_decoder
-from gateway.runner import summary
 from tools.replay import apply_capture_header
 
 SUMMARY = "show what a recording holds: span, rate, losses, channels"
@@ -104,7 +103,7 @@ def _inspect_bytes(recording: RecordingFile, protocol: int, variant: int | None,
         if span_s and not counters:
             rate += "; the stream has no frame counter, so frames lost on the way are not counted"
         span = f"span {span_s:.2f} s of arrival times"
-    return [summary(stats, span_s), span, rate, *channels.lines(volts_per_count)]
+    return [stats.summary(span_s), span, rate, *channels.lines(volts_per_count)]
 
 
 def _inspect_samples(recording: RecordingFile) -> list[str]:

@@ -26,8 +26,7 @@ from gateway.commandline import (
 from gateway.errors import UserError
 from gateway.files import RAW_CHUNK_BYTES, RecordingFile, open_recording
 from gateway.files.replay import PACED_RAW_CHUNK_BYTES, Progress, ReplaySource, Window, play_pipeline, play_tlog
-from gateway.framing import Protocol1Decoder, Protocol2Decoder
-from gateway.runner import not_frames, summary
+from gateway.pipeline import Pipeline
 from gateway.web import add_web_option
 
 SUMMARY = "replay a recording (capture, raw, txt, csv or tlog)"
@@ -132,8 +131,8 @@ def replay(args: argparse.Namespace) -> int:
         # a capture's arrival times steer the clock as they did live (outages keep their length)
         pipeline = serve(cfg, calibration, source, loop, track_arrivals=fmt == "capture", epoch_us=epoch_us,
                          config_path=args.config, web=args.web)
-    print(f"{args.path}: {summary(pipeline.decoder.stats, pipeline.clock.t_s)}")
-    return _replay_status(args.path, pipeline.decoder, args.loop)
+    print(f"{args.path}: {pipeline.summary()}")
+    return _replay_status(args.path, pipeline, args.loop)
 
 
 def _interrupted(path: str, looping: bool = False) -> bool:
@@ -147,11 +146,11 @@ def _interrupted(path: str, looping: bool = False) -> bool:
     return True
 
 
-def _replay_status(path: str, decoder: Protocol1Decoder | Protocol2Decoder, looping: bool) -> int:
+def _replay_status(path: str, pipeline: Pipeline, looping: bool) -> int:
     """130 after Ctrl-C, 1 for a file that decoded nothing or mostly garbage (with the likely cause), else 0."""
     if _interrupted(path, looping):
         return 130
-    why = not_frames(decoder)
+    why = pipeline.not_frames()
     if why is not None:
         print(f"imu-gateway: error: {path}: {why}", file=sys.stderr)
         return 1

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from typing import Callable, Iterator, NamedTuple, Sequence
 
 from gateway.files import RAW_CHUNK_BYTES, RecordingFile, text
-from gateway.framing import RawFrame, ValueFrame
+from gateway.framing import RawFrame
 from gateway.mavlink.endpoints import Endpoint
 from gateway.pipeline import Pipeline
 from gateway.runner import Pollable, poll_all
@@ -109,19 +109,6 @@ class _Pacer:
             self.stop.wait(min(ahead_s, _MAX_WAIT_S))
 
 
-def _feed_until(pipeline: Pipeline, frames: Sequence[RawFrame | ValueFrame], end_clock_s: float) -> int:
-    """Frames one at a time while the sample clock is not past ``end_clock_s``; returns how many went in.
-
-    Raw bytes have no times of their own, so only the clock tells where ``--end`` falls.
-    """
-    clock, feed_frames = pipeline.clock, pipeline.feed_frames
-    for fed, frame in enumerate(frames):
-        if clock.t_s > end_clock_s:
-            return fed
-        feed_frames((frame,))
-    return len(frames)
-
-
 def play_pipeline(source: ReplaySource, pipeline: Pipeline, peers: Sequence[Pollable],
                   stop: threading.Event, window: Window, loop: bool = False,
                   progress: Progress | None = None) -> None:
@@ -130,11 +117,9 @@ def play_pipeline(source: ReplaySource, pipeline: Pipeline, peers: Sequence[Poll
     ``end_s`` cuts at the item for captures (all of a chunk arrived at its time), at the row for
     text and at the frame for raw bytes.
     """
-    publisher, clock, stats = pipeline.publisher, pipeline.clock, pipeline.decoder.stats
-    decode, feed_frames = pipeline.decoder.feed, pipeline.feed_frames
     cut = math.isfinite(window.end_s)
     while True:
-        pacer, first_s, clock_start_s = _Pacer(window.speed, stop), None, clock.t_s
+        pacer, first_s, clock_start_s = _Pacer(window.speed, stop), None, pipeline.t_s
         next_poll = 0.0
         ended = False
         for item in source.items():
@@ -144,30 +129,27 @@ def play_pipeline(source: ReplaySource, pipeline: Pipeline, peers: Sequence[Poll
                 first_s = item.time_s if first_s is None else first_s
                 flight_s = item.time_s - first_s
             else:
-                flight_s = clock.t_s - clock_start_s
+                flight_s = pipeline.t_s - clock_start_s
             if flight_s > window.end_s:
                 break
             playing = flight_s >= window.start_s
-            pipeline.publisher = publisher if playing else None
+            pipeline.set_publishing(playing)
             if playing:
                 pacer.wait(flight_s)
             if isinstance(item.data, bytes):
-                frames: Sequence[RawFrame | ValueFrame] = decode(item.data)
                 if item.time_s is not None:
                     # on the clock's timeline, so a --loop pass goes on from where the last one ended
-                    feed_frames(frames, clock_start_s + flight_s)
+                    pipeline.feed(item.data, clock_start_s + flight_s)
                 elif cut:
-                    fed = _feed_until(pipeline, frames, clock_start_s + window.end_s)
-                    stats.frames -= len(frames) - fed
-                    ended = fed < len(frames)
+                    ended = pipeline.feed_until(item.data, clock_start_s + window.end_s)
                 else:
-                    feed_frames(frames)
+                    pipeline.feed(item.data)
             else:
                 frames = item.data
                 if cut and item.row_times_s is not None and first_s is not None:
                     frames = frames[:bisect.bisect_right(item.row_times_s, first_s + window.end_s)]
                     ended = len(frames) < len(item.data)
-                stats.frames += feed_frames(frames)
+                pipeline.feed_samples(frames)
             if progress is not None:
                 progress(flight_s)
             if ended:
@@ -176,7 +158,7 @@ def play_pipeline(source: ReplaySource, pipeline: Pipeline, peers: Sequence[Poll
             if now >= next_poll:
                 next_poll = now + _POLL_EVERY_S
                 poll_all(peers)
-        pipeline.publisher = publisher
+        pipeline.set_publishing(True)
         poll_all(peers)
         if not loop or stop.is_set():
             return

@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import os
 import re
+import socket
 import struct
 from typing import BinaryIO, Hashable, Iterator
 
@@ -65,6 +66,7 @@ class TlogWriter:
     """A MAVLink telemetry log: each packet after its 8-byte big-endian µs timestamp."""
 
     signed_listeners_only = False
+    admission = None
 
     def __init__(self, url: str, path: str) -> None:
         self.url = url
@@ -89,6 +91,9 @@ class TlogWriter:
         except OSError:
             self.send_errors += 1
         return []
+
+    def selectables(self) -> list[socket.socket]:
+        return []         # nothing arrives on a file: its poll flushes, at housekeeping
 
     def trust(self, client: Hashable) -> None:
         pass
@@ -117,6 +122,7 @@ class RotatingTlogWriter:
     """
 
     signed_listeners_only = False
+    admission = None
 
     def __init__(self, url: str, path: str, max_bytes: int | None = None, max_s: float | None = None) -> None:
         if max_bytes is None and max_s is None:
@@ -172,6 +178,9 @@ class RotatingTlogWriter:
 
     def poll(self) -> list[tuple[bytes, Hashable]]:
         return self._writer.poll()
+
+    def selectables(self) -> list[socket.socket]:
+        return []
 
     def trust(self, client: Hashable) -> None:
         pass

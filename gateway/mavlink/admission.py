@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import hashlib
 import time
-from typing import Iterable
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -84,12 +83,3 @@ class Admission:
         return f"{self.total} datagrams from non-clients dropped (" + ", ".join(
             f"{n} {reason}" for reason, n in self.dropped.items() if n) + ")"
 
-
-def dropped_summary(endpoints: Iterable[object]) -> str:
-    """``URL: N datagrams from non-clients dropped (by reason)`` for each endpoint that dropped any."""
-    parts = []
-    for endpoint in endpoints:
-        admission = getattr(endpoint, "admission", None)
-        if isinstance(admission, Admission) and admission.total:
-            parts.append(f"{getattr(endpoint, 'url', '?')}: {admission.summary()}")
-    return "; ".join(parts)

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import socket
 import time
-from typing import Hashable, Protocol, cast
+from typing import Hashable, Iterable, Protocol, cast
 
 from gateway.addresses import parse_host_port
 from gateway.errors import EndpointError
@@ -38,6 +38,8 @@ _TCP_BACKLOG_BYTES = 256 * 1024   # a client this far behind loses packets, whol
 
 
 class Endpoint(Protocol):
+    """What the publisher, the service and the live loop use of an output (this module's and the tlog's)."""
+
     url: str
 
     @property
@@ -46,11 +48,27 @@ class Endpoint(Protocol):
     # with signing on, a listener that has not sent a good signature gets nothing
     signed_listeners_only: bool
 
+    @property
+    def admission(self) -> Admission | None:
+        """Who may become a client (udpin), with its refusals counted; None where the handshake or the
+        user decides (tcpin, udpout, tlog)."""
+
     def send(self, packet: bytes, time_us: int) -> None: ...
     def send_to(self, packet: bytes, time_us: int, client: Hashable) -> None: ...
     def poll(self) -> list[tuple[bytes, Hashable]]: ...
+
+    def selectables(self) -> list[socket.socket]:
+        """The sockets whose readiness means ``poll`` has something to take: the live loop waits on
+        them ([] for a file, served by housekeeping alone)."""
+
     def trust(self, client: Hashable) -> None: ...
     def close(self) -> None: ...
+
+
+def dropped_summary(endpoints: Iterable[Endpoint]) -> str:
+    """``URL: N datagrams from non-clients dropped (by reason)`` for each endpoint that dropped any."""
+    return "; ".join(f"{endpoint.url}: {endpoint.admission.summary()}" for endpoint in endpoints
+                     if endpoint.admission is not None and endpoint.admission.total)
 
 
 def _listen_address(text: str, url: str) -> tuple[str, int]:
@@ -129,6 +147,8 @@ class _Listening:
 
 
 class _UdpEndpoint:
+    admission: Admission | None = None
+
     def __init__(self, url: str) -> None:
         self.url = url
         self.send_errors = 0
@@ -155,7 +175,6 @@ class _UdpEndpoint:
             self.send_errors += 1
 
     def selectables(self) -> list[socket.socket]:
-        """The sockets whose readiness means ``poll`` has something to take: the live loop waits on them."""
         return [self.sock]
 
     def close(self) -> None:
@@ -200,6 +219,8 @@ class UdpIn(_Listening, _UdpEndpoint):
     (:mod:`gateway.mavlink.admission`); the others are dropped, counted in ``admission.dropped``.
     """
 
+    admission: Admission
+
     def __init__(self, url: str, address: str) -> None:
         host, port = _listen_address(address, url)
         super().__init__(url)
@@ -236,6 +257,8 @@ class UdpIn(_Listening, _UdpEndpoint):
 
 class TcpIn(_Listening):
     """Serves several TCP clients; each gets every packet, or loses whole ones when it falls behind."""
+
+    admission = None      # the TCP handshake admits: a forged address cannot complete it
 
     def __init__(self, url: str, address: str) -> None:
         self.url = url

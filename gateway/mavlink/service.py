@@ -25,17 +25,17 @@ import os
 import time
 from collections import OrderedDict, deque
 from pathlib import Path
-from typing import Callable, Hashable, Sequence
+from typing import Callable, Hashable, Protocol, Sequence
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from fusion.boards import Calibration
+from fusion.estimators.base import Estimator
 from gateway.errors import UserError
 from gateway.mavlink.accel_calibration import AccelCalibration, LevelCalibration
-from gateway.mavlink.admission import dropped_summary
 from gateway.mavlink.commands import CommandProtocol, QuietProtocols
 from gateway.mavlink.component_metadata import ComponentMetadata
-from gateway.mavlink.endpoints import Endpoint
+from gateway.mavlink.endpoints import Endpoint, dropped_summary
 from gateway.mavlink.ftp import FtpProtocol
 from gateway.mavlink.gyro_calibration import GyroCalibration, Tappable
 from gateway.mavlink.param_protocol import ParamProtocol
@@ -96,9 +96,8 @@ class MavlinkService:
             publisher.sign(signing_key, int((time.time() - 1420070400) * 1e5))
             for endpoint in self.endpoints:
                 endpoint.signed_listeners_only = not unsigned_listeners
-                admission = getattr(endpoint, "admission", None)
-                if admission is not None and not unsigned_listeners:
-                    admission.require_signature(signing_key)
+                if endpoint.admission is not None and not unsigned_listeners:
+                    endpoint.admission.require_signature(signing_key)
         self.router = Router(publisher.identity, self.endpoints, signing_key, lambda: publisher.time_us)
         self.stats = self.router.stats
         self.responder = Responder(publisher)
@@ -232,17 +231,28 @@ def board_key(board_path: str) -> str:
     return board_path if board_path.startswith("config/") else str(Path(board_path).resolve())
 
 
-def build_service(pipeline, endpoints: Sequence[Endpoint], params_path: str | None,
+class Steerable(Tappable, Protocol):
+    """What of the pipeline (:class:`gateway.pipeline.Pipeline`) the service steers."""
+
+    @property
+    def sample_rate_hz(self) -> float: ...
+
+    def steering(self) -> tuple[Publisher | None, Estimator, Calibration]: ...
+    def set_calibration(self, calibration: Calibration) -> None: ...
+
+
+def build_service(pipeline: Steerable, endpoints: Sequence[Endpoint], params_path: str | None,
                   signing_key: bytes | None = None, unsigned_listeners: bool = False) -> MavlinkService:
     """The parameter table over a running pipeline (overrides applied) and the service answering for it."""
-    publisher = pipeline.publisher
-    calibration = CalibrationParams(pipeline.calibration, install=pipeline.set_calibration)
-    cal = pipeline.calibration
-    store = ParamStore(calibration.params() + estimator_params(pipeline.estimator)
+    publisher, estimator, cal = pipeline.steering()
+    if publisher is None:
+        raise ValueError("a MAVLink service needs a pipeline built with outputs (endpoints, even none)")
+    calibration = CalibrationParams(cal, install=pipeline.set_calibration)
+    store = ParamStore(calibration.params() + estimator_params(estimator)
                        + rate_params(publisher.defaults_hz, publisher.set_default_rate),
                        params_path, board_key=board_key(cal.board.path),
                        range_key=f"{board_key(cal.board.path)} {cal.accel_range}")
     store.load()
     return MavlinkService(publisher, store, endpoints, pipeline, calibration=lambda: calibration.calibration,
-                          sample_rate_hz=pipeline.clock.rate_hz, signing_key=signing_key,
+                          sample_rate_hz=pipeline.sample_rate_hz, signing_key=signing_key,
                           unsigned_listeners=unsigned_listeners)

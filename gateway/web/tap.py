@@ -111,7 +111,7 @@ class WebTap:
         steps = 1 if self._prev_t_s is None else max(1, round((t_s - self._prev_t_s) / self._period_s))
         self._prev_t_s = t_s
         dt_s = steps * self._period_s
-        railed = self.pipeline.rails.mask if counts is not None else 0
+        railed = self.pipeline.railed_mask if counts is not None else 0
         raw = self._raw.update(sample, dt_s, railed)
         if self._wanted is not self._running_names:
             self._follow_watchers()
@@ -134,7 +134,7 @@ class WebTap:
         for name, a in self._latest.items():
             estimates[name] = _degrees(a)
         point = {"t": round(t_s, 4), "fused": _degrees(attitude), "est": estimates,
-                 "vib": [round(v, 4) for v in vibration], "clip": list(self.pipeline.rails.clip_counts)}
+                 "vib": [round(v, 4) for v in vibration], "clip": list(self.pipeline.clip_counts)}
         with self.changed:
             self.seq += 1
             self.points.append((self.seq, point))

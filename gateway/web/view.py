@@ -30,6 +30,7 @@ from importlib import resources
 from typing import Any
 from urllib.parse import parse_qs, urlsplit
 
+from fusion.boards import Board
 from fusion.estimators import ESTIMATORS
 from fusion.estimators.baselines import AccelOnly
 from gateway import __version__
@@ -103,14 +104,14 @@ class LinkHealth:
 class WebView:
     """The page's server and the tap feeding it; ``close()`` stops both."""
 
-    def __init__(self, address: tuple[str, int], pipeline: Pipeline, cfg: GatewayConfig, link: Link | Any) -> None:
+    def __init__(self, address: tuple[str, int], pipeline: Pipeline, cfg: GatewayConfig, board: Board,
+                 link: Link | Any) -> None:
         self.tap = WebTap(pipeline, cfg.rate_hz, cfg.estimator)
-        self.health = LinkHealth(pipeline.decoder.stats, link)
+        self.health = LinkHealth(pipeline.stats, link)
         self.health_seq = 0
         self.closing = False
         self.files = _static_files()
         self.clients = threading.BoundedSemaphore(MAX_CLIENTS)
-        board = pipeline.calibration.board
         self.info = {
             "session": f"{os.getpid()}-{time.time():.3f}", "version": __version__,
             "estimator": cfg.estimator, "estimators": list(ESTIMATORS), "right_default": AccelOnly.name,
