@@ -80,7 +80,7 @@ class Router:
         self.stats.received += 1
         if self.signing_key is None:
             return True
-        if msg._signed:
+        if msg.get_signed():
             if self._replayed(msg) and name in WRITE_MESSAGES:
                 self.stats.refused_replayed += 1
                 self._warn_once("replayed", name, header, request.endpoint)
@@ -104,7 +104,7 @@ class Router:
         target_comp = getattr(msg, "target_component", 0)
         for_us = target_sys in (0, self.ident.sysid) and target_comp in (0, self.ident.compid)
         only_us = target_sys == self.ident.sysid and target_comp == self.ident.compid
-        if not only_us and (self.signing_key is None or msg._signed):
+        if not only_us and (self.signing_key is None or msg.get_signed()):
             self._forward(request.endpoint, msg)
         return for_us
 

@@ -183,8 +183,12 @@ class MavlinkService:
         if parser.buf_len() + len(data) > CLIENT_BUFFER_BYTES:
             self.stats.over_budget += 1
             return
+        # pymavlink has no public way to queue bytes without parsing them (parse_char parses one
+        # message at once) nor to free what it parsed (only once its buffer is empty, which a
+        # client that keeps sending never lets happen): its parser's buf and buf_index are used
+        # as tests/test_pymavlink_use.py pins them
         if parser.buf_index:
-            del parser.buf[:parser.buf_index]     # pymavlink frees its buffer only once it is empty
+            del parser.buf[:parser.buf_index]
             parser.buf_index = 0
         parser.buf.extend(data)
         if key not in self._in_turn:
