@@ -12,13 +12,14 @@ import math
 import signal
 import sys
 import threading
-from typing import Any, Callable, Protocol, Sequence, TypeVar
+from typing import Any, Callable, Sequence, TypeVar
 
 from fusion.boards import ACCEL_RANGES, Calibration, load_board
 from fusion.estimators import DEFAULT_ESTIMATOR, ESTIMATORS
 from fusion.estimators import summary as estimator_summary
 from gateway.config import COMPONENTS, GatewayConfig, load_config
 from gateway.errors import UserError
+from gateway.links.base import Source
 from gateway.mavlink.endpoints import Endpoint, open_endpoint
 from gateway.mavlink.parameters import default_params_path
 from gateway.mavlink.service import build_service, load_signing_key
@@ -26,15 +27,6 @@ from gateway.pipeline import Pipeline, build_pipeline
 from gateway.runner import Service
 
 log = logging.getLogger("imu-gateway")
-
-
-class Source(Protocol):
-    """What ``serve`` needs of what it plays: a live link, or a recording opened for replay."""
-
-    @property
-    def name(self) -> str: ...
-
-    def close(self) -> None: ...
 
 
 S = TypeVar("S", bound=Source)

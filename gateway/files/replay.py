@@ -59,6 +59,9 @@ class Window:
 class ReplaySource:
     """A recording as the pipeline takes it in; ``items()`` starts it from the beginning each time (``--loop``)."""
 
+    reconnects = 0      # as a link's (links.base.Source): the web view shows them
+    recorder = None
+
     def __init__(self, recording: RecordingFile, chunk_bytes: int = RAW_CHUNK_BYTES) -> None:
         self.recording, self.chunk_bytes = recording, chunk_bytes
         self.path, self.format, self.name = recording.path, recording.format, recording.name

@@ -16,11 +16,38 @@ class LinkError(UserError):
     """A source that cannot be opened, named with the reason."""
 
 
-class Link(Protocol):
-    """What the live loop reads from (read-only members, so wrappers such as the recorder fit)."""
+class Recorder(Protocol):
+    """A capture being written as the link is read (``run --record``): what the web view shows of it."""
+
+    path: str
+
+    @property
+    def failed(self) -> bool:
+        """The disk failed and recording stopped (the gateway went on)."""
+
+    @property
+    def chunks(self) -> int: ...
+
+
+class Source(Protocol):
+    """What ``serve`` and the web view need of what is played: a live link, or a recording played back."""
 
     @property
     def name(self) -> str: ...
+
+    @property
+    def reconnects(self) -> int:
+        """Times the link was (re)opened after a loss or a wait at start (0 for a recording)."""
+
+    @property
+    def recorder(self) -> Recorder | None:
+        """Where the bytes read are recorded (``run --record``), or None."""
+
+    def close(self) -> None: ...
+
+
+class Link(Source, Protocol):
+    """What the live loop reads from (read-only members, so wrappers such as the recorder fit)."""
 
     @property
     def at_end(self) -> bool:
@@ -30,10 +57,6 @@ class Link(Protocol):
     def realtime(self) -> bool:
         """Bytes come at the IMU's own pace (a port, a socket, the simulator); a file's come at once,
         so the live loop paces it on the sample clock."""
-
-    @property
-    def reconnects(self) -> int:
-        """Times the link was (re)opened after a loss or a wait at start."""
 
     @property
     def connected(self) -> bool:
@@ -49,8 +72,6 @@ class Link(Protocol):
         """The descriptor the live loop waits on; None for a source without one (the simulator, a
         file) or while a device is away."""
 
-    def close(self) -> None: ...
-
 
 class Reconnecting(ABC):
     """A link that reopens its device or connection once a second after losing it.
@@ -61,6 +82,7 @@ class Reconnecting(ABC):
 
     at_end = False
     realtime = True
+    recorder = None
     RETRY_S = 1.0
     _OPEN_ERRORS: tuple[type[Exception], ...] = (OSError,)
 

@@ -11,6 +11,7 @@ class FileLink:
     """Read in small pieces, so that pacing on the sample clock (``run --source file:``) is smooth."""
 
     reconnects = 0
+    recorder = None
     connected = True
     realtime = False
 

@@ -17,6 +17,7 @@ class SimLink:
     at_end = False
     realtime = True
     reconnects = 0
+    recorder = None
     connected = True
 
     def __init__(self, calibration: Calibration, rate_hz: float, scenario: str = "flight",

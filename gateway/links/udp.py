@@ -13,6 +13,7 @@ class UdpInLink:
     connected = True
     realtime = True
     reconnects = 0
+    recorder = None
 
     def __init__(self, host: str, port: int) -> None:
         self.name = f"udpin:{host}:{port}"

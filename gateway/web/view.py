@@ -37,7 +37,7 @@ from gateway import __version__
 from gateway.config import GatewayConfig
 from gateway.errors import UserError
 from gateway.framing import DecoderStats
-from gateway.links.base import Link
+from gateway.links.base import Source
 from gateway.peerlog import escape_peer_text, peer_log
 from gateway.pipeline import Pipeline
 from gateway.web.tap import HISTORY_S, PUSH_HZ, WebTap
@@ -76,7 +76,7 @@ def _static_files() -> dict[str, tuple[bytes, str]]:
 class LinkHealth:
     """Frames/s and the decoder's counters, measured once a second on the wall clock."""
 
-    def __init__(self, stats: DecoderStats, link: Link | Any) -> None:
+    def __init__(self, stats: DecoderStats, link: Source) -> None:
         self.stats, self.link = stats, link
         self._frames, self._at = stats.frames, time.monotonic()
         self.latest: dict[str, Any] = self.measure()
@@ -89,13 +89,13 @@ class LinkHealth:
         errors = {k: v for k, v in counters.items() if k not in ("frames", "dropped", "garbage_bytes")}
         self.latest = {"frames_per_s": round(rate, 1), "frames": counters["frames"],
                        "dropped": counters["dropped"], "errors": errors, "error_total": self.stats.errors,
-                       "garbage_bytes": counters["garbage_bytes"], "reconnects": getattr(self.link, "reconnects", 0),
+                       "garbage_bytes": counters["garbage_bytes"], "reconnects": self.link.reconnects,
                        "recording": self._recording()}
         return self.latest
 
     def _recording(self) -> dict[str, Any] | None:
         """``run --record``: where to, and whether the capture still takes the bytes."""
-        recorder = getattr(self.link, "recorder", None)
+        recorder = self.link.recorder
         if recorder is None:
             return None
         return {"path": recorder.path, "failed": recorder.failed, "chunks": recorder.chunks}
@@ -105,7 +105,7 @@ class WebView:
     """The page's server and the tap feeding it; ``close()`` stops both."""
 
     def __init__(self, address: tuple[str, int], pipeline: Pipeline, cfg: GatewayConfig, board: Board,
-                 link: Link | Any) -> None:
+                 link: Source) -> None:
         self.tap = WebTap(pipeline, cfg.rate_hz, cfg.estimator)
         self.health = LinkHealth(pipeline.stats, link)
         self.health_seq = 0
