@@ -4,8 +4,8 @@
 ``tools/`` and register themselves as entry points of the group
 ``imu_gateway.commands`` (pyproject.toml), so the gateway package never
 imports the tools layer. Only the command being run is imported: ``run``
-does not load the offline tools (it does load scipy, through the default
-estimator).
+does not load the offline tools, nor scipy (its estimators and the
+vibration filter need numpy only).
 """
 
 from __future__ import annotations

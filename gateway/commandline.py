@@ -160,7 +160,8 @@ def serve(cfg: GatewayConfig, calibration: Calibration, link: S, loop: Loop[S],
         params_path = cfg.params_file or (default_params_path(config_path) if overrides_by_default else None)
         service = build_service(pipeline, endpoints, params_path, key, cfg.signing_unsigned_listeners)
         if web is not None:
-            from gateway.web.view import WebView  # only when asked for: the page's server and its threads
+            # only when asked for: http.server and ssl add ~35 ms to a 0.3 s start (gateway/web/__init__.py)
+            from gateway.web.view import WebView
             view = WebView(web, pipeline, cfg, calibration.board, link)
     except UserError:
         link.close()

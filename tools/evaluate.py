@@ -27,6 +27,7 @@ from fusion.sim import SCENARIOS, scenario_trial
 from gateway.commandline import positive_float
 from gateway.config import load_config
 from gateway.errors import UserError
+from gateway.files import open_recording
 from gateway.framing import encode_protocol1
 from gateway.pipeline import Pipeline, build_pipeline
 
@@ -118,7 +119,6 @@ def _trials(args: argparse.Namespace, calibration: Calibration) -> list[Referenc
     if args.reference_channel is not None:
         if len(args.paths) != 1:
             raise UserError("--reference-channel scores one rig recording at a time")
-        from gateway.files import open_recording
         variant = None if args.frame_variant == "auto" else int(args.frame_variant)
         recording = open_recording(args.paths[0]).read(rate_hz=args.rate_hz, frame_variant=variant)
         return [potentiometer_trial(args.paths[0], recording.t_s, recording.counts, calibration,

@@ -21,6 +21,8 @@ import numpy as np
 from gateway.clock import SampleClock
 from gateway.errors import UserError
 from gateway.files import capture, text
+from gateway.files.reading import open_binary, open_text
+from gateway.files.tlog import iter_packets
 from gateway.framing import Protocol1Decoder, RawFrame, encode_protocol1
 
 FORMATS = ("capture", "raw", "txt", "csv", "tlog")
@@ -67,25 +69,6 @@ def write_raw(path: str, counts: np.ndarray) -> None:
     """N×6 counts as protocol-1 bytes with frame counters, as ``cat /dev/rfcomm0 > PATH`` records them."""
     with open(path, "wb") as file:
         file.write(b"".join(encode_protocol1(c, i % 256) for i, c in enumerate(counts.tolist())))
-
-
-def open_binary(path: str) -> BinaryIO:
-    """A recording opened for reading, with the path in the error."""
-    try:
-        return open(path, "rb")
-    except OSError as exc:
-        raise UserError(f"{path}: cannot read ({exc.strerror})") from None
-
-
-def open_text(path: str) -> TextIO:
-    """A text recording opened for reading, with the path in the error.
-
-    Bytes that are not ASCII come through as surrogates, so the reader can name their line.
-    """
-    try:
-        return open(path, encoding="ascii", errors="surrogateescape", newline="")
-    except OSError as exc:
-        raise UserError(f"{path}: cannot read ({exc.strerror})") from None
 
 
 def read_capture_header(path: str) -> capture.CaptureHeader:
@@ -144,8 +127,6 @@ class RecordingFile:
 
     def packets(self) -> Iterator[tuple[int, bytes]]:
         """A tlog's ``(time_us, packet)``."""
-        from gateway.files.tlog import iter_packets  # tlog builds on this module's open_binary
-
         self.close()
         if self.format != "tlog":
             raise UserError(f"{self.path}: a {self.format} file holds no MAVLink packets")

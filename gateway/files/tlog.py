@@ -17,7 +17,7 @@ import struct
 from typing import BinaryIO, Hashable, Iterator
 
 from gateway.errors import EndpointError
-from gateway.files import open_binary
+from gateway.files.reading import open_binary
 
 log = logging.getLogger("imu-gateway")
 

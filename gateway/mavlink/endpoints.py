@@ -25,6 +25,7 @@ from typing import Hashable, Iterable, Protocol, cast
 
 from gateway.addresses import parse_host_port
 from gateway.errors import EndpointError
+from gateway.files.tlog import open_tlog
 from gateway.mavlink.admission import Admission
 from gateway.peerlog import escape_peer_text, peer_log
 
@@ -363,9 +364,7 @@ def open_endpoint(url: str) -> Endpoint:
             return UdpIn(url, rest)
         if scheme == "tcpin":
             return TcpIn(url, rest)
-        if scheme == "tlog":
-            # the tlog format (writing, rotating, reading) lives with the other file formats
-            from gateway.files.tlog import open_tlog
+        if scheme == "tlog":      # the tlog format (writing, rotating, reading) lives with the other file formats
             return open_tlog(url, rest)
     raise EndpointError(
         f"output {url!r} not understood: use udpout:HOST:PORT, udpin:[HOST:]PORT, tcpin:[HOST:]PORT "

@@ -1,14 +1,16 @@
 """The web view (``--web [HOST:]PORT``): a read-only page of the live attitude, traces and link health.
 
-Only the flag lives here, so that ``run --help`` does not import the server
-(and scipy) unless ``--web`` is given: :mod:`gateway.web.view` has the rest.
+Only the flag lives here, so that ``run`` imports the server (http.server,
+ssl: a tenth of its start-up) only when ``--web`` is given: :mod:`gateway.web.view`
+has the rest.
 """
 
 from __future__ import annotations
 
 import argparse
 
-from gateway.mavlink.endpoints import EndpointError, parse_host_port
+from gateway.addresses import parse_host_port
+from gateway.errors import EndpointError
 
 WEB_HELP = ("serve the web view (two 3-D helicopters, traces, link health) at [HOST:]PORT; a bare PORT "
             "listens on 127.0.0.1 only, name a host (0.0.0.0) to let other machines see it")
