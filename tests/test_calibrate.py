@@ -28,8 +28,7 @@ from fusion.calibration_sim import (
     six_pose_recordings,
     still_recording,
 )
-from gateway.files import write_raw
-from gateway.files.text import write_report_text
+from tests.filetools import write_raw, write_report_text
 from tests.support import SCIENCE_GROUP
 
 pytestmark = SCIENCE_GROUP

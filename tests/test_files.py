@@ -18,8 +18,9 @@ from gateway.files import capture, detect_format, iter_capture_chunks, open_reco
 from gateway.files.capture import CaptureWriter, RecordingLink
 from gateway.files.replay import _Pacer
 from gateway.files.text import CSV_HEADER_LINE
-from gateway.files.tlog import MIN_PART_BYTES, TlogWriter, open_tlog, read_tlog
+from gateway.files.tlog import MIN_PART_BYTES, TlogWriter, open_tlog
 from gateway.links.sim import encode_block
+from tests.filetools import read_tlog
 from tests.support import HEADER, chunks_of, flight, write_capture
 
 

@@ -29,8 +29,8 @@ from pymavlink import mavutil
 
 from fusion.sim import SimBlock
 from gateway.files import iter_capture_chunks, open_recording
-from gateway.files.tlog import read_tlog
 from gateway.links.sim import encode_block
+from tests.filetools import read_tlog
 from tests.support import CHUNK_FRAMES, RATE_HZ, chunks_of, flight, free_udp_port, write_capture
 
 ROOT = Path(__file__).parents[1]

@@ -10,8 +10,7 @@ import pytest
 
 from fusion.calibration_sim import RATE_HZ, SimRecording
 from fusion.quality import thdn
-from gateway.files import write_raw
-from gateway.files.text import write_report_text
+from tests.filetools import write_raw, write_report_text
 from tests.support import SCIENCE_GROUP
 from tests.test_calibrate import run_cli
 

@@ -21,9 +21,8 @@ import numpy as np
 from gateway.clock import SampleClock
 from gateway.errors import UserError
 from gateway.files import capture, text
-from gateway.files.reading import open_binary, open_text
 from gateway.files.tlog import iter_packets
-from gateway.framing import Protocol1Decoder, RawFrame, encode_protocol1
+from gateway.framing import Protocol1Decoder, RawFrame
 
 FORMATS = ("capture", "raw", "txt", "csv", "tlog")
 EXTENSIONS = {".imucap": "capture", ".bin": "raw", ".raw": "raw", ".txt": "txt", ".dat": "txt",
@@ -65,10 +64,23 @@ def detect_format(path: str) -> str:
                     f"extensions: {', '.join(EXTENSIONS)})")
 
 
-def write_raw(path: str, counts: np.ndarray) -> None:
-    """N×6 counts as protocol-1 bytes with frame counters, as ``cat /dev/rfcomm0 > PATH`` records them."""
-    with open(path, "wb") as file:
-        file.write(b"".join(encode_protocol1(c, i % 256) for i, c in enumerate(counts.tolist())))
+def open_binary(path: str) -> BinaryIO:
+    """A recording opened for reading, with the path in the error."""
+    try:
+        return open(path, "rb")
+    except OSError as exc:
+        raise UserError(f"{path}: cannot read ({exc.strerror})") from None
+
+
+def open_text(path: str) -> TextIO:
+    """A text recording opened for reading, with the path in the error.
+
+    Bytes that are not ASCII come through as surrogates, so the reader can name their line.
+    """
+    try:
+        return open(path, encoding="ascii", errors="surrogateescape", newline="")
+    except OSError as exc:
+        raise UserError(f"{path}: cannot read ({exc.strerror})") from None
 
 
 def read_capture_header(path: str) -> capture.CaptureHeader:

@@ -107,8 +107,3 @@ class TxtWriter:
               attitude: Sequence[float]) -> None:
         self.file.write(" ".join(f"{v:.6f}" for v in volts) + f" {t_s:.6f} 0\n")
 
-
-def write_report_text(path: str, t_s: np.ndarray, volts: np.ndarray) -> None:
-    """The report's 8 whitespace-separated columns: six channels in volts, time (s), unused."""
-    rows = np.column_stack([volts, t_s, np.zeros(len(t_s))])
-    np.savetxt(path, rows, fmt="%.6f")

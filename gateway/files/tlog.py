@@ -3,7 +3,7 @@
 A tlog is each packet after its 8-byte big-endian timestamp in µs. This
 module is the format's one owner: ``TlogWriter`` writes it (an output
 endpoint, ``--out tlog:PATH``), ``RotatingTlogWriter`` cuts it into parts,
-``iter_packets``/``read_tlog`` read it back. Packets are cut by
+``iter_packets`` reads it back. Packets are cut by
 their MAVLink length fields, with no dialect needed, so any tlog replays.
 """
 
@@ -17,7 +17,6 @@ import struct
 from typing import BinaryIO, Hashable, Iterator
 
 from gateway.errors import EndpointError
-from gateway.files.reading import open_binary
 
 log = logging.getLogger("imu-gateway")
 
@@ -103,12 +102,6 @@ class TlogWriter:
             self.file.close()
         except OSError as exc:
             log.error("%s: closing the log failed (%s)", self.url, exc.strerror)
-
-
-def read_tlog(path: str) -> Iterator[tuple[int, bytes]]:
-    """The packets of the tlog at ``path``."""
-    with open_binary(path) as file:
-        yield from iter_packets(file, path)
 
 
 class RotatingTlogWriter:
