@@ -38,7 +38,7 @@ from gateway.framing import MIN_FRAME_SHARE, DecoderStats, Protocol1Decoder, Pro
 log = logging.getLogger("imu-gateway")
 
 RANGE_MARGIN = 3.0
-# the boards' 4th-order anti-aliasing low-pass (the report's 160 Hz): no channel moves faster than a
+# the boards' 4th-order anti-aliasing low-pass (docs/conventions.md §1): no channel moves faster than a
 # sine of its full rated range at this frequency, 2π f A per second
 ANTI_ALIAS_HZ = 160.0
 # a board file without gyro_range_dps: the gyro's range is taken as this share of the ADC's span

@@ -1,4 +1,4 @@
-"""``imu-gateway calibrate``: a board file from bench recordings (the report's §6.2.3, and the tumble)."""
+"""``imu-gateway calibrate``: a board file from bench recordings (docs/calibration.md: tumble, sensitivity, rig)."""
 
 from __future__ import annotations
 
@@ -62,7 +62,7 @@ def register(sub: argparse._SubParsersAction, summary: str) -> None:
     rig = methods.add_parser(
         "rig", help="the report's method: one axis against a potentiometer on a 1-DOF rig",
         description="Fit (bias, k) of one axis by minimising the RMS error between its angle and the rig's "
-                    "potentiometer (report §6.2.3.2). The rig angle is pitch for ax/wy, roll for ay/wx, yaw "
+                    "potentiometer (docs/calibration.md §3). The rig angle is pitch for ax/wy, roll for ay/wx, yaw "
                     "for wz and tilt from level for az, positive in the sense of docs/conventions.md §3 "
                     "(--reverse otherwise).")
     rig.add_argument("recording", metavar="REC", help="recording with the potentiometer on one channel")
@@ -89,7 +89,7 @@ def register(sub: argparse._SubParsersAction, summary: str) -> None:
     sensitivity = methods.add_parser(
         "sensitivity", help="accelerometer bias by g-select sensitivity variation (Table 6.5)",
         description="Bias of each accelerometer axis as the intercept of its still output against the "
-                    "range's sensitivity (report §6.2.3.1); k is the datasheet's. Do not move the board "
+                    "range's sensitivity (docs/calibration.md §2); k is the datasheet's. Do not move the board "
                     "between recordings.")
     sensitivity.add_argument("recordings", nargs="+", metavar="REC",
                              help="still recordings, one per range: 1.5g 2g 4g 6g in that order unless --ranges")

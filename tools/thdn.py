@@ -1,4 +1,4 @@
-"""``imu-gateway thdn``: THD+N of the acquisition channel from recordings of a sine (report §6.2.2.3)."""
+"""``imu-gateway thdn``: THD+N of the acquisition channel from recordings of a sine (docs/calibration.md §5)."""
 
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ examples:
 
 Feed the channel a sine from a function generator (within the ADC's 0-3.3 V) and record a few
 seconds per frequency. THD+N = (total power - power at the test frequency) / power at the test
-frequency (eq. 2.15), from the spectrum; it is printed as a fraction (the report's unit) and in dB.
+frequency (docs/conventions.md §5), from the spectrum; it is printed as a fraction (the report's unit) and in dB.
 """
 
 
