@@ -168,13 +168,16 @@ def test_wrong_payload_length_is_rejected(length):
 
 def test_frame_without_end_byte_is_bounded_and_stream_recovers():
     decoder = Protocol1Decoder()
-    decoder.feed(b"\xff")
+    decoder.feed(b"\xff\x01")
+    assert decoder.pending_bytes == 2                   # an unfinished frame waits for its end byte ...
     for _ in range(100):
-        assert decoder.feed(b"\x01" * 100) == []
+        assert decoder.feed(b"\x01" * 10) == []
+        assert decoder.pending_bytes <= decoder.max_pending_bytes == 21    # ... never past one capped body
     assert decoder.feed(encode_protocol1(PLAIN, 9)) == [RawFrame(PLAIN, 9)]
+    assert decoder.pending_bytes == 0
     assert decoder.stats.bad_length == 1
     # Past the longest possible escaped body (20 bytes) the rest is discarded as garbage.
-    assert decoder.stats.garbage_bytes == 100 * 100 - 20
+    assert decoder.stats.garbage_bytes == 1 + 100 * 10 - 20
 
 
 def test_concatenated_frames_with_no_gaps():
