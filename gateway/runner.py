@@ -194,7 +194,7 @@ class LiveLoop:
                 elif self.was_connected != link.connected:
                     self.was_connected = link.connected
                     if link.connected:
-                        pipeline.link_back()      # its first bytes may be anything
+                        pipeline.link_back()      # a device back: its first bytes may be anything
                     next_timer = self.next_idle = now      # an outage shows at once, not after 1 s
                 if peers_ready:
                     poll_all(self.peers)
@@ -306,7 +306,7 @@ class LiveLoop:
 def run_live(link: Link, pipeline: Pipeline, peers: Sequence[Service], stop: threading.Event) -> None:
     """Until ``stop`` is set: bytes in, MAVLink out; heartbeats go on when the link goes quiet.
 
-    A real-time link's samples go on only once it carries consistent frames (:class:`LinkLock`).
+    A real-time link's samples go on only once it carries consistent frames (:class:`gateway.screen.LinkLock`).
     """
     if link.realtime:
         pipeline.lock_to_link()
