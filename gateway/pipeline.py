@@ -88,12 +88,13 @@ class Pipeline:
         before its ``--start``)."""
         self._publish = self._publisher if on else None
 
+    def _decode(self, data: bytes) -> Sequence[RawFrame | ValueFrame]:
+        frames: Sequence[RawFrame | ValueFrame] = self._decoder.feed(data)
+        return self._lock.admit(frames) if self._lock is not None else frames
+
     def feed(self, data: bytes, arrival_s: float | None = None) -> int:
         """Bytes from the link (arrival time on the monotonic clock, live only) → samples out."""
-        frames: Sequence[RawFrame | ValueFrame] = self._decoder.feed(data)
-        if self._lock is not None:
-            frames = self._lock.admit(frames)
-        return self.feed_frames(frames, arrival_s)
+        return self.feed_frames(self._decode(data), arrival_s)
 
     def feed_until(self, data: bytes, end_t_s: float) -> bool:
         """Bytes in, a frame at a time while the sample clock is not past ``end_t_s``; True once it is.
@@ -101,9 +102,7 @@ class Pipeline:
         Raw bytes have no times of their own, so only the clock tells where a replay's ``--end``
         falls; the frames after it are not counted.
         """
-        frames: Sequence[RawFrame | ValueFrame] = self._decoder.feed(data)
-        if self._lock is not None:
-            frames = self._lock.admit(frames)
+        frames = self._decode(data)
         clock = self._clock
         for fed, frame in enumerate(frames):
             if clock.t_s > end_t_s:
