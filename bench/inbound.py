@@ -283,7 +283,7 @@ def run(seconds: float, floods: list[str], endpoints: list[str]) -> list[dict]:
                         settle_until = time.monotonic() + 10.0
                         while time.time() - watcher.accepted_at < 1.5 and time.monotonic() < settle_until:
                             time.sleep(0.05)
-                        gateway.kill9()
+                        gateway.kill()
                         result["kill_after_s"] = time.time() - watcher.accepted_at
                         accepted = {n: watcher.accepted[n] for n in info["names"] if n in watcher.accepted}
                         result["lost"] = lost_values(tmp / PARAMS_FILE, accepted)

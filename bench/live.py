@@ -120,7 +120,7 @@ def live_run(frames: list[bytes], per_write: int, warmup_s: float = 2.0) -> dict
 
 def final_counts(gateway: Gateway) -> dict[str, int]:
     """The gateway's own frame, error and drop counts from its last log line."""
-    stopped = re.search(r"stopped: (\d+) frames, (\d+) decoder errors.*?, (\d+) dropped", gateway.log())
+    stopped = re.search(r"stopped: (\d+) frames, (\d+) decoder errors.*?, (\d+) dropped", gateway.stderr())
     frames, errors, dropped = (int(g) for g in stopped.groups()) if stopped else (-1, -1, -1)
     return {"gateway_frames": frames, "errors": errors, "dropped": dropped}
 

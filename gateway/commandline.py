@@ -12,13 +12,14 @@ import math
 import signal
 import sys
 import threading
-from typing import Any, Callable, Protocol, Sequence, TypeVar
+from typing import Any, Callable, Sequence, TypeVar
 
 from fusion.boards import ACCEL_RANGES, Calibration, load_board
 from fusion.estimators import DEFAULT_ESTIMATOR, ESTIMATORS
 from fusion.estimators import summary as estimator_summary
 from gateway.config import COMPONENTS, GatewayConfig, load_config
 from gateway.errors import UserError
+from gateway.links.base import Source
 from gateway.mavlink.endpoints import Endpoint, open_endpoint
 from gateway.mavlink.param_file import default_params_path
 from gateway.mavlink.service import build_service, load_signing_key
@@ -26,15 +27,6 @@ from gateway.pipeline import Pipeline, build_pipeline
 from gateway.runner import Service
 
 log = logging.getLogger("imu-gateway")
-
-
-class Source(Protocol):
-    """What ``serve`` needs of what it plays: a live link, or a recording opened for replay."""
-
-    @property
-    def name(self) -> str: ...
-
-    def close(self) -> None: ...
 
 
 S = TypeVar("S", bound=Source)
@@ -168,8 +160,9 @@ def serve(cfg: GatewayConfig, calibration: Calibration, link: S, loop: Loop[S],
         params_path = cfg.params_file or (default_params_path(config_path) if overrides_by_default else None)
         service = build_service(pipeline, endpoints, params_path, key, cfg.signing_unsigned_listeners)
         if web is not None:
-            from gateway.web.view import WebView  # only when asked for: the page's server and its threads
-            view = WebView(web, pipeline, cfg, link)
+            # only when asked for: http.server and ssl add ~35 ms to a 0.3 s start (gateway/web/__init__.py)
+            from gateway.web.view import WebView
+            view = WebView(web, pipeline, cfg, calibration.board, link)
     except UserError:
         link.close()
         for endpoint in endpoints:

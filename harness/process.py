@@ -83,8 +83,6 @@ class Gateway:
         """The gateway's log so far."""
         return self.err_path.read_text(errors="replace")
 
-    log = stderr            # bench/faults.py's name for it
-
     def wait_for_log(self, text: str, timeout_s: float = START_TIMEOUT_S) -> float:
         """Monotonic time at which ``text`` was first seen in the log; AssertionError if the gateway
         exits or the time is up first."""
@@ -131,8 +129,6 @@ class Gateway:
         if self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait(5)
-
-    kill9 = kill            # bench/faults.py's name for it
 
     def __enter__(self: _G) -> _G:
         return self

@@ -20,8 +20,6 @@ from fusion.calibration import (
     fit_six_position,
     rig_reference_deg,
 )
-from gateway.files import write_raw
-from gateway.files.text import write_report_text
 from tests.calibration_sim import (
     RATE_HZ,
     REPORT_MARKS_DEG,
@@ -30,6 +28,7 @@ from tests.calibration_sim import (
     six_pose_recordings,
     still_recording,
 )
+from tests.filetools import write_raw, write_report_text
 from tests.support import SCIENCE_GROUP
 
 pytestmark = SCIENCE_GROUP

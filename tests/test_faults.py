@@ -19,8 +19,7 @@ from pathlib import Path
 import pytest
 
 from bench import faults
-from gateway.framing import encode_protocol1
-from gateway.runner import NO_FRAMES_HINT
+from gateway.framing import NO_FRAMES_HINT, encode_protocol1
 from harness.device import RATE_HZ, PtyDevice, flight_frames
 from harness.listeners import Listener
 from harness.process import Gateway
@@ -85,8 +84,8 @@ def test_a_real_outage_keeps_its_length_in_time_live():
     for k in list(range(0, 1000, 10)) + list(range(resume, len(frames) - 10, 10)):
         pipeline.feed(b"".join(frames[k:k + 10]), (k + 10) / RATE_HZ)
     last = len(frames) - 11
-    assert abs(pipeline.clock.t_s - last / RATE_HZ) < 0.05
-    assert pipeline.decoder.stats.bad_counter == 0
+    assert abs(pipeline.t_s - last / RATE_HZ) < 0.05
+    assert pipeline.stats.bad_counter == 0
 
 
 def test_a_backlog_read_after_the_gateway_stalled_is_neither_an_outage_nor_a_time_shift():
@@ -103,8 +102,8 @@ def test_a_backlog_read_after_the_gateway_stalled_is_neither_an_outage_nor_a_tim
     stamps = []
     for first, end in reads:
         pipeline.feed(b"".join(frames[first:end]), end / RATE_HZ)   # the newest frame arrives when it is sent
-        stamps.append((end - 1, pipeline.clock.t_s))
-    assert pipeline.clock.index == len(frames) - 1           # the 408 queued frames were not taken for lost ones
+        stamps.append((end - 1, pipeline.t_s))
+    assert pipeline.sample_index == len(frames) - 1          # the 408 queued frames were not taken for lost ones
     assert all(abs(t_s - k / RATE_HZ) < 0.005 for k, t_s in stamps[-1000:])
 
 
@@ -118,9 +117,9 @@ def test_a_spike_in_one_sample_is_rejected_and_the_next_sample_accepted():
     spiked = (2270, 2308, 1950, 1938 + 1200, 1919, 1953)
     stream = b"".join(encode_protocol1(c, k) for k, c in enumerate([level] * 5 + [spiked] + [level] * 5))
     assert pipeline.feed(stream) == 11
-    assert pipeline.decoder.stats.implausible_jump == 1
-    assert pipeline.decoder.stats.frames == 10
-    assert pipeline.clock.index == 10        # the dropped sample keeps its slot in time
+    assert pipeline.stats.implausible_jump == 1
+    assert pipeline.stats.frames == 10
+    assert pipeline.sample_index == 10       # the dropped sample keeps its slot in time
 
 
 # ---------------------------------------------------------------- the device comes and goes
@@ -213,13 +212,13 @@ def test_tcp_ground_stations_one_after_another_are_answered_from_the_same_wait(t
                     conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255, autoreconnect=False)
                     break
                 except OSError:
-                    assert time.monotonic() < deadline and gateway.proc.poll() is None, gateway.log()
+                    assert time.monotonic() < deadline and gateway.proc.poll() is None, gateway.stderr()
                     time.sleep(0.2)
             try:
                 assert conn.wait_heartbeat(timeout=10)
                 conn.mav.param_request_read_send(1, 1, b"SR_ATTITUDE", -1)
                 reply = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=5)
-                assert reply is not None and reply.param_id == "SR_ATTITUDE", gateway.log()
+                assert reply is not None and reply.param_id == "SR_ATTITUDE", gateway.stderr()
             finally:
                 conn.close()
     finally:

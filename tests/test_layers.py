@@ -27,14 +27,8 @@ LAYERS = ("fusion", "gateway", "tools", "harness", "bench")   # bottom to top; t
 
 # (file, module it imports inside a function): why the import cannot sit at the module's top
 ALLOWED_FUNCTION_IMPORTS: dict[tuple[str, str], str] = {
-    ("gateway/commandline.py", "gateway.web.view"): "being removed (wt21a)",
-    ("gateway/files/__init__.py", "gateway.files.tlog"): "being removed (wt21a)",
-    ("gateway/links/__init__.py", "gateway.links.sim"): "being removed (wt21a)",
-    ("gateway/links/__init__.py", "gateway.links.tcp"): "being removed (wt21a)",
-    ("gateway/links/__init__.py", "gateway.links.udp"): "being removed (wt21a)",
-    ("gateway/links/__init__.py", "gateway.links.file"): "being removed (wt21a)",
-    ("gateway/links/__init__.py", "gateway.links.serial_port"): "being removed (wt21a)",
-    ("gateway/mavlink/endpoints.py", "gateway.files.tlog"): "being removed (wt21a)",
+    ("gateway/commandline.py", "gateway.web.view"):
+        "the web server (http.server, ssl) only with --web: 30 ms of every gateway start otherwise",
 }
 
 

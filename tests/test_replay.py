@@ -29,10 +29,10 @@ from pymavlink import mavutil
 
 from fusion.sim import SimBlock
 from gateway.files import iter_capture_chunks, open_recording
-from gateway.files.tlog import read_tlog
 from gateway.links.sim import encode_block
 from harness.device import RATE_HZ, flight
 from harness.process import free_port
+from tests.filetools import read_tlog
 from tests.support import CHUNK_FRAMES, chunks_of, write_capture
 
 ROOT = Path(__file__).parents[1]

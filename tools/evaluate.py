@@ -28,6 +28,7 @@ from fusion.trials import scenario_trial
 from gateway.commandline import positive_float
 from gateway.config import load_config
 from gateway.errors import UserError
+from gateway.files import open_recording
 from gateway.framing import encode_protocol1
 from gateway.pipeline import Pipeline, build_pipeline
 
@@ -119,7 +120,6 @@ def _trials(args: argparse.Namespace, calibration: Calibration) -> list[Referenc
     if args.reference_channel is not None:
         if len(args.paths) != 1:
             raise UserError("--reference-channel scores one rig recording at a time")
-        from gateway.files import open_recording
         variant = None if args.frame_variant == "auto" else int(args.frame_variant)
         recording = open_recording(args.paths[0]).read(rate_hz=args.rate_hz, frame_variant=variant)
         return [potentiometer_trial(args.paths[0], recording.t_s, recording.counts, calibration,
@@ -156,7 +156,7 @@ def replay_through_gateway(trial: ReferenceTrial, calibration: Calibration, boar
 
     def tap(t_s: float, frame_counts: Sequence[int] | None, sample: Sequence[float], attitude: Attitude) -> None:
         samples.append(sample)
-        railed.append(pipeline.rails.mask)
+        railed.append(pipeline.railed_mask)
         stamps.append(t_s)
         attitudes.append(attitude)
 
@@ -169,8 +169,8 @@ def replay_through_gateway(trial: ReferenceTrial, calibration: Calibration, boar
     t = np.array(stamps)
     dt = np.diff(t, prepend=t[0] - 1.0 / trial.rate_hz)
     fed = Fed(np.array(samples, dtype=float), dt, np.array(railed, dtype=np.int64))
-    return GatewayReplay(fed, np.degrees(np.array(attitudes, dtype=float)), pipeline.rails.episodes,
-                         list(pipeline.rails.clip_counts))
+    return GatewayReplay(fed, np.degrees(np.array(attitudes, dtype=float)), pipeline.rail_episodes,
+                         list(pipeline.clip_counts))
 
 
 def _summary(trials: Sequence[ReferenceTrial], scores: dict[str, list[Score]]) -> str:

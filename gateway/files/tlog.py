@@ -3,7 +3,7 @@
 A tlog is each packet after its 8-byte big-endian timestamp in µs. This
 module is the format's one owner: ``TlogWriter`` writes it (an output
 endpoint, ``--out tlog:PATH``), ``RotatingTlogWriter`` cuts it into parts,
-``iter_packets``/``read_tlog`` read it back. Packets are cut by
+``iter_packets`` reads it back. Packets are cut by
 their MAVLink length fields, with no dialect needed, so any tlog replays.
 """
 
@@ -12,11 +12,11 @@ from __future__ import annotations
 import logging
 import os
 import re
+import socket
 import struct
 from typing import BinaryIO, Hashable, Iterator
 
 from gateway.errors import EndpointError
-from gateway.files import open_binary
 
 log = logging.getLogger("imu-gateway")
 
@@ -65,6 +65,7 @@ class TlogWriter:
     """A MAVLink telemetry log: each packet after its 8-byte big-endian µs timestamp."""
 
     signed_listeners_only = False
+    admission = None
 
     def __init__(self, url: str, path: str) -> None:
         self.url = url
@@ -90,6 +91,9 @@ class TlogWriter:
             self.send_errors += 1
         return []
 
+    def selectables(self) -> list[socket.socket]:
+        return []         # nothing arrives on a file: its poll flushes, at housekeeping
+
     def trust(self, client: Hashable) -> None:
         pass
 
@@ -98,12 +102,6 @@ class TlogWriter:
             self.file.close()
         except OSError as exc:
             log.error("%s: closing the log failed (%s)", self.url, exc.strerror)
-
-
-def read_tlog(path: str) -> Iterator[tuple[int, bytes]]:
-    """The packets of the tlog at ``path``."""
-    with open_binary(path) as file:
-        yield from iter_packets(file, path)
 
 
 class RotatingTlogWriter:
@@ -117,6 +115,7 @@ class RotatingTlogWriter:
     """
 
     signed_listeners_only = False
+    admission = None
 
     def __init__(self, url: str, path: str, max_bytes: int | None = None, max_s: float | None = None) -> None:
         if max_bytes is None and max_s is None:
@@ -172,6 +171,9 @@ class RotatingTlogWriter:
 
     def poll(self) -> list[tuple[bytes, Hashable]]:
         return self._writer.poll()
+
+    def selectables(self) -> list[socket.socket]:
+        return []
 
     def trust(self, client: Hashable) -> None:
         pass
