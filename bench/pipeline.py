@@ -21,7 +21,9 @@ from gateway.clock import SampleClock
 from gateway.framing import Protocol1Decoder
 from gateway.links.sim import encode_block
 from gateway.mavlink.endpoints import open_endpoint
-from gateway.mavlink.publisher import DEFAULT_RATES_HZ, Identity, Publisher
+from gateway.mavlink.packer import Identity
+from gateway.mavlink.publisher import Publisher
+from gateway.mavlink.schedule import DEFAULT_RATES_HZ
 from gateway.screen import FrameScreen
 
 RATE_HZ = 510.0

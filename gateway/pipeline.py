@@ -14,7 +14,8 @@ from gateway.config import GatewayConfig
 from gateway.framing import DecoderStats, Protocol1Decoder, Protocol2Decoder, RawFrame, ValueFrame, make_decoder
 from gateway.framing import not_frames as _not_frames
 from gateway.mavlink.endpoints import Endpoint
-from gateway.mavlink.publisher import Identity, Publisher
+from gateway.mavlink.packer import Identity
+from gateway.mavlink.publisher import Publisher
 from gateway.screen import FrameScreen, LinkLock
 
 # (t_s, counts or None, calibrated sample, attitude) for each sample, e.g. for export or scoring

@@ -7,7 +7,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from gateway.config import ConfigError, load_config, shipped_defaults
-from gateway.mavlink.publisher import DEFAULT_RATES_HZ
+from gateway.mavlink.schedule import DEFAULT_RATES_HZ
 
 
 def write(tmp_path, text):

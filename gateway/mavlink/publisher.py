@@ -17,12 +17,8 @@ from fusion.saturation import RailDetector
 from gateway.framing import DecoderStats
 from gateway.mavlink.endpoints import Endpoint
 from gateway.mavlink.packer import FORMATS, Identity, LinkPackers
-from gateway.mavlink.schedule import DEFAULT_RATES_HZ, LinkRates, Schedule
+from gateway.mavlink.schedule import LinkRates, Schedule
 from gateway.mavlink.telemetry import Telemetry
-
-# DEFAULT_RATES_HZ and Identity are still taken from here by bench/pipeline.py, gateway/pipeline.py,
-# gateway/mavlink/routing.py and tests/test_config.py (their homes: schedule.py, packer.py)
-__all__ = ["DEFAULT_RATES_HZ", "Identity", "Publisher"]
 
 
 class Publisher:

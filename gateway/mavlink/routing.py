@@ -18,7 +18,7 @@ from typing import Callable, Sequence
 from pymavlink.dialects.v20 import common as mavlink
 
 from gateway.mavlink.endpoints import Endpoint
-from gateway.mavlink.publisher import Identity
+from gateway.mavlink.packer import Identity
 from gateway.mavlink.responder import Request
 
 log = logging.getLogger("imu-gateway")
