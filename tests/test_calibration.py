@@ -1,4 +1,5 @@
-"""Board files and calibration: Table 6.6 values, mounting, and the fast path against the matrix form."""
+"""Board files and calibration: the shipped boards' values (docs/conventions.md §4), mounting, and the fast
+path against the matrix form."""
 
 from __future__ import annotations
 

@@ -95,7 +95,7 @@ def test_param_list_read_and_set_apply_persist_and_survive_a_restart(start, tmp_
     names = set(params)
     assert {"CAL_AX_BIAS", "CAL_AX_K", "CAL_WZ_BIAS", "MNT_AXES", "SR_ATTITUDE"} <= names
     assert all(len(n) <= 16 for n in names)
-    assert params["CAL_AX_BIAS"].param_value == pytest.approx(1.83)        # TS2 4g, Table 6.6
+    assert params["CAL_AX_BIAS"].param_value == pytest.approx(1.83)        # TS2 4g (docs/conventions.md §4)
     # every value REAL32 holding its number, integers too (clients disagree on how to decode an INT32)
     assert (params["MNT_AXES"].param_type, params["MNT_AXES"].param_value) == (mavlink2.MAV_PARAM_TYPE_REAL32, 123)
 

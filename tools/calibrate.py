@@ -87,7 +87,7 @@ def register(sub: argparse._SubParsersAction, summary: str) -> None:
     rig.set_defaults(func=_refusals_are_user_errors(calibrate_rig))
 
     sensitivity = methods.add_parser(
-        "sensitivity", help="accelerometer bias by g-select sensitivity variation (Table 6.5)",
+        "sensitivity", help="accelerometer bias by g-select sensitivity variation (docs/calibration.md §2)",
         description="Bias of each accelerometer axis as the intercept of its still output against the "
                     "range's sensitivity (docs/calibration.md §2); k is the datasheet's. Do not move the board "
                     "between recordings.")

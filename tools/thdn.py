@@ -21,9 +21,9 @@ SUMMARY = "THD+N of one channel from recordings of a sine test signal"
 _EPILOG = """\
 examples:
   imu-gateway thdn 100Hz.txt --channel az                    THD+N of a 100 Hz sine on az
-  imu-gateway thdn 100Hz.bin --channel az --plot 100Hz.png   and its spectrum (Figure 6.33)
+  imu-gateway thdn 100Hz.bin --channel az --plot 100Hz.png   and its spectrum
   imu-gateway thdn sweep/ --channel az --sweep --plot thdn.png
-                                                             every recording in sweep/: Table 6.4, Figure 6.34
+                                                             every recording in sweep/ (docs/calibration.md §5)
 
 Feed the channel a sine from a function generator (within the ADC's 0-3.3 V) and record a few
 seconds per frequency. THD+N = (total power - power at the test frequency) / power at the test
