@@ -20,6 +20,8 @@ _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 class Rx(NamedTuple):
     t_ns: int       # kernel receive time, CLOCK_REALTIME ns (SO_TIMESTAMPNS)
     msg: Any        # pymavlink message
+    t: float        # when it was read, time.monotonic() s (to compare with the test's own clock)
+    raw: bytes      # the datagram it came in
 
 
 class Listener:
@@ -30,26 +32,31 @@ class Listener:
         self.sock.bind(("127.0.0.1", 0))
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
         self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
-        self.url = f"udpout:127.0.0.1:{self.sock.getsockname()[1]}"
+        self.port = self.sock.getsockname()[1]
+        self.url = f"udpout:127.0.0.1:{self.port}"   # what the gateway is told
         self.parser = mavlink2.MAVLink(None)
-        self.parser.robust_parsing = True
+        self.parser.robust_parsing = True            # bad bytes become BAD_DATA, kept like any message
         self.received: list[Rx] = []
 
-    def collect(self, until_monotonic: float, stop: Callable[[Rx], bool] | None = None) -> None:
+    def collect(self, until_monotonic: float, stop: Callable[[Rx], bool] | None = None) -> list[Rx]:
+        """Receive until ``time.monotonic() >= until_monotonic`` or ``stop(rx)``; returns what arrived."""
+        got: list[Rx] = []
         while (left := until_monotonic - time.monotonic()) > 0:
             if not select.select([self.sock], [], [], min(left, 0.05))[0]:
                 continue
             data, ancillary, _, _ = self.sock.recvmsg(65536, 64)
-            t_ns = time.time_ns()
+            t_ns, now = time.time_ns(), time.monotonic()
             for level, kind, payload in ancillary:
                 if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS:
                     sec, nsec = struct.unpack("qq", payload[:16])
                     t_ns = sec * 1_000_000_000 + nsec
             for msg in self.parser.parse_buffer(data) or []:
-                rx = Rx(t_ns, msg)
+                rx = Rx(t_ns, msg, now, data)
+                got.append(rx)
                 self.received.append(rx)
                 if stop is not None and stop(rx):
-                    return
+                    return got
+        return got
 
     def wait_for(self, mtype: str, timeout_s: float, where: Callable[[Any], bool] = lambda m: True) -> Rx:
         found: list[Rx] = []
@@ -62,11 +69,24 @@ class Listener:
 
         self.collect(time.monotonic() + timeout_s, hit)
         if not found:
-            raise AssertionError(f"no {mtype} within {timeout_s} s")
+            raise AssertionError(f"no {mtype} within {timeout_s} s (got {self.types()})")
         return found[0]
 
     def of(self, mtype: str) -> list[Rx]:
         return [rx for rx in self.received if rx.msg.get_type() == mtype]
+
+    def messages(self, mtype: str, after: float = -1.0, before: float = float("inf")) -> list[Any]:
+        """The ``mtype`` messages read within [after, before) (time.monotonic() s)."""
+        return [rx.msg for rx in self.received if rx.msg.get_type() == mtype and after <= rx.t < before]
+
+    def arrivals(self, mtype: str, after: float = -1.0, before: float = float("inf")) -> list[float]:
+        return [rx.t for rx in self.received if rx.msg.get_type() == mtype and after <= rx.t < before]
+
+    def types(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for rx in self.received:
+            out[rx.msg.get_type()] = out.get(rx.msg.get_type(), 0) + 1
+        return out
 
     def clear(self) -> None:
         self.received.clear()

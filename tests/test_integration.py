@@ -14,7 +14,6 @@ from __future__ import annotations
 import os
 import re
 import select
-import socket
 import struct
 import subprocess
 import sys
@@ -22,7 +21,6 @@ import threading
 import time
 import tty
 from pathlib import Path
-from typing import Callable, NamedTuple
 
 import numpy as np
 import pytest
@@ -33,6 +31,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from fusion.boards import load_board
 from fusion.sim import SCENARIOS, FlightSimulator, SimBlock
 from gateway.links.sim import encode_block
+from harness.listeners import Listener
 from harness.process import ROOT, START_TIMEOUT_S, Gateway
 
 # real time: gateway subprocesses and their sockets
@@ -111,72 +110,6 @@ def rate_from_stamps(stamps_s: list[float]) -> float:
 
 
 # ---------------------------------------------------------------- the listener
-
-class Rx(NamedTuple):
-    t: float            # arrival, time.monotonic()
-    msg: object         # pymavlink message
-    raw: bytes          # the datagram
-
-
-class Listener:
-    """A ground station's UDP socket on 127.0.0.1, parsing datagrams with pymavlink."""
-
-    def __init__(self) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.port = self.sock.getsockname()[1]
-        self.url = f"udpout:127.0.0.1:{self.port}"   # what the gateway is told
-        self.parser = mavlink2.MAVLink(None)
-        self.parser.robust_parsing = True            # bad bytes become BAD_DATA, counted below
-        self.received: list[Rx] = []
-
-    def collect(self, until: float, stop: Callable[[Rx], bool] | None = None) -> list[Rx]:
-        """Receive until ``time.monotonic() >= until`` or ``stop(rx)``; returns what arrived."""
-        got: list[Rx] = []
-        while True:
-            left = until - time.monotonic()
-            if left <= 0:
-                return got
-            ready, _, _ = select.select([self.sock], [], [], min(left, 0.1))
-            if not ready:
-                continue
-            data = self.sock.recv(65536)
-            now = time.monotonic()
-            for msg in self.parser.parse_buffer(data) or []:
-                rx = Rx(now, msg, data)
-                got.append(rx)
-                self.received.append(rx)
-                if stop is not None and stop(rx):
-                    return got
-
-    def wait_for(self, mtype: str, timeout_s: float, where: Callable[[object], bool] = lambda m: True) -> Rx:
-        found: list[Rx] = []
-
-        def hit(rx: Rx) -> bool:
-            if rx.msg.get_type() == mtype and where(rx.msg):
-                found.append(rx)
-                return True
-            return False
-
-        self.collect(time.monotonic() + timeout_s, hit)
-        assert found, f"no {mtype} within {timeout_s} s (got {self.types()})"
-        return found[0]
-
-    def of(self, mtype: str, after: float = -1.0, before: float = float("inf")) -> list:
-        return [rx.msg for rx in self.received if rx.msg.get_type() == mtype and after <= rx.t < before]
-
-    def arrivals(self, mtype: str, after: float = -1.0, before: float = float("inf")) -> list[float]:
-        return [rx.t for rx in self.received if rx.msg.get_type() == mtype and after <= rx.t < before]
-
-    def types(self) -> dict[str, int]:
-        out: dict[str, int] = {}
-        for rx in self.received:
-            out[rx.msg.get_type()] = out.get(rx.msg.get_type(), 0) + 1
-        return out
-
-    def close(self) -> None:
-        self.sock.close()
-
 
 @pytest.fixture
 def listener():
@@ -363,7 +296,7 @@ def test_pty_serial_end_to_end_publishes_heartbeat_attitude_and_imu_at_their_rat
 
     assert "BAD_DATA" not in listener.types()
     assert {(rx.msg.get_srcSystem(), rx.msg.get_srcComponent()) for rx in listener.received} == {(1, 1)}
-    hb = listener.of("HEARTBEAT")
+    hb = listener.messages("HEARTBEAT")
     assert hb, f"no HEARTBEAT; got {listener.types()}\n{gw.stderr()}"
     assert all(m.type == mavlink2.MAV_TYPE_HELICOPTER and m.autopilot == mavlink2.MAV_AUTOPILOT_GENERIC
                for m in hb)
@@ -371,7 +304,7 @@ def test_pty_serial_end_to_end_publishes_heartbeat_attitude_and_imu_at_their_rat
     # rates over the steady part: from 1 s after the first frame to the last one
     t0, t1 = feeder.t_start + 1.0, feeder.t_end
     assert t1 - t0 >= 4.0
-    att = listener.of("ATTITUDE", t0, t1)
+    att = listener.messages("ATTITUDE", t0, t1)
     att_imu_hz = rate_from_stamps([m.time_boot_ms / 1e3 for m in att])
     assert 45 <= att_imu_hz <= 55, att_imu_hz
     # live, not batched: each ATTITUDE arrives soon after its frame was written (the median, so a
@@ -382,7 +315,7 @@ def test_pty_serial_end_to_end_publishes_heartbeat_attitude_and_imu_at_their_rat
     for mtype, stamp in (("RAW_IMU", lambda m: m.time_usec / 1e6),
                          ("SCALED_IMU", lambda m: m.time_boot_ms / 1e3),
                          ("HIGHRES_IMU", lambda m: m.time_usec / 1e6)):
-        hz = rate_from_stamps([stamp(m) for m in listener.of(mtype, t0, t1)])
+        hz = rate_from_stamps([stamp(m) for m in listener.messages(mtype, t0, t1)])
         assert 9 <= hz <= 11, (mtype, hz)
     for mtype in ("SYS_STATUS", "HEARTBEAT"):
         hz = rate_from_stamps(listener.arrivals(mtype, feeder.t_start, t1 + 0.1))
@@ -393,7 +326,7 @@ def test_pty_serial_end_to_end_publishes_heartbeat_attitude_and_imu_at_their_rat
     # sample 0 and time_boot_ms should line up at offset ~0;
     # the live clock is steered by arrival times, so the best offset is
     # searched within -0.2..+1 s and then required to be within 0.1 s.
-    offset, roll, pitch = attitude_rms_deg(listener.of("ATTITUDE"), block, range(-102, RATE_HZ + 1))
+    offset, roll, pitch = attitude_rms_deg(listener.messages("ATTITUDE"), block, range(-102, RATE_HZ + 1))
     print(f"\npty live: ATTITUDE {att_imu_hz:.2f} Hz (IMU time), median lag {1e3 * lag_s:.1f} ms; "
           f"vs truth after 1 s: roll {roll:.2f}°, pitch {pitch:.2f}° RMS at offset {offset} samples")
     assert roll < 3.0 and pitch < 3.0
@@ -415,7 +348,7 @@ def test_estimator_vqf_end_to_end_publishes_attitude_that_follows_the_flight(gat
     feeder = pty_serial.feed(frames_of(block))
     collect_while_feeding(listener, feeder)
     assert "BAD_DATA" not in listener.types()
-    att = listener.of("ATTITUDE")
+    att = listener.messages("ATTITUDE")
     assert len(att) >= 0.9 * 50 * 5.0, f"{len(att)} ATTITUDE in 5 s; got {listener.types()}\n{gw.stderr()}"
     offset, roll, pitch = attitude_rms_deg(att, block, range(-102, RATE_HZ + 1))
     print(f"\npty live, --estimator vqf: vs truth after 1 s: roll {roll:.2f}°, pitch {pitch:.2f}° RMS")
@@ -620,13 +553,13 @@ def test_corrupt_bytes_on_the_pty_are_counted_and_attitude_goes_on(gateway, pty_
     # no ATTITUDE lost to the damage: counted on IMU time, from 1 s to the flight's end (arrival times
     # would count how promptly this busy machine ran the gateway, not what the corruption cost)
     flight_ms = 1000 * len(block.t_s) / RATE_HZ
-    att_ms = [m.time_boot_ms for m in listener.of("ATTITUDE") if 1000 <= m.time_boot_ms < flight_ms]
+    att_ms = [m.time_boot_ms for m in listener.messages("ATTITUDE") if 1000 <= m.time_boot_ms < flight_ms]
     att_hz = len(att_ms) / (flight_ms / 1000 - 1.0)
     assert att_hz >= 48, att_hz
-    _, roll, pitch = attitude_rms_deg(listener.of("ATTITUDE"), block, range(-102, RATE_HZ + 1))
+    _, roll, pitch = attitude_rms_deg(listener.messages("ATTITUDE"), block, range(-102, RATE_HZ + 1))
     assert roll < 3.0 and pitch < 3.0, (roll, pitch)
 
-    live = listener.of("SYS_STATUS", after=feeder.t_start, before=feeder.t_end + 0.5)
+    live = listener.messages("SYS_STATUS", after=feeder.t_start, before=feeder.t_end + 0.5)
     counts = [m.errors_comm for m in live]
     print(f"\ncorrupt pty: {injected} errors injected; SYS_STATUS.errors_comm {counts} then {idle.msg.errors_comm} "
           f"(truncated {idle.msg.errors_count1}, bad escape {idle.msg.errors_count2}); ATTITUDE {att_hz:.1f} Hz")
@@ -647,7 +580,7 @@ def test_when_frames_stop_heartbeat_goes_on_and_sensors_turn_unhealthy(gateway, 
     stopped = feeder.t_end                            # the pty stays open, nothing more is written
     listener.collect(stopped + 4.2)
 
-    before = listener.of("SYS_STATUS", after=feeder.t_start, before=stopped)
+    before = listener.messages("SYS_STATUS", after=feeder.t_start, before=stopped)
     assert before and all(m.onboard_control_sensors_health & SENSORS == SENSORS for m in before), gw.stderr()
     unhealthy = [rx for rx in listener.received if rx.msg.get_type() == "SYS_STATUS" and rx.t > stopped
                  and rx.msg.onboard_control_sensors_health & SENSORS == 0]
@@ -662,8 +595,9 @@ def test_when_frames_stop_heartbeat_goes_on_and_sensors_turn_unhealthy(gateway, 
     assert gaps.max() < 2.2, gaps                     # QGroundControl gives up after ~3.5 s
     idle_gaps = np.diff(listener.arrivals("HEARTBEAT", after=stopped + 1.5))
     assert all(0.75 <= g <= 1.3 for g in idle_gaps), idle_gaps
-    assert all(m.system_status == mavlink2.MAV_STATE_CRITICAL for m in listener.of("HEARTBEAT", after=stopped + 1.5))
-    assert not listener.of("ATTITUDE", after=stopped + 0.5), "ATTITUDE published with no frames"
+    idle = listener.messages("HEARTBEAT", after=stopped + 1.5)
+    assert all(m.system_status == mavlink2.MAV_STATE_CRITICAL for m in idle)
+    assert not listener.messages("ATTITUDE", after=stopped + 0.5), "ATTITUDE published with no frames"
     assert gw.proc.poll() is None, "the gateway quit when frames stopped"
 
 
