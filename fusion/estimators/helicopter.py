@@ -87,6 +87,12 @@ ACTIVITY_WINDOW_S = 0.5         # averaging time of that RMS
 RAIL_HOLD_S = 0.25              # no tilt correction this long after a railed accelerometer sample
 RAIL_RECOVERY_S = 5.0           # how long the faster correction lasts after a railed gyro sample
 BIAS_MAX_DPS = 20.0             # the bias integral stays within this (a larger offset is a calibration fault)
+THRUST_TAU_S = 2.0              # averaging time of the gravity share of the force's rotation (flight detection)
+THRUST_SHARE = 0.125            # at this gravity share of the force's motion or less: in flight (none at twice it)
+THRUST_RATE_RADS = 0.1          # body rate (rad/s) under which the rotation says nothing (the share tends to 1)
+FLIGHT_LOWPASS_HZ = 0.075       # in flight, the NED force's low-pass: VQF's 3 s time constant (√2 / (2π · 3 s))
+FLIGHT_GAIN_PER_S = 1.0         # in flight, the tilt correction onto that low-pass (its state turns with the estimate)
+FLIGHT_BIAS_GAIN_PER_S2 = 0.01  # in flight, the bias integral's gain (slow against the low-pass's 3 s)
 ACCEL_MASK = 0b000111
 GYRO_MASK = 0b111000
 
@@ -227,6 +233,8 @@ class Helicopter:
         self.still = StillDetector()
         self._lp_state = [0.0] * 6      # z1, z2 of the N, E, D low-passes
         self._lp = (0.0, 0.0, 0.0)
+        self._flight_lp_state = [0.0] * 6
+        self._flight_lp = (0.0, 0.0, 0.0)
         self._dt_s = 0.0
         self._t_s = 0.0
         self._rate_rads = (0.0, 0.0, 0.0)
@@ -235,6 +243,10 @@ class Helicopter:
         self._activity_g2 = 0.0
         self._activity_c = 0.0
         self._logged_bias_dps = (math.inf, math.inf, math.inf)  # the bias last logged
+        self._force_body = (0.0, 0.0, 0.0)  # the still detector's low-passed force at the previous sample
+        self._force_ned = [0.0] * 6     # the NED force through the same two low-passes: 1st stage, 2nd stage
+        self._gravity_share = 1.0       # how much of the force's motion is the body's turning under gravity
+        self.flight = 0.0               # 0: the force follows gravity; 1: it stays fixed in the body (thrust)
 
     def configure(self, settings: HelicopterSettings) -> None:
         """New tuning from the next sample on; attitude, bias and filter states carry on."""
@@ -251,7 +263,12 @@ class Helicopter:
         f = -1.0
         # the low-pass starts in its steady state for 1 g straight up in NED (this sample may be vibrating)
         self._lp_state = [0.0, 0.0, 0.0, 0.0, (1.0 - b0) * f, (b0 - a2) * f]
+        self._flight_lp = b0, _, a2 = butterworth_lowpass(FLIGHT_LOWPASS_HZ, dt_s)
+        self._flight_lp_state = [0.0, 0.0, 0.0, 0.0, (1.0 - b0) * f, (b0 - a2) * f]
         self.still.start(sample)
+        self._force_body = (ax, ay, az)
+        f = math.sqrt(ax * ax + ay * ay + az * az)
+        self._force_ned = [0.0, 0.0, -f, 0.0, 0.0, -f]
         self._rate_rads = (sample[3] * _RAD, sample[4] * _RAD, sample[5] * _RAD)
         self._t_s = dt_s
         return quaternion_attitude(*self.q, *self._rate_rads)
@@ -263,6 +280,7 @@ class Helicopter:
         if dt_s != self._dt_s:
             self._dt_s = dt_s
             self._lp = butterworth_lowpass(s.accel_lowpass_hz, dt_s)
+            self._flight_lp = butterworth_lowpass(FLIGHT_LOWPASS_HZ, dt_s)
             self._activity_c = dt_s / (ACTIVITY_WINDOW_S + dt_s)
         ax, ay, az, gx, gy, gz = sample
         self._t_s += dt_s
@@ -308,6 +326,7 @@ class Helicopter:
         fn = r00 * ax + r01 * ay + r02 * az
         fe = r10 * ax + r11 * ay + r12 * az
         fd = r20 * ax + r21 * ay + r22 * az
+        self._detect_flight(fn, fe, fd, dt_s)
         # 2nd-order low-pass in NED (transposed direct form II)
         b0, a1, a2 = self._lp
         st = self._lp_state
@@ -320,6 +339,17 @@ class Helicopter:
         ld = b0 * fd + st[4]
         st[4] = 2.0 * b0 * fd - a1 * ld + st[5]
         st[5] = b0 * fd - a2 * ld
+        b0, a1, a2 = self._flight_lp
+        st = self._flight_lp_state
+        gn = b0 * fn + st[0]
+        st[0] = 2.0 * b0 * fn - a1 * gn + st[1]
+        st[1] = b0 * fn - a2 * gn
+        ge = b0 * fe + st[2]
+        st[2] = 2.0 * b0 * fe - a1 * ge + st[3]
+        st[3] = b0 * fe - a2 * ge
+        gd = b0 * fd + st[4]
+        st[4] = 2.0 * b0 * fd - a1 * gd + st[5]
+        st[5] = b0 * fd - a2 * gd
         # the motion weight's |f| always from the low-pass: one vibrating sample says nothing
         magnitude = math.sqrt(ln * ln + le * le + ld * ld)
         settled = still and still_for >= STILL_CONFIRM_S
@@ -370,6 +400,16 @@ class Helicopter:
                 bias_gain = max(bias_gain, s.bias_gain_per_s2 * weight)
             if self._t_s < self._recover_until_s:
                 gain = max(gain, RAIL_RECOVERY_GAIN_PER_S * weight)
+        flight = 0.0 if settled else self.flight
+        if flight:
+            # in flight the force is thrust: only its long NED mean is gravity's (VQF's correction)
+            ln += flight * (gn - ln)
+            le += flight * (ge - le)
+            ld += flight * (gd - ld)
+            horizontal = math.sqrt(ln * ln + le * le)
+            k = math.atan2(horizontal, -ld) / horizontal if horizontal > 1e-12 else 1.0
+            gain += flight * (FLIGHT_GAIN_PER_S - gain)
+            bias_gain += flight * (FLIGHT_BIAS_GAIN_PER_S2 - bias_gain)
         if holding:
             gain = bias_gain = 0.0
         if horizontal > 1e-12:
@@ -378,6 +418,7 @@ class Helicopter:
             ex, ey = -le * k, ln * k
             step = gain * dt_s
             self._rotate_ned(step * ex, step * ey)
+            self._turn_flight_lowpass(step * ex, step * ey)
             if bias_gain:
                 # Mahony's integral in body axes: b −= k_I Rᵀ e Δt, so only the axes the tilt observes move
                 c = -bias_gain * dt_s * _DEG
@@ -387,6 +428,7 @@ class Helicopter:
         elif ld > 0.0:
             # exactly upside down: any horizontal axis will do
             self._rotate_ned(gain * dt_s * math.pi, 0.0)
+            self._turn_flight_lowpass(gain * dt_s * math.pi, 0.0)
 
         # integrate the bias-corrected body rates from the previous sample to this one (trapezoid)
         p0, q0, r0 = self._rate_rads
@@ -399,6 +441,54 @@ class Helicopter:
         w, x, y, z = w * norm, x * norm, y * norm, z * norm
         self.q = (w, x, y, z)
         return quaternion_attitude(w, x, y, z, p, q, r)
+
+    def _detect_flight(self, fn: float, fe: float, fd: float, dt_s: float) -> None:
+        """Does the force stay fixed in NED as the body turns (gravity), or in the body (a rotor's thrust)?
+
+        The force through the still detector's two low-passes, in body axes (m_B) and in NED (m_N): gravity
+        holds m_N and turns m_B, thrust holds m_B and turns m_N. The gravity share is
+        |ṁ_B|² / (|ṁ_B|² + |ṁ_N|²), averaged over :data:`THRUST_TAU_S` (≈ 1 hand-held, ≈ 0 in rotorcraft
+        flight, ≈ ½ where translation, centripetal force or vibration move both); ``flight`` is 1 at a share
+        of :data:`THRUST_SHARE` or less, 0 at twice it or more, linear between.
+        """
+        lp = self.still.lp
+        mx, my, mz = lp[0], lp[1], lp[2]
+        px, py, pz = self._force_body
+        self._force_body = (mx, my, mz)
+        c, m = self.still._c, self._force_ned
+        qn, qe, qd = m[3], m[4], m[5]
+        m[0] += c * (fn - m[0])
+        m[1] += c * (fe - m[1])
+        m[2] += c * (fd - m[2])
+        m[3] += c * (m[0] - qn)
+        m[4] += c * (m[1] - qe)
+        m[5] += c * (m[2] - qd)
+        if self._t_s < 1.0 / STILL_LOWPASS_HZ:
+            return      # the low-passes' start transient (they start on one vibrating sample) is no motion
+        inv = 1.0 / (dt_s * dt_s)
+        body = ((mx - px) * (mx - px) + (my - py) * (my - py) + (mz - pz) * (mz - pz)) * inv
+        ned = ((m[3] - qn) * (m[3] - qn) + (m[4] - qe) * (m[4] - qe) + (m[5] - qd) * (m[5] - qd)) * inv
+        eps = THRUST_RATE_RADS * THRUST_RATE_RADS
+        # every sample counts alike, however fast the motion: a knock's gyro burst (the gyro turns, the
+        # force does not) is a fraction of a second, a flight goes on
+        # (a running mean until THRUST_TAU_S: a flight joined mid-air is told from its first seconds)
+        c = dt_s / (min(THRUST_TAU_S, self._t_s - 1.0 / STILL_LOWPASS_HZ) + dt_s)
+        self._gravity_share += c * ((body + eps) / (body + ned + eps) - self._gravity_share)
+        self.flight = min(1.0, max(0.0, 2.0 - self._gravity_share * (1.0 / THRUST_SHARE)))
+
+    def _turn_flight_lowpass(self, ex: float, ey: float) -> None:
+        """Turn the NED low-passes of flight with the attitude (v += e × v): as if they ran in the gyro's frame.
+
+        Then a correction closes no lagging loop through the flight low-pass, and the flight detector sees
+        the force move only where the body moves it, not where the estimate was corrected.
+        """
+        st, m = self._flight_lp_state, self._force_ned
+        for i in (0, 1):
+            n, e, d = st[i], st[2 + i], st[4 + i]
+            st[i], st[2 + i], st[4 + i] = n + ey * d, e - ex * d, d + ex * e - ey * n
+        for i in (0, 3):
+            n, e, d = m[i], m[i + 1], m[i + 2]
+            m[i], m[i + 1], m[i + 2] = n + ey * d, e - ex * d, d + ex * e - ey * n
 
     def _rotate_ned(self, ex: float, ey: float) -> None:
         """Turn the attitude by the NED rotation vector (ex, ey, 0) rad: yaw is never touched."""
