@@ -91,8 +91,10 @@ THRUST_TAU_S = 2.0              # averaging time of the gravity share of the for
 THRUST_SHARE = 0.125            # at this gravity share of the force's motion or less: in flight (none at twice it)
 THRUST_RATE_RADS = 0.1          # body rate (rad/s) under which the rotation says nothing (the share tends to 1)
 FLIGHT_LOWPASS_HZ = 0.075       # in flight, the NED force's low-pass: VQF's 3 s time constant (√2 / (2π · 3 s))
-FLIGHT_GAIN_PER_S = 1.0         # in flight, the tilt correction onto that low-pass (its state turns with the estimate)
-FLIGHT_BIAS_GAIN_PER_S2 = 0.01  # in flight, the bias integral's gain (slow against the low-pass's 3 s)
+FLIGHT_STEP_S = 0.01            # the flight detector and its low-pass step this often, on the mean force since
+                                # (a boxcar: at 510 Hz its nulls at 102 and 204 Hz take the rotor vibration out)
+FLIGHT_BIAS_GAIN_PER_S2 = 0.007 # in flight, the bias integral's gain: critically damped (k²/4) for a loop of 6 s,
+                                # twice the low-pass's 3 s
 ACCEL_MASK = 0b000111
 GYRO_MASK = 0b111000
 
@@ -216,6 +218,99 @@ class StillDetector:
         return s[0] / s[3], s[1] / s[3], s[2] / s[3]
 
 
+class FlightDetector:
+    """Is the board flying (its force fixed in the body as it turns: a rotor's thrust)? And gravity in flight.
+
+    Two NED low-passes of the specific force, stepped every :data:`FLIGHT_STEP_S` on the mean force since
+    the last step, and turned with every tilt correction (``turn``, the NED rotation vector applied since):
+    as if they ran in the gyro's own frame, so a correction closes no lagging loop through them and is
+    never taken for motion.
+
+    - ``force_ned``: the force through a 2nd-order low-pass at :data:`FLIGHT_LOWPASS_HZ` (VQF's 3 s): in
+      flight the force is thrust, and only its long NED mean is gravity's.
+    - ``weight``: 0 where the force follows gravity as the body turns, 1 where it stays fixed in the body.
+      The force through the still detector's two low-passes, in body axes (m_B) and through the same two
+      in NED (m_N): gravity holds m_N and turns m_B, thrust holds m_B and turns m_N. The gravity share
+      |Δm_B|² / (|Δm_B|² + |Δm_N|²) per step, averaged over :data:`THRUST_TAU_S`, is ≈ 1 hand-held, ≈ 0.1
+      in rotorcraft flight, ≈ ½ where translation, centripetal force or vibration move both; ``weight`` is
+      1 at a share of :data:`THRUST_SHARE` or less, 0 at twice it or more, linear between. Every step
+      counts alike however fast the motion: a knock's gyro burst (the gyro turns, the force does not)
+      lasts a fraction of a second, a flight goes on.
+    """
+
+    def __init__(self) -> None:
+        self.sums = [0.0, 0.0, 0.0, 0.0, 0]     # force N, E, D (g), seconds, samples since the last step
+        self.turn = [0.0, 0.0]                  # NED rotation vector (rad) of the corrections since
+        self.force_ned = (0.0, 0.0, -1.0)
+        self.weight = 0.0
+        self._share = 1.0
+        self._lp = (0.0, 0.0, 0.0)
+        self._lp_state = [0.0] * 6
+        self._ned = [0.0] * 6           # m_N: 1st stage N, E, D, 2nd stage N, E, D
+        self._body = (0.0, 0.0, 0.0)    # m_B at the last step
+        self._span_s = 0.0
+        self._c = 0.0
+
+    def start(self, sample: Sequence[float], span_s: float) -> None:
+        """Steady for 1 g straight up in NED (the first sample's tilt), the body's force as it reads."""
+        self._coefficients(span_s)
+        b0, _, a2 = self._lp
+        self._lp_state = [0.0, 0.0, -(1.0 - b0), 0.0, 0.0, -(b0 - a2)]
+        f = math.sqrt(sample[0] * sample[0] + sample[1] * sample[1] + sample[2] * sample[2])
+        self._ned = [0.0, 0.0, -f, 0.0, 0.0, -f]
+        self._body = (sample[0], sample[1], sample[2])
+
+    def _coefficients(self, span_s: float) -> None:
+        self._span_s = span_s
+        self._lp = butterworth_lowpass(FLIGHT_LOWPASS_HZ, span_s)
+        self._c = 1.0 - math.exp(-2.0 * math.pi * STILL_LOWPASS_HZ * span_s)
+
+    def step(self, body_lp: Sequence[float], t_s: float) -> None:
+        """One step on the samples summed since the last; ``body_lp`` is the still detector's low-pass (m_B)."""
+        sn, se, sd, span_s, count = self.sums
+        self.sums = [0.0, 0.0, 0.0, 0.0, 0]
+        if span_s != self._span_s:
+            self._coefficients(span_s)
+        inv = 1.0 / count
+        fn, fe, fd = sn * inv, se * inv, sd * inv
+        ex, ey = self.turn
+        self.turn = [0.0, 0.0]
+        st, m = self._lp_state, self._ned
+        # turned with the corrections since (v += e × v, e = (ex, ey, 0))
+        for v in (st, m):
+            for i in (0, 3):
+                n, e, d = v[i], v[i + 1], v[i + 2]
+                v[i], v[i + 1], v[i + 2] = n + ey * d, e - ex * d, d + ex * e - ey * n
+        # 2nd-order low-pass (transposed direct form II; state z1 N, E, D, then z2 N, E, D)
+        b0, a1, a2 = self._lp
+        gn, ge, gd = b0 * fn + st[0], b0 * fe + st[1], b0 * fd + st[2]
+        st[0], st[1], st[2] = (2.0 * b0 * fn - a1 * gn + st[3], 2.0 * b0 * fe - a1 * ge + st[4],
+                               2.0 * b0 * fd - a1 * gd + st[5])
+        st[3], st[4], st[5] = b0 * fn - a2 * gn, b0 * fe - a2 * ge, b0 * fd - a2 * gd
+        self.force_ned = (gn, ge, gd)
+        c = self._c
+        qn, qe, qd = m[3], m[4], m[5]
+        m[0] += c * (fn - m[0])
+        m[1] += c * (fe - m[1])
+        m[2] += c * (fd - m[2])
+        m[3] += c * (m[0] - qn)
+        m[4] += c * (m[1] - qe)
+        m[5] += c * (m[2] - qd)
+        mx, my, mz = body_lp[0], body_lp[1], body_lp[2]
+        px, py, pz = self._body
+        self._body = (mx, my, mz)
+        if t_s < 1.0 / STILL_LOWPASS_HZ:
+            return      # the low-passes' start transient (they start on one vibrating sample) is no motion
+        body = (mx - px) * (mx - px) + (my - py) * (my - py) + (mz - pz) * (mz - pz)
+        ned = (m[3] - qn) * (m[3] - qn) + (m[4] - qe) * (m[4] - qe) + (m[5] - qd) * (m[5] - qd)
+        # a body rate of THRUST_RATE_RADS turns 1 g by this much per step: slower says nothing
+        eps = (THRUST_RATE_RADS * span_s) ** 2
+        # a running mean until THRUST_TAU_S: a flight joined mid-air is told from its first seconds
+        a = span_s / (min(THRUST_TAU_S, t_s - 1.0 / STILL_LOWPASS_HZ) + span_s)
+        self._share += a * ((body + eps) / (body + ned + eps) - self._share)
+        self.weight = min(1.0, max(0.0, 2.0 - self._share * (1.0 / THRUST_SHARE)))
+
+
 class Helicopter:
     """Roll, pitch and yaw from a 6-channel IMU; rates are the bias-corrected gyro."""
 
@@ -233,8 +328,6 @@ class Helicopter:
         self.still = StillDetector()
         self._lp_state = [0.0] * 6      # z1, z2 of the N, E, D low-passes
         self._lp = (0.0, 0.0, 0.0)
-        self._flight_lp_state = [0.0] * 6
-        self._flight_lp = (0.0, 0.0, 0.0)
         self._dt_s = 0.0
         self._t_s = 0.0
         self._rate_rads = (0.0, 0.0, 0.0)
@@ -243,10 +336,8 @@ class Helicopter:
         self._activity_g2 = 0.0
         self._activity_c = 0.0
         self._logged_bias_dps = (math.inf, math.inf, math.inf)  # the bias last logged
-        self._force_body = (0.0, 0.0, 0.0)  # the still detector's low-passed force at the previous sample
-        self._force_ned = [0.0] * 6     # the NED force through the same two low-passes: 1st stage, 2nd stage
-        self._gravity_share = 1.0       # how much of the force's motion is the body's turning under gravity
-        self.flight = 0.0               # 0: the force follows gravity; 1: it stays fixed in the body (thrust)
+        self.flight = FlightDetector()
+        self._flight_every = 1          # samples per step of the flight detector
 
     def configure(self, settings: HelicopterSettings) -> None:
         """New tuning from the next sample on; attitude, bias and filter states carry on."""
@@ -263,12 +354,9 @@ class Helicopter:
         f = -1.0
         # the low-pass starts in its steady state for 1 g straight up in NED (this sample may be vibrating)
         self._lp_state = [0.0, 0.0, 0.0, 0.0, (1.0 - b0) * f, (b0 - a2) * f]
-        self._flight_lp = b0, _, a2 = butterworth_lowpass(FLIGHT_LOWPASS_HZ, dt_s)
-        self._flight_lp_state = [0.0, 0.0, 0.0, 0.0, (1.0 - b0) * f, (b0 - a2) * f]
+        self._flight_every = max(1, round(FLIGHT_STEP_S / dt_s))
+        self.flight.start(sample, self._flight_every * dt_s)
         self.still.start(sample)
-        self._force_body = (ax, ay, az)
-        f = math.sqrt(ax * ax + ay * ay + az * az)
-        self._force_ned = [0.0, 0.0, -f, 0.0, 0.0, -f]
         self._rate_rads = (sample[3] * _RAD, sample[4] * _RAD, sample[5] * _RAD)
         self._t_s = dt_s
         return quaternion_attitude(*self.q, *self._rate_rads)
@@ -280,7 +368,7 @@ class Helicopter:
         if dt_s != self._dt_s:
             self._dt_s = dt_s
             self._lp = butterworth_lowpass(s.accel_lowpass_hz, dt_s)
-            self._flight_lp = butterworth_lowpass(FLIGHT_LOWPASS_HZ, dt_s)
+            self._flight_every = max(1, round(FLIGHT_STEP_S / dt_s))
             self._activity_c = dt_s / (ACTIVITY_WINDOW_S + dt_s)
         ax, ay, az, gx, gy, gz = sample
         self._t_s += dt_s
@@ -326,7 +414,16 @@ class Helicopter:
         fn = r00 * ax + r01 * ay + r02 * az
         fe = r10 * ax + r11 * ay + r12 * az
         fd = r20 * ax + r21 * ay + r22 * az
-        self._detect_flight(fn, fe, fd, dt_s)
+        # the flight detector and its low-pass step at ~1 / FLIGHT_STEP_S on the mean of the samples between
+        flight_mode = self.flight
+        acc = flight_mode.sums
+        acc[0] += fn
+        acc[1] += fe
+        acc[2] += fd
+        acc[3] += dt_s
+        acc[4] += 1
+        if acc[4] >= self._flight_every:
+            flight_mode.step(self.still.lp, self._t_s)
         # 2nd-order low-pass in NED (transposed direct form II)
         b0, a1, a2 = self._lp
         st = self._lp_state
@@ -339,17 +436,6 @@ class Helicopter:
         ld = b0 * fd + st[4]
         st[4] = 2.0 * b0 * fd - a1 * ld + st[5]
         st[5] = b0 * fd - a2 * ld
-        b0, a1, a2 = self._flight_lp
-        st = self._flight_lp_state
-        gn = b0 * fn + st[0]
-        st[0] = 2.0 * b0 * fn - a1 * gn + st[1]
-        st[1] = b0 * fn - a2 * gn
-        ge = b0 * fe + st[2]
-        st[2] = 2.0 * b0 * fe - a1 * ge + st[3]
-        st[3] = b0 * fe - a2 * ge
-        gd = b0 * fd + st[4]
-        st[4] = 2.0 * b0 * fd - a1 * gd + st[5]
-        st[5] = b0 * fd - a2 * gd
         # the motion weight's |f| always from the low-pass: one vibrating sample says nothing
         magnitude = math.sqrt(ln * ln + le * le + ld * ld)
         settled = still and still_for >= STILL_CONFIRM_S
@@ -376,6 +462,7 @@ class Helicopter:
             le += share * (fe - le)
             ld += share * (fd - ld)
             horizontal = math.sqrt(ln * ln + le * le)
+        flight = 0.0
         if settled:
             gain, bias_gain = s.still_gain_per_s, 0.0
         elif self._t_s < INITIAL_S:
@@ -400,16 +487,20 @@ class Helicopter:
                 bias_gain = max(bias_gain, s.bias_gain_per_s2 * weight)
             if self._t_s < self._recover_until_s:
                 gain = max(gain, RAIL_RECOVERY_GAIN_PER_S * weight)
-        flight = 0.0 if settled else self.flight
+            flight = flight_mode.weight
+            if flight:
+                # in flight the low-pass is the whole measurement: it averages the motion out, so the
+                # correction needs no motion weight
+                gain += flight * (max(s.tilt_gain_per_s, bias_rate) - gain)
+                bias_gain += flight * (FLIGHT_BIAS_GAIN_PER_S2 - bias_gain)
         if flight:
             # in flight the force is thrust: only its long NED mean is gravity's (VQF's correction)
+            gn, ge, gd = flight_mode.force_ned
             ln += flight * (gn - ln)
             le += flight * (ge - le)
             ld += flight * (gd - ld)
             horizontal = math.sqrt(ln * ln + le * le)
             k = math.atan2(horizontal, -ld) / horizontal if horizontal > 1e-12 else 1.0
-            gain += flight * (FLIGHT_GAIN_PER_S - gain)
-            bias_gain += flight * (FLIGHT_BIAS_GAIN_PER_S2 - bias_gain)
         if holding:
             gain = bias_gain = 0.0
         if horizontal > 1e-12:
@@ -418,7 +509,9 @@ class Helicopter:
             ex, ey = -le * k, ln * k
             step = gain * dt_s
             self._rotate_ned(step * ex, step * ey)
-            self._turn_flight_lowpass(step * ex, step * ey)
+            turn = flight_mode.turn
+            turn[0] += step * ex
+            turn[1] += step * ey
             if bias_gain:
                 # Mahony's integral in body axes: b −= k_I Rᵀ e Δt, so only the axes the tilt observes move
                 c = -bias_gain * dt_s * _DEG
@@ -428,7 +521,7 @@ class Helicopter:
         elif ld > 0.0:
             # exactly upside down: any horizontal axis will do
             self._rotate_ned(gain * dt_s * math.pi, 0.0)
-            self._turn_flight_lowpass(gain * dt_s * math.pi, 0.0)
+            flight_mode.turn[0] += gain * dt_s * math.pi
 
         # integrate the bias-corrected body rates from the previous sample to this one (trapezoid)
         p0, q0, r0 = self._rate_rads
@@ -441,54 +534,6 @@ class Helicopter:
         w, x, y, z = w * norm, x * norm, y * norm, z * norm
         self.q = (w, x, y, z)
         return quaternion_attitude(w, x, y, z, p, q, r)
-
-    def _detect_flight(self, fn: float, fe: float, fd: float, dt_s: float) -> None:
-        """Does the force stay fixed in NED as the body turns (gravity), or in the body (a rotor's thrust)?
-
-        The force through the still detector's two low-passes, in body axes (m_B) and in NED (m_N): gravity
-        holds m_N and turns m_B, thrust holds m_B and turns m_N. The gravity share is
-        |ṁ_B|² / (|ṁ_B|² + |ṁ_N|²), averaged over :data:`THRUST_TAU_S` (≈ 1 hand-held, ≈ 0 in rotorcraft
-        flight, ≈ ½ where translation, centripetal force or vibration move both); ``flight`` is 1 at a share
-        of :data:`THRUST_SHARE` or less, 0 at twice it or more, linear between.
-        """
-        lp = self.still.lp
-        mx, my, mz = lp[0], lp[1], lp[2]
-        px, py, pz = self._force_body
-        self._force_body = (mx, my, mz)
-        c, m = self.still._c, self._force_ned
-        qn, qe, qd = m[3], m[4], m[5]
-        m[0] += c * (fn - m[0])
-        m[1] += c * (fe - m[1])
-        m[2] += c * (fd - m[2])
-        m[3] += c * (m[0] - qn)
-        m[4] += c * (m[1] - qe)
-        m[5] += c * (m[2] - qd)
-        if self._t_s < 1.0 / STILL_LOWPASS_HZ:
-            return      # the low-passes' start transient (they start on one vibrating sample) is no motion
-        inv = 1.0 / (dt_s * dt_s)
-        body = ((mx - px) * (mx - px) + (my - py) * (my - py) + (mz - pz) * (mz - pz)) * inv
-        ned = ((m[3] - qn) * (m[3] - qn) + (m[4] - qe) * (m[4] - qe) + (m[5] - qd) * (m[5] - qd)) * inv
-        eps = THRUST_RATE_RADS * THRUST_RATE_RADS
-        # every sample counts alike, however fast the motion: a knock's gyro burst (the gyro turns, the
-        # force does not) is a fraction of a second, a flight goes on
-        # (a running mean until THRUST_TAU_S: a flight joined mid-air is told from its first seconds)
-        c = dt_s / (min(THRUST_TAU_S, self._t_s - 1.0 / STILL_LOWPASS_HZ) + dt_s)
-        self._gravity_share += c * ((body + eps) / (body + ned + eps) - self._gravity_share)
-        self.flight = min(1.0, max(0.0, 2.0 - self._gravity_share * (1.0 / THRUST_SHARE)))
-
-    def _turn_flight_lowpass(self, ex: float, ey: float) -> None:
-        """Turn the NED low-passes of flight with the attitude (v += e × v): as if they ran in the gyro's frame.
-
-        Then a correction closes no lagging loop through the flight low-pass, and the flight detector sees
-        the force move only where the body moves it, not where the estimate was corrected.
-        """
-        st, m = self._flight_lp_state, self._force_ned
-        for i in (0, 1):
-            n, e, d = st[i], st[2 + i], st[4 + i]
-            st[i], st[2 + i], st[4 + i] = n + ey * d, e - ex * d, d + ex * e - ey * n
-        for i in (0, 3):
-            n, e, d = m[i], m[i + 1], m[i + 2]
-            m[i], m[i + 1], m[i + 2] = n + ey * d, e - ex * d, d + ex * e - ey * n
 
     def _rotate_ned(self, ex: float, ey: float) -> None:
         """Turn the attitude by the NED rotation vector (ex, ey, 0) rad: yaw is never touched."""
