@@ -87,8 +87,10 @@ ACTIVITY_WINDOW_S = 0.5         # averaging time of that RMS
 RAIL_HOLD_S = 0.25              # no tilt correction this long after a railed accelerometer sample
 RAIL_RECOVERY_S = 5.0           # how long the faster correction lasts after a railed gyro sample
 BIAS_MAX_DPS = 20.0             # the bias integral stays within this (a larger offset is a calibration fault)
+THRUST_SHORT_S = 0.3             # averaging time of the force's motion (|Δm|²) before the share is taken
 THRUST_TAU_S = 2.0              # averaging time of the gravity share of the force's rotation (flight detection)
 THRUST_SHARE = 0.125            # at this gravity share of the force's motion or less: in flight (none at twice it)
+FLIGHT_TOLD_S = 1.0 / STILL_LOWPASS_HZ + THRUST_TAU_S  # the detector's start transient and one average: told
 THRUST_RATE_RADS = 0.1          # body rate (rad/s) under which the rotation says nothing (the share tends to 1)
 FLIGHT_LOWPASS_HZ = 0.075       # in flight, the NED force's low-pass: VQF's 3 s time constant (√2 / (2π · 3 s))
 FLIGHT_STEP_S = 0.01            # the flight detector and its low-pass step this often, on the mean force since
@@ -243,7 +245,10 @@ class FlightDetector:
         self.turn = [0.0, 0.0]                  # NED rotation vector (rad) of the corrections since
         self.force_ned = (0.0, 0.0, -1.0)
         self.weight = 0.0
+        self.airborne = False
         self._share = 1.0
+        self._body_motion = 0.0
+        self._ned_motion = 0.0
         self._lp = (0.0, 0.0, 0.0)
         self._lp_state = [0.0] * 6
         self._ned = [0.0] * 6           # m_N: 1st stage N, E, D, 2nd stage N, E, D
@@ -265,7 +270,7 @@ class FlightDetector:
         self._lp = butterworth_lowpass(FLIGHT_LOWPASS_HZ, span_s)
         self._c = 1.0 - math.exp(-2.0 * math.pi * STILL_LOWPASS_HZ * span_s)
 
-    def step(self, body_lp: Sequence[float], t_s: float) -> None:
+    def step(self, body_lp: Sequence[float], still: bool, t_s: float) -> None:
         """One step on the samples summed since the last; ``body_lp`` is the still detector's low-pass (m_B)."""
         sn, se, sd, span_s, count = self.sums
         self.sums = [0.0, 0.0, 0.0, 0.0, 0]
@@ -305,10 +310,21 @@ class FlightDetector:
         ned = (m[3] - qn) * (m[3] - qn) + (m[4] - qe) * (m[4] - qe) + (m[5] - qd) * (m[5] - qd)
         # a body rate of THRUST_RATE_RADS turns 1 g by this much per step: slower says nothing
         eps = (THRUST_RATE_RADS * span_s) ** 2
+        a = span_s / (THRUST_SHORT_S + span_s)
+        self._body_motion += a * (body - self._body_motion)
+        self._ned_motion += a * (ned - self._ned_motion)
         # a running mean until THRUST_TAU_S: a flight joined mid-air is told from its first seconds
         a = span_s / (min(THRUST_TAU_S, t_s - 1.0 / STILL_LOWPASS_HZ) + span_s)
-        self._share += a * ((body + eps) / (body + ned + eps) - self._share)
-        self.weight = min(1.0, max(0.0, 2.0 - self._share * (1.0 / THRUST_SHARE)))
+        self._share += a * ((self._body_motion + eps) / (self._body_motion + self._ned_motion + eps) - self._share)
+        share = self._share
+        if share <= THRUST_SHARE:
+            self.airborne = True
+        elif still or share >= 4.0 * THRUST_SHARE:
+            self.airborne = False
+        # once airborne, the rotorcraft flies until it is still or its force plainly follows gravity: a
+        # stretch of gentle manoeuvres (drag's turning in the body then weighs as much as the tilt's) is
+        # no landing
+        self.weight = 1.0 if self.airborne else min(1.0, max(0.0, 2.0 - share * (1.0 / THRUST_SHARE)))
 
 
 class Helicopter:
@@ -423,7 +439,7 @@ class Helicopter:
         acc[3] += dt_s
         acc[4] += 1
         if acc[4] >= self._flight_every:
-            flight_mode.step(self.still.lp, self._t_s)
+            flight_mode.step(self.still.lp, still and still_for >= STILL_CONFIRM_S, self._t_s)
         # 2nd-order low-pass in NED (transposed direct form II)
         b0, a1, a2 = self._lp
         st = self._lp_state
@@ -476,12 +492,14 @@ class Helicopter:
             # corrected (an unknown bias b costs a tilt of b / gain) and how fast the bias integral learns:
             # k_I = k² / 4 at every weight, critically damped (with k_I ∝ w the loop rings where the weight
             # is low, and takes thrust and centripetal acceleration for bias there)
-            var = self.bias_var_dps2 = bias_variance_step(self.bias_var_dps2, weight, dt_s)
+            # until the flight detector has seen THRUST_TAU_S, no bias is learnt in motion (the force may be thrust)
+            told = self.bias_from_still or self._t_s > FLIGHT_TOLD_S
+            var = self.bias_var_dps2 = bias_variance_step(self.bias_var_dps2, weight if told else 0.0, dt_s)
             bias_rate = math.sqrt(var) * (_RAD / BIAS_TILT_RAD)
             gain = max(s.tilt_gain_per_s, bias_rate) * weight
             bias_dev = (magnitude - 1.0) / BIAS_MOTION_G
             bias_weight = 1.0 / (1.0 + bias_dev * bias_dev + rate_sq)
-            bias_gain = 0.25 * bias_rate * bias_rate * bias_weight * bias_weight
+            bias_gain = 0.25 * bias_rate * bias_rate * bias_weight * bias_weight if told else 0.0
             if self.bias_from_still:
                 # a still period's bias is good to ~0.1 °/s: the integral in motion only tracks its drift
                 bias_gain = max(bias_gain, s.bias_gain_per_s2 * weight)
