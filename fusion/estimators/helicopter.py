@@ -38,6 +38,12 @@ docs/estimator.md):
   force (a moving start converges within seconds); for :data:`RAIL_RECOVERY_S` after the gyro
   railed (the integrated angle is lost there) the tilt correction is at least
   :data:`RAIL_RECOVERY_GAIN_PER_S`.
+- Flight, told from the data (:class:`FlightDetector`): a rotor's thrust stays
+  fixed in the body as it turns, gravity stays fixed in NED. In flight the raw
+  force is no tilt measurement (thrust and rotor drag: on a real quadrotor a
+  median 29° from true up); the correction goes onto the NED force averaged
+  over VQF's 3 s instead, a low-pass turned with every correction so that it
+  runs as in the gyro's own frame, and the bias integral slows down.
 - Railed accelerometer samples (the pipeline's mask) never reach the tilt:
   the correction pauses until :data:`RAIL_HOLD_S` after the last one. The
   low-pass still takes them: leaving clipped samples out biases its mean the
@@ -333,7 +339,8 @@ class Helicopter:
     name = "helicopter"
     summary = ("a quaternion complementary filter: the gyro, pulled towards gravity from the accelerometer "
                "low-passed in NED at a rate that falls with motion; gyro bias from still periods and, "
-               "where |f| is near 1 g, in motion (docs/estimator.md)")
+               "where |f| is near 1 g, in motion; in flight, told from the data, onto the NED force's 3 s mean "
+               "(docs/estimator.md)")
 
     def __init__(self, settings: HelicopterSettings | None = None) -> None:
         self.settings = settings or HelicopterSettings()
