@@ -93,11 +93,11 @@ ACTIVITY_WINDOW_S = 0.5         # averaging time of that RMS
 RAIL_HOLD_S = 0.25              # no tilt correction this long after a railed accelerometer sample
 RAIL_RECOVERY_S = 5.0           # how long the faster correction lasts after a railed gyro sample
 BIAS_MAX_DPS = 20.0             # the bias integral stays within this (a larger offset is a calibration fault)
-THRUST_SHORT_S = 0.3             # averaging time of the force's motion (|Δm|²) before the share is taken
-THRUST_TAU_S = 2.0              # averaging time of the gravity share of the force's rotation (flight detection)
-THRUST_SHARE = 0.125            # at this gravity share of the force's motion or less: in flight (none at twice it)
+THRUST_SHORT_S = 0.3            # flight detection: averaging time of the force's motion in body axes and NED …
+THRUST_TAU_S = 2.0              # … and of the gravity share of that motion
+THRUST_SHARE = 0.125            # at this gravity share or less: in flight (none at twice it)
+THRUST_RATE_RADS = 0.1          # body rate (rad/s) under which the force's turning says nothing (the share tends to 1)
 FLIGHT_TOLD_S = 1.0 / STILL_LOWPASS_HZ + THRUST_TAU_S  # the detector's start transient and one average: told
-THRUST_RATE_RADS = 0.1          # body rate (rad/s) under which the rotation says nothing (the share tends to 1)
 FLIGHT_LOWPASS_HZ = 0.075       # in flight, the NED force's low-pass: VQF's 3 s time constant (√2 / (2π · 3 s))
 FLIGHT_STEP_S = 0.01            # the flight detector and its low-pass step this often, on the mean force since
                                 # (a boxcar: at 510 Hz its nulls at 102 and 204 Hz take the rotor vibration out)
@@ -238,12 +238,14 @@ class FlightDetector:
       flight the force is thrust, and only its long NED mean is gravity's.
     - ``weight``: 0 where the force follows gravity as the body turns, 1 where it stays fixed in the body.
       The force through the still detector's two low-passes, in body axes (m_B) and through the same two
-      in NED (m_N): gravity holds m_N and turns m_B, thrust holds m_B and turns m_N. The gravity share
-      |Δm_B|² / (|Δm_B|² + |Δm_N|²) per step, averaged over :data:`THRUST_TAU_S`, is ≈ 1 hand-held, ≈ 0.1
-      in rotorcraft flight, ≈ ½ where translation, centripetal force or vibration move both; ``weight`` is
-      1 at a share of :data:`THRUST_SHARE` or less, 0 at twice it or more, linear between. Every step
-      counts alike however fast the motion: a knock's gyro burst (the gyro turns, the force does not)
-      lasts a fraction of a second, a flight goes on.
+      in NED (m_N): gravity holds m_N and turns m_B, thrust holds m_B and turns m_N. With B and N the
+      means of |Δm_B|² and |Δm_N|² per step over :data:`THRUST_SHORT_S`, the gravity share B / (B + N),
+      averaged over :data:`THRUST_TAU_S`, is ≈ 1 hand-held, 0.04–0.2 in rotorcraft flight, 0.3–0.7 where
+      translation, centripetal force or vibration move both. The share's average, not the motion's,
+      spans the seconds: a knock's gyro burst (the gyro turns, the force does not) weighs by its 0.45 s,
+      not by its 400 °/s. ``airborne`` once the share is :data:`THRUST_SHARE` or less, until the board is
+      still or the share is 4 × that; ``weight`` is 1 while airborne, else 0 at twice the threshold or
+      more, linear between.
     """
 
     def __init__(self) -> None:
@@ -253,7 +255,7 @@ class FlightDetector:
         self.weight = 0.0
         self.airborne = False
         self._share = 1.0
-        self._body_motion = 0.0
+        self._body_motion = 0.0         # B and N (g² per step)
         self._ned_motion = 0.0
         self._lp = (0.0, 0.0, 0.0)
         self._lp_state = [0.0] * 6
@@ -314,7 +316,7 @@ class FlightDetector:
             return      # the low-passes' start transient (they start on one vibrating sample) is no motion
         body = (mx - px) * (mx - px) + (my - py) * (my - py) + (mz - pz) * (mz - pz)
         ned = (m[3] - qn) * (m[3] - qn) + (m[4] - qe) * (m[4] - qe) + (m[5] - qd) * (m[5] - qd)
-        # a body rate of THRUST_RATE_RADS turns 1 g by this much per step: slower says nothing
+        # a body rate of THRUST_RATE_RADS turns 1 g by this much per step: slower motion says nothing
         eps = (THRUST_RATE_RADS * span_s) ** 2
         a = span_s / (THRUST_SHORT_S + span_s)
         self._body_motion += a * (body - self._body_motion)
