@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import struct
 from pathlib import Path
 
@@ -172,3 +173,17 @@ def test_temporary_files_a_killed_gateway_left_are_removed_at_start(tmp_path):
     table(tmp_path)
     assert not stale.exists()
     assert fresh.exists()          # may be another gateway's write in progress
+
+
+def test_every_estimator_setting_declares_its_est_name_once():
+    """The EST_ names come from one place, each estimator's settings: none is made up by the gateway."""
+    from fusion.estimators import ESTIMATORS, make_estimator
+    from gateway.mavlink.estimator_params import estimator_params
+
+    for name in ESTIMATORS:
+        estimator = make_estimator(name)
+        fields = dataclasses.fields(estimator.settings)
+        declared = [f.metadata["param"] for f in fields]
+        assert all(p.startswith("EST_") and len(p) <= 16 for p in declared), (name, declared)
+        assert len(set(declared)) == len(declared), (name, declared)
+        assert [p.name for p in estimator_params(estimator)] == declared

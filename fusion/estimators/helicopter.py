@@ -38,6 +38,12 @@ docs/estimator.md):
   force (a moving start converges within seconds); for :data:`RAIL_RECOVERY_S` after the gyro
   railed (the integrated angle is lost there) the tilt correction is at least
   :data:`RAIL_RECOVERY_GAIN_PER_S`.
+- Flight, told from the data (:class:`FlightDetector`): a rotor's thrust stays
+  fixed in the body as it turns, gravity stays fixed in NED. In flight the raw
+  force is no tilt measurement (thrust and rotor drag: on a real quadrotor a
+  median 29° from true up); the correction goes onto the NED force averaged
+  over VQF's 3 s instead, a low-pass turned with every correction so that it
+  runs as in the gyro's own frame, and the bias integral slows down.
 - Railed accelerometer samples (the pipeline's mask) never reach the tilt:
   the correction pauses until :data:`RAIL_HOLD_S` after the last one. The
   low-pass still takes them: leaving clipped samples out biases its mean the
@@ -53,9 +59,9 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Sequence
 
-from fusion.estimators.base import Attitude, Settings
+from fusion.estimators.base import Attitude, Settings, setting
 from fusion.filters import butterworth_lowpass
 from fusion.frames import DEG_PER_RAD as _DEG
 from fusion.frames import RAD_PER_DEG as _RAD
@@ -87,35 +93,39 @@ ACTIVITY_WINDOW_S = 0.5         # averaging time of that RMS
 RAIL_HOLD_S = 0.25              # no tilt correction this long after a railed accelerometer sample
 RAIL_RECOVERY_S = 5.0           # how long the faster correction lasts after a railed gyro sample
 BIAS_MAX_DPS = 20.0             # the bias integral stays within this (a larger offset is a calibration fault)
-
-
-def _setting(default: float, unit: str, low: float, high: float, param: str, doc: str) -> Any:
-    import dataclasses
-    return dataclasses.field(default=default, metadata={"unit": unit, "min": low, "max": high, "doc": doc,
-                                                        "param": param})
+THRUST_SHORT_S = 0.3            # flight detection: averaging time of the force's motion in body axes and NED …
+THRUST_TAU_S = 2.0              # … and of the gravity share of that motion
+THRUST_SHARE = 0.125            # at this gravity share or less: in flight (none at twice it)
+THRUST_RATE_RADS = 0.1          # body rate (rad/s) under which the force's turning says nothing (the share tends to 1)
+FLIGHT_TOLD_S = 1.0 / STILL_LOWPASS_HZ + THRUST_TAU_S  # the detector's start transient and one average: told
+FLIGHT_LOWPASS_HZ = 0.075       # in flight, the NED force's low-pass: VQF's 3 s time constant (√2 / (2π · 3 s))
+FLIGHT_STEP_S = 0.01            # the flight detector and its low-pass step this often, on the mean force since
+                                # (a boxcar: at 510 Hz its nulls at 102 and 204 Hz take the rotor vibration out)
+FLIGHT_BIAS_GAIN_PER_S2 = 0.007 # in flight, the bias integral's gain: critically damped (k²/4) for a loop of 6 s,
+                                # twice the low-pass's 3 s
 
 
 @dataclass(frozen=True)
 class HelicopterSettings(Settings):
     """The ground station's EST_ parameters: each a physical quantity with its unit."""
 
-    accel_lowpass_hz: float = _setting(
+    accel_lowpass_hz: float = setting(
         0.3, "Hz", 0.05, 50.0, "EST_ACC_LPF",
         "corner of the 2nd-order low-pass on the NED specific force: lower rejects more motion, lags more")
-    tilt_gain_per_s: float = _setting(
+    tilt_gain_per_s: float = setting(
         0.3, "1/s", 0.0, 20.0, "EST_TILT_GAIN",
         "tilt correction rate in gentle motion: the inverse of the time to forget a tilt error")
-    motion_g: float = _setting(
+    motion_g: float = setting(
         0.1, "g", 0.001, 10.0, "EST_MOTION_G",
         "deviation of the low-passed |specific force| from 1 g at which the tilt correction halves")
-    bias_gain_per_s2: float = _setting(
+    bias_gain_per_s2: float = setting(
         0.02, "1/s²", 0.0, 10.0, "EST_BIAS_GAIN",
         "integral gain of the gyro-bias tracking in motion once a still period gave the bias (0: none)")
-    still_gain_per_s: float = _setting(
+    still_gain_per_s: float = setting(
         3.0, "1/s", 0.0, 50.0, "EST_STILL_GAIN", "re-levelling rate while the board is still")
-    still_s: float = _setting(
+    still_s: float = setting(
         1.5, "s", 0.2, 600.0, "EST_STILL_S", "how long the board must be still before its mean gyro is the bias")
-    still_rate_dps: float = _setting(
+    still_rate_dps: float = setting(
         0.5, "deg/s", 0.01, 50.0, "EST_STILL_RATE",
         "largest change of the low-passed gyro within a still period")
 
@@ -198,13 +208,123 @@ class StillDetector:
         return s[0] / s[3], s[1] / s[3], s[2] / s[3]
 
 
+class FlightDetector:
+    """Is the board flying (its force fixed in the body as it turns: a rotor's thrust)? And gravity in flight.
+
+    Two NED low-passes of the specific force, stepped every :data:`FLIGHT_STEP_S` on the mean force since
+    the last step, and turned with every tilt correction (``turn``, the NED rotation vector applied since):
+    as if they ran in the gyro's own frame, so a correction closes no lagging loop through them and is
+    never taken for motion.
+
+    - ``force_ned``: the force through a 2nd-order low-pass at :data:`FLIGHT_LOWPASS_HZ` (VQF's 3 s): in
+      flight the force is thrust, and only its long NED mean is gravity's.
+    - ``weight``: 0 where the force follows gravity as the body turns, 1 where it stays fixed in the body.
+      The force through the still detector's two low-passes, in body axes (m_B) and through the same two
+      in NED (m_N): gravity holds m_N and turns m_B, thrust holds m_B and turns m_N. With B and N the
+      means of |Δm_B|² and |Δm_N|² per step over :data:`THRUST_SHORT_S`, the gravity share B / (B + N),
+      averaged over :data:`THRUST_TAU_S`, is ≈ 1 hand-held, 0.04–0.2 in rotorcraft flight, 0.3–0.7 where
+      translation, centripetal force or vibration move both. The share's average, not the motion's,
+      spans the seconds: a knock's gyro burst (the gyro turns, the force does not) weighs by its 0.45 s,
+      not by its 400 °/s. ``airborne`` once the share is :data:`THRUST_SHARE` or less, until the board is
+      still or the share is 4 × that; ``weight`` is 1 while airborne, else 0 at twice the threshold or
+      more, linear between.
+    """
+
+    def __init__(self) -> None:
+        self.sums = [0.0, 0.0, 0.0, 0.0, 0]     # force N, E, D (g), seconds, samples since the last step
+        self.turn = [0.0, 0.0]                  # NED rotation vector (rad) of the corrections since
+        self.force_ned = (0.0, 0.0, -1.0)
+        self.weight = 0.0
+        self.airborne = False
+        self._share = 1.0
+        self._body_motion = 0.0         # B and N (g² per step)
+        self._ned_motion = 0.0
+        self._lp = (0.0, 0.0, 0.0)
+        self._lp_state = [0.0] * 6
+        self._ned = [0.0] * 6           # m_N: 1st stage N, E, D, 2nd stage N, E, D
+        self._body = (0.0, 0.0, 0.0)    # m_B at the last step
+        self._span_s = 0.0
+        self._c = 0.0
+
+    def start(self, sample: Sequence[float], span_s: float) -> None:
+        """Steady for 1 g straight up in NED (the first sample's tilt), the body's force as it reads."""
+        self._coefficients(span_s)
+        b0, _, a2 = self._lp
+        self._lp_state = [0.0, 0.0, -(1.0 - b0), 0.0, 0.0, -(b0 - a2)]
+        f = math.sqrt(sample[0] * sample[0] + sample[1] * sample[1] + sample[2] * sample[2])
+        self._ned = [0.0, 0.0, -f, 0.0, 0.0, -f]
+        self._body = (sample[0], sample[1], sample[2])
+
+    def _coefficients(self, span_s: float) -> None:
+        self._span_s = span_s
+        self._lp = butterworth_lowpass(FLIGHT_LOWPASS_HZ, span_s)
+        self._c = 1.0 - math.exp(-2.0 * math.pi * STILL_LOWPASS_HZ * span_s)
+
+    def step(self, body_lp: Sequence[float], still: bool, t_s: float) -> None:
+        """One step on the samples summed since the last; ``body_lp`` is the still detector's low-pass (m_B)."""
+        sn, se, sd, span_s, count = self.sums
+        self.sums = [0.0, 0.0, 0.0, 0.0, 0]
+        if span_s != self._span_s:
+            self._coefficients(span_s)
+        inv = 1.0 / count
+        fn, fe, fd = sn * inv, se * inv, sd * inv
+        ex, ey = self.turn
+        self.turn = [0.0, 0.0]
+        st, m = self._lp_state, self._ned
+        # turned with the corrections since (v += e × v, e = (ex, ey, 0))
+        for v in (st, m):
+            for i in (0, 3):
+                n, e, d = v[i], v[i + 1], v[i + 2]
+                v[i], v[i + 1], v[i + 2] = n + ey * d, e - ex * d, d + ex * e - ey * n
+        # 2nd-order low-pass (transposed direct form II; state z1 N, E, D, then z2 N, E, D)
+        b0, a1, a2 = self._lp
+        gn, ge, gd = b0 * fn + st[0], b0 * fe + st[1], b0 * fd + st[2]
+        st[0], st[1], st[2] = (2.0 * b0 * fn - a1 * gn + st[3], 2.0 * b0 * fe - a1 * ge + st[4],
+                               2.0 * b0 * fd - a1 * gd + st[5])
+        st[3], st[4], st[5] = b0 * fn - a2 * gn, b0 * fe - a2 * ge, b0 * fd - a2 * gd
+        self.force_ned = (gn, ge, gd)
+        c = self._c
+        qn, qe, qd = m[3], m[4], m[5]
+        m[0] += c * (fn - m[0])
+        m[1] += c * (fe - m[1])
+        m[2] += c * (fd - m[2])
+        m[3] += c * (m[0] - qn)
+        m[4] += c * (m[1] - qe)
+        m[5] += c * (m[2] - qd)
+        mx, my, mz = body_lp[0], body_lp[1], body_lp[2]
+        px, py, pz = self._body
+        self._body = (mx, my, mz)
+        if t_s < 1.0 / STILL_LOWPASS_HZ:
+            return      # the low-passes' start transient (they start on one vibrating sample) is no motion
+        body = (mx - px) * (mx - px) + (my - py) * (my - py) + (mz - pz) * (mz - pz)
+        ned = (m[3] - qn) * (m[3] - qn) + (m[4] - qe) * (m[4] - qe) + (m[5] - qd) * (m[5] - qd)
+        # a body rate of THRUST_RATE_RADS turns 1 g by this much per step: slower motion says nothing
+        eps = (THRUST_RATE_RADS * span_s) ** 2
+        a = span_s / (THRUST_SHORT_S + span_s)
+        self._body_motion += a * (body - self._body_motion)
+        self._ned_motion += a * (ned - self._ned_motion)
+        # a running mean until THRUST_TAU_S: a flight joined mid-air is told from its first seconds
+        a = span_s / (min(THRUST_TAU_S, t_s - 1.0 / STILL_LOWPASS_HZ) + span_s)
+        self._share += a * ((self._body_motion + eps) / (self._body_motion + self._ned_motion + eps) - self._share)
+        share = self._share
+        if share <= THRUST_SHARE:
+            self.airborne = True
+        elif still or share >= 4.0 * THRUST_SHARE:
+            self.airborne = False
+        # once airborne, the rotorcraft flies until it is still or its force plainly follows gravity: a
+        # stretch of gentle manoeuvres (drag's turning in the body then weighs as much as the tilt's) is
+        # no landing
+        self.weight = 1.0 if self.airborne else min(1.0, max(0.0, 2.0 - share * (1.0 / THRUST_SHARE)))
+
+
 class Helicopter:
     """Roll, pitch and yaw from a 6-channel IMU; rates are the bias-corrected gyro."""
 
     name = "helicopter"
     summary = ("a quaternion complementary filter: the gyro, pulled towards gravity from the accelerometer "
                "low-passed in NED at a rate that falls with motion; gyro bias from still periods and, "
-               "where |f| is near 1 g, in motion (docs/estimator.md)")
+               "where |f| is near 1 g, in motion; in flight, told from the data, onto the NED force's 3 s mean "
+               "(docs/estimator.md)")
 
     def __init__(self, settings: HelicopterSettings | None = None) -> None:
         self.settings = settings or HelicopterSettings()
@@ -223,6 +343,8 @@ class Helicopter:
         self._activity_g2 = 0.0
         self._activity_c = 0.0
         self._logged_bias_dps = (math.inf, math.inf, math.inf)  # the bias last logged
+        self.flight = FlightDetector()
+        self._flight_every = 1          # samples per step of the flight detector
 
     def configure(self, settings: HelicopterSettings) -> None:
         """New tuning from the next sample on; attitude, bias and filter states carry on."""
@@ -239,6 +361,8 @@ class Helicopter:
         f = -1.0
         # the low-pass starts in its steady state for 1 g straight up in NED (this sample may be vibrating)
         self._lp_state = [0.0, 0.0, 0.0, 0.0, (1.0 - b0) * f, (b0 - a2) * f]
+        self._flight_every = max(1, round(FLIGHT_STEP_S / dt_s))
+        self.flight.start(sample, self._flight_every * dt_s)
         self.still.start(sample)
         self._rate_rads = (sample[3] * _RAD, sample[4] * _RAD, sample[5] * _RAD)
         self._t_s = dt_s
@@ -251,6 +375,7 @@ class Helicopter:
         if dt_s != self._dt_s:
             self._dt_s = dt_s
             self._lp = butterworth_lowpass(s.accel_lowpass_hz, dt_s)
+            self._flight_every = max(1, round(FLIGHT_STEP_S / dt_s))
             self._activity_c = dt_s / (ACTIVITY_WINDOW_S + dt_s)
         ax, ay, az, gx, gy, gz = sample
         self._t_s += dt_s
@@ -296,6 +421,16 @@ class Helicopter:
         fn = r00 * ax + r01 * ay + r02 * az
         fe = r10 * ax + r11 * ay + r12 * az
         fd = r20 * ax + r21 * ay + r22 * az
+        # the flight detector and its low-pass step at ~1 / FLIGHT_STEP_S on the mean of the samples between
+        flight_mode = self.flight
+        acc = flight_mode.sums
+        acc[0] += fn
+        acc[1] += fe
+        acc[2] += fd
+        acc[3] += dt_s
+        acc[4] += 1
+        if acc[4] >= self._flight_every:
+            flight_mode.step(self.still.lp, still and still_for >= STILL_CONFIRM_S, self._t_s)
         # 2nd-order low-pass in NED (transposed direct form II)
         b0, a1, a2 = self._lp
         st = self._lp_state
@@ -334,6 +469,7 @@ class Helicopter:
             le += share * (fe - le)
             ld += share * (fd - ld)
             horizontal = math.sqrt(ln * ln + le * le)
+        flight = 0.0
         if settled:
             gain, bias_gain = s.still_gain_per_s, 0.0
         elif self._t_s < INITIAL_S:
@@ -347,17 +483,33 @@ class Helicopter:
             # corrected (an unknown bias b costs a tilt of b / gain) and how fast the bias integral learns:
             # k_I = k² / 4 at every weight, critically damped (with k_I ∝ w the loop rings where the weight
             # is low, and takes thrust and centripetal acceleration for bias there)
-            var = self.bias_var_dps2 = bias_variance_step(self.bias_var_dps2, weight, dt_s)
+            # until the flight detector has seen THRUST_TAU_S, no bias is learnt in motion (the force may be thrust)
+            told = self.bias_from_still or self._t_s > FLIGHT_TOLD_S
+            var = self.bias_var_dps2 = bias_variance_step(self.bias_var_dps2, weight if told else 0.0, dt_s)
             bias_rate = math.sqrt(var) * (_RAD / BIAS_TILT_RAD)
             gain = max(s.tilt_gain_per_s, bias_rate) * weight
             bias_dev = (magnitude - 1.0) / BIAS_MOTION_G
             bias_weight = 1.0 / (1.0 + bias_dev * bias_dev + rate_sq)
-            bias_gain = 0.25 * bias_rate * bias_rate * bias_weight * bias_weight
+            bias_gain = 0.25 * bias_rate * bias_rate * bias_weight * bias_weight if told else 0.0
             if self.bias_from_still:
                 # a still period's bias is good to ~0.1 °/s: the integral in motion only tracks its drift
                 bias_gain = max(bias_gain, s.bias_gain_per_s2 * weight)
             if self._t_s < self._recover_until_s:
                 gain = max(gain, RAIL_RECOVERY_GAIN_PER_S * weight)
+            flight = flight_mode.weight
+            if flight:
+                # in flight the low-pass is the whole measurement: it averages the motion out, so the
+                # correction needs no motion weight
+                gain += flight * (max(s.tilt_gain_per_s, bias_rate) - gain)
+                bias_gain += flight * (FLIGHT_BIAS_GAIN_PER_S2 - bias_gain)
+        if flight:
+            # in flight the force is thrust: only its long NED mean is gravity's (VQF's correction)
+            gn, ge, gd = flight_mode.force_ned
+            ln += flight * (gn - ln)
+            le += flight * (ge - le)
+            ld += flight * (gd - ld)
+            horizontal = math.sqrt(ln * ln + le * le)
+            k = math.atan2(horizontal, -ld) / horizontal if horizontal > 1e-12 else 1.0
         if holding:
             gain = bias_gain = 0.0
         if horizontal > 1e-12:
@@ -366,6 +518,9 @@ class Helicopter:
             ex, ey = -le * k, ln * k
             step = gain * dt_s
             self._rotate_ned(step * ex, step * ey)
+            turn = flight_mode.turn
+            turn[0] += step * ex
+            turn[1] += step * ey
             if bias_gain:
                 # Mahony's integral in body axes: b −= k_I Rᵀ e Δt, so only the axes the tilt observes move
                 c = -bias_gain * dt_s * _DEG
@@ -375,6 +530,7 @@ class Helicopter:
         elif ld > 0.0:
             # exactly upside down: any horizontal axis will do
             self._rotate_ned(gain * dt_s * math.pi, 0.0)
+            flight_mode.turn[0] += gain * dt_s * math.pi
 
         # integrate the bias-corrected body rates from the previous sample to this one (trapezoid)
         p0, q0, r0 = self._rate_rads
