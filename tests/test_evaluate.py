@@ -101,6 +101,7 @@ def test_peers_run_with_the_conventions_right(capsys):
         assert roll < 2.0 and pitch < 2.0, line
 
 
+@pytest.mark.slow(seconds=2)
 def test_plot_writes_figures(tmp_path, capsys):
     pytest.importorskip("matplotlib")
     assert run_evaluate("--scenario", "bench", "--seconds", "4", "--estimators", "helicopter",

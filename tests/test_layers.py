@@ -22,6 +22,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 LAYERS = ("fusion", "gateway", "tools", "harness", "bench")   # bottom to top; tests/ sits above them all
 
@@ -172,6 +174,7 @@ def test_no_function_imports_its_own_layer_or_one_above_unless_listed():
     assert not stale, f"ALLOWED_FUNCTION_IMPORTS lists imports that are gone: {stale}"
 
 
+@pytest.mark.slow(seconds=5)
 def test_every_module_imports_alone_in_a_fresh_interpreter():
     failed = [f"{name}: {error}" for name, error in modules_failing_alone(module_names()).items()]
     assert not failed, "modules that fail to import on their own:\n" + "\n".join(failed)
