@@ -16,8 +16,7 @@ import logging
 import os
 import sys
 import time
-from importlib import metadata
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 from fusion.validation import InputError
 from gateway import __version__
@@ -26,6 +25,9 @@ from gateway.files.capture import record_link
 from gateway.links import SOURCE_FORMS, open_link
 from gateway.runner import run_live
 from gateway.web import add_web_option
+
+if TYPE_CHECKING:
+    from importlib import metadata
 
 log = logging.getLogger("imu-gateway")
 
@@ -53,11 +55,13 @@ outputs: udpout:HOST:PORT (send; replies arrive on the same socket), udpin:[HOST
 
 def tool_commands() -> dict[str, metadata.EntryPoint]:
     """The offline commands installed with the package: name → entry point of its ``register``."""
+    from importlib import metadata  # scans every installed package: not on the way to ``run``
     return {ep.name: ep for ep in metadata.entry_points(group=COMMAND_GROUP)}
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
-    """The full parser for ``command``; the other tool commands are listed by their summaries only."""
+    """The full parser for ``command``; the other tool commands are listed by their summaries only
+    (``run`` needs no list: its parser is all a start builds)."""
     parser = argparse.ArgumentParser(
         prog="imu-gateway",
         description="MAVLink telemetry gateway for the 6-channel IMU: decodes its serial frames, "
@@ -79,6 +83,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     add_pipeline_options(run)
     add_web_option(run)
     run.set_defaults(func=_run)
+    if command == "run":
+        return parser
 
     for name, entry_point in tool_commands().items():
         if name == command or command is None:
