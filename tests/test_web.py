@@ -309,9 +309,9 @@ def test_a_tlog_replay_refuses_web(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_the_wheel_ships_the_page(tmp_path):
+def test_the_wheel_ships_the_page_and_not_the_harness(tmp_path):
     source = tmp_path / "src"
-    for name in ("gateway", "fusion", "tools", "config"):
+    for name in ("gateway", "fusion", "tools", "config", "harness", "bench", "tests"):
         shutil.copytree(ROOT / name, source / name, symlinks=True,
                         ignore=shutil.ignore_patterns("__pycache__", "artifacts"))
     for name in ("pyproject.toml", "README.md"):
@@ -324,6 +324,8 @@ def test_the_wheel_ships_the_page(tmp_path):
     for shipped in ("index.html", "app.js", "style.css", "vendor/three/three.module.js",
                     "vendor/three/three.core.js", "vendor/three/LICENSE"):
         assert f"gateway/web/static/{shipped}" in names
+    # the harness, the benchmarks and the tests stay in the repository
+    assert not [n for n in names if n.split("/")[0] in ("harness", "bench", "tests")]
 
 
 def _tapped_pipeline():
