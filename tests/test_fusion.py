@@ -30,6 +30,7 @@ from fusion.trials import (
     swinging_arm_trial,
 )
 from harness.process import ROOT
+from tests.running_phone import running_phone_trial
 from tests.support import SCIENCE_GROUP
 from tools.evaluate import replay_through_gateway
 
@@ -382,3 +383,17 @@ def test_swung_at_the_end_of_an_arm_within_vqf_and_never_taking_the_swing_for_bi
     print(f"\nswinging arm {rate_hz:g} Hz: inclination RMS {default:.2f}° (vqf {vqf:.2f}°)")
     assert default <= 1.5 * vqf
     assert default < 1.5
+
+
+@pytest.mark.slow(seconds=2)
+@pytest.mark.parametrize(("style", "rate_hz", "seed"), [("running", 100.0, 20), ("swinging", 200.0, 23)])
+def test_run_with_or_swung_from_the_first_sample_within_vqf(style, rate_hz, seed):
+    """tests/running_phone.py: a phone in a runner's or walker's hand, never still, 2–6 g of impact and
+    centripetal acceleration turning about every axis. Until a still period the tilt must not follow the
+    raw force there (the default was 4.9× and 6.2× VQF on these two)."""
+    trial = running_phone_trial(rate_hz, seed, style=style)
+    fed = replay_through_gateway(trial, CAL).fed
+    default = score(run(DEFAULT_ESTIMATOR, trial, fed), trial).inclination_rms_deg
+    vqf = score(run("vqf", trial, fed), trial).inclination_rms_deg
+    print(f"\n{style} phone {rate_hz:g} Hz: inclination RMS {default:.2f}° (vqf {vqf:.2f}°)")
+    assert default <= 1.5 * vqf

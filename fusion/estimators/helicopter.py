@@ -90,6 +90,11 @@ STILL_CONFIRM_S = 0.3           # still this long before the still re-levelling 
 STILL_GUARD_S = 0.25            # the last samples of a still period, left out of its bias mean
 BLEND_ACTIVITY_G = 0.15         # RMS of |f| − 1 g at which raw and low-passed force count half each
 ACTIVITY_WINDOW_S = 0.5         # averaging time of that RMS
+MOVING_ACTIVITY_G = 0.45        # before a still period: the RMS of the low-passed |f| − 1 g at which raw and
+                                # low-passed force count half each (a 4th-power knee: flight's manoeuvres
+                                # 0.15–0.4 g stay raw, a swung or run-with board's 0.5–2.5 g go low-passed)
+MOVING_LOWPASS_HZ = 3.0         # … |f| through two 1st-order low-passes at this corner: rotor vibration
+                                # (27–40 Hz and up) out, a swing's and a footfall's 1–3 Hz in
 RAIL_HOLD_S = 0.25              # no tilt correction this long after a railed accelerometer sample
 RAIL_RECOVERY_S = 5.0           # how long the faster correction lasts after a railed gyro sample
 BIAS_MAX_DPS = 20.0             # the bias integral stays within this (a larger offset is a calibration fault)
@@ -342,6 +347,9 @@ class Helicopter:
         self._recover_until_s = 0.0
         self._activity_g2 = 0.0
         self._activity_c = 0.0
+        self._magnitude_lp = [0.0, 0.0]     # |f| − 1 g through the two MOVING_LOWPASS_HZ stages
+        self._moving_g2 = 0.0               # the mean square of that over ACTIVITY_WINDOW_S
+        self._moving_c = 0.0
         self._logged_bias_dps = (math.inf, math.inf, math.inf)  # the bias last logged
         self.flight = FlightDetector()
         self._flight_every = 1          # samples per step of the flight detector
@@ -356,6 +364,7 @@ class Helicopter:
         self.q = tilt_quaternion(ax, ay, az)
         self._lp = butterworth_lowpass(self.settings.accel_lowpass_hz, dt_s)
         self._activity_c = dt_s / (ACTIVITY_WINDOW_S + dt_s)
+        self._moving_c = 1.0 - math.exp(-2.0 * math.pi * MOVING_LOWPASS_HZ * dt_s)
         self._dt_s = dt_s
         b0, _, a2 = self._lp
         f = -1.0
@@ -377,6 +386,7 @@ class Helicopter:
             self._lp = butterworth_lowpass(s.accel_lowpass_hz, dt_s)
             self._flight_every = max(1, round(FLIGHT_STEP_S / dt_s))
             self._activity_c = dt_s / (ACTIVITY_WINDOW_S + dt_s)
+            self._moving_c = 1.0 - math.exp(-2.0 * math.pi * MOVING_LOWPASS_HZ * dt_s)
         ax, ay, az, gx, gy, gz = sample
         self._t_s += dt_s
         if railed & GYRO_MASK:
@@ -413,6 +423,12 @@ class Helicopter:
         # how much the board translates (or vibrates): every sample counts, a railed one too (it read at least this)
         raw = math.sqrt(ax * ax + ay * ay + az * az) - 1.0
         self._activity_g2 += self._activity_c * (raw * raw - self._activity_g2)
+        if not self.bias_from_still:
+            # the same without the vibration: how hard the board is swung or shaken (centripetal, impacts)
+            mlp, mc = self._magnitude_lp, self._moving_c
+            mlp[0] += mc * (raw - mlp[0])
+            mlp[1] += mc * (mlp[0] - mlp[1])
+            self._moving_g2 += self._activity_c * (mlp[1] * mlp[1] - self._moving_g2)
         # railed: the low-pass still takes the clipped sample (leaving it out would bias the mean the other
         # way: the clipped peaks are the ones missing), but no correction until RAIL_HOLD_S after the last one
         holding = self._accel_hold_s > 0.0
@@ -434,6 +450,11 @@ class Helicopter:
         # 2nd-order low-pass in NED (transposed direct form II)
         b0, a1, a2 = self._lp
         st = self._lp_state
+        if INITIAL_S <= self._t_s < INITIAL_S + dt_s:
+            # the first samples' fast levelling is done: what the low-pass holds from before it was measured
+            # with the start's tilt error; it starts again, steady for 1 g straight up
+            st[0] = st[1] = st[2] = st[3] = 0.0
+            st[4], st[5] = -(1.0 - b0), -(b0 - a2)
         ln = b0 * fn + st[0]
         st[0] = 2.0 * b0 * fn - a1 * ln + st[1]
         st[1] = b0 * fn - a2 * ln
@@ -455,11 +476,20 @@ class Helicopter:
         horizontal = math.sqrt(ln * ln + le * le)
         # the angle per unit of horizontal specific force (1/|f| for small angles)
         k = math.atan2(horizontal, -ld) / horizontal if horizontal > 1e-12 else 1.0
-        if not settled and (self._t_s < INITIAL_S or not self.bias_from_still):
-            # the first sample's tilt is off by the vibration it caught: average it out at once; and until
-            # the bias is known the correction must be quick, which the low-pass's lag would not allow.
+        if not settled and self._t_s < INITIAL_S:
+            # the first sample's tilt is off by the vibration it caught: average it out at once.
             # The raw force enters linearly (its scale k stays the low-pass's): vibration averages out
             ln, le, ld = fn, fe, fd
+            horizontal = math.sqrt(ln * ln + le * le)
+        elif not settled and not self.bias_from_still:
+            # until the bias is known the correction must be quick, which the low-pass's lag would not allow:
+            # the raw force, unless the board is swung or run with (g's of centripetal and impact
+            # acceleration that no gain averages out), where the low-pass is the measurement
+            ratio = self._moving_g2 * (1.0 / (MOVING_ACTIVITY_G * MOVING_ACTIVITY_G))
+            share = 1.0 / (1.0 + ratio * ratio)
+            ln += share * (fn - ln)
+            le += share * (fe - le)
+            ld += share * (fd - ld)
             horizontal = math.sqrt(ln * ln + le * le)
         elif BLEND_ACTIVITY_G and not settled:
             # the low-pass follows the motion: with little translation (|f| near 1 g sample by sample)
