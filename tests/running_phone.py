@@ -16,18 +16,9 @@ import numpy as np
 from fusion.frames import dcm_body_to_ned
 from fusion.recordings import ReferenceTrial
 from fusion.sim import G_MS2, fade_in
+from fusion.trials import _rotations
 
 _RAD = np.pi / 180.0
-
-
-def _rotations(axis: int, angle_rad: np.ndarray) -> np.ndarray:
-    c, s = np.cos(angle_rad), np.sin(angle_rad)
-    out = np.zeros((len(angle_rad), 3, 3))
-    i, j = (axis + 1) % 3, (axis + 2) % 3
-    out[:, axis, axis] = 1.0
-    out[:, i, i], out[:, j, j] = c, c
-    out[:, i, j], out[:, j, i] = -s, s
-    return out
 
 
 def _wander(rng: np.random.Generator, t: np.ndarray, rms: float, max_hz: float, tones: int = 5) -> np.ndarray:
