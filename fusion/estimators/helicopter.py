@@ -35,7 +35,9 @@ docs/estimator.md):
 - Every still period re-levels at ``still_gain_per_s``. The first
   :data:`INITIAL_S` level fast on the unfiltered specific force; until a
   still period has given the bias, the correction stays on the unfiltered
-  force (a moving start converges within seconds); for :data:`RAIL_RECOVERY_S` after the gyro
+  force (a moving start converges within seconds) unless the board is swung or run with
+  (g's of centripetal and impact acceleration at 1–3 Hz, which no gain averages out:
+  :data:`MOVING_ACTIVITY_G`); for :data:`RAIL_RECOVERY_S` after the gyro
   railed (the integrated angle is lost there) the tilt correction is at least
   :data:`RAIL_RECOVERY_GAIN_PER_S`.
 - Flight, told from the data (:class:`FlightDetector`): a rotor's thrust stays
