@@ -97,6 +97,9 @@ MOVING_ACTIVITY_G = 0.45        # before a still period: the RMS of the low-pass
                                 # 0.15–0.4 g stay raw, a swung or run-with board's 0.5–2.5 g go low-passed)
 MOVING_LOWPASS_HZ = 3.0         # … |f| through two 1st-order low-passes at this corner: rotor vibration
                                 # (27–40 Hz and up) out, a swing's and a footfall's 1–3 Hz in
+MOVING_RATE_DPS = 60.0          # … and in full only where the RMS body rate over ACTIVITY_WINDOW_S is this or
+                                # more (a swing turns the board; a board that barely turns and vibrates or
+                                # clips keeps the raw force)
 RAIL_HOLD_S = 0.25              # no tilt correction this long after a railed accelerometer sample
 RAIL_RECOVERY_S = 5.0           # how long the faster correction lasts after a railed gyro sample
 BIAS_MAX_DPS = 20.0             # the bias integral stays within this (a larger offset is a calibration fault)
@@ -351,6 +354,7 @@ class Helicopter:
         self._activity_c = 0.0
         self._magnitude_lp = [0.0, 0.0]     # |f| − 1 g through the two MOVING_LOWPASS_HZ stages
         self._moving_g2 = 0.0               # the mean square of that over ACTIVITY_WINDOW_S
+        self._moving_rate_dps2 = 0.0        # the mean square body rate over ACTIVITY_WINDOW_S
         self._moving_c = 0.0
         self._logged_bias_dps = (math.inf, math.inf, math.inf)  # the bias last logged
         self.flight = FlightDetector()
@@ -431,6 +435,7 @@ class Helicopter:
             mlp[0] += mc * (raw - mlp[0])
             mlp[1] += mc * (mlp[0] - mlp[1])
             self._moving_g2 += self._activity_c * (mlp[1] * mlp[1] - self._moving_g2)
+            self._moving_rate_dps2 += self._activity_c * (gx * gx + gy * gy + gz * gz - self._moving_rate_dps2)
         # railed: the low-pass still takes the clipped sample (leaving it out would bias the mean the other
         # way: the clipped peaks are the ones missing), but no correction until RAIL_HOLD_S after the last one
         holding = self._accel_hold_s > 0.0
@@ -487,7 +492,8 @@ class Helicopter:
             # until the bias is known the correction must be quick, which the low-pass's lag would not allow:
             # the raw force, unless the board is swung or run with (g's of centripetal and impact
             # acceleration that no gain averages out), where the low-pass is the measurement
-            ratio = self._moving_g2 * (1.0 / (MOVING_ACTIVITY_G * MOVING_ACTIVITY_G))
+            ratio = (self._moving_g2 * (1.0 / (MOVING_ACTIVITY_G * MOVING_ACTIVITY_G))
+                     * min(1.0, self._moving_rate_dps2 * (1.0 / (MOVING_RATE_DPS * MOVING_RATE_DPS))))
             share = 1.0 / (1.0 + ratio * ratio)
             ln += share * (fn - ln)
             le += share * (fe - le)
