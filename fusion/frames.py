@@ -80,6 +80,17 @@ def dcm_body_to_ned(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.
     ], axis=-2)
 
 
+def axis_rotations(axis: int, angle_rad: np.ndarray) -> np.ndarray:
+    """N×3×3 rotations by ``angle_rad`` about coordinate ``axis`` (0 x, 1 y, 2 z)."""
+    c, s = np.cos(angle_rad), np.sin(angle_rad)
+    out = np.zeros((len(angle_rad), 3, 3))
+    i, j = (axis + 1) % 3, (axis + 2) % 3
+    out[:, axis, axis] = 1.0
+    out[:, i, i], out[:, j, j] = c, c
+    out[:, i, j], out[:, j, i] = -s, s
+    return out
+
+
 def wrap_pi(angle_rad: float) -> float:
     """Angle into [-π, π)."""
     return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi

@@ -14,7 +14,7 @@ import numpy as np
 
 from fusion.boards import load_board
 from fusion.frames import RAD_PER_DEG as _RAD
-from fusion.frames import body_rates, dcm_body_to_ned, specific_force_body
+from fusion.frames import axis_rotations, body_rates, dcm_body_to_ned, specific_force_body
 from fusion.recordings import ReferenceTrial, down_from_tilt
 from fusion.sim import G_MS2, FlightSimulator, Scenario, Sines, fade_in
 
@@ -222,17 +222,6 @@ def knocked_still_trial(knocks: list[tuple[float, float]], seconds: float, rate_
 KNOCK_RATE_DPS = 400.0
 
 
-def _rotations(axis: int, angle_rad: np.ndarray) -> np.ndarray:
-    """N×3×3 rotations by ``angle_rad`` about coordinate ``axis`` (0 x, 1 y, 2 z)."""
-    c, s = np.cos(angle_rad), np.sin(angle_rad)
-    out = np.zeros((len(angle_rad), 3, 3))
-    i, j = (axis + 1) % 3, (axis + 2) % 3
-    out[:, axis, axis] = 1.0
-    out[:, i, i], out[:, j, j] = c, c
-    out[:, i, j], out[:, j, i] = -s, s
-    return out
-
-
 SWING_ARM_M = 0.65              # shoulder to hand
 
 
@@ -258,8 +247,8 @@ def swinging_arm_trial(rate_hz: float, seed: int, seconds: float = 30.0) -> Refe
     heading_rate = env * _tones(rng, 20.0 * _RAD, 8).value(t)
     heading = np.concatenate([[0.0], np.cumsum(0.5 * (heading_rate[1:] + heading_rate[:-1]) / rate_hz)])
     mount = dcm_body_to_ned(*(np.full(1, a) for a in rng.uniform(-np.pi, np.pi, 3) * (1.0, 0.5, 1.0)))[0]
-    arm = _rotations(1, theta)
-    yaw_r = _rotations(2, heading)
+    arm = axis_rotations(1, theta)
+    yaw_r = axis_rotations(2, heading)
     body_to_ned = yaw_r @ arm @ mount
     # the hand relative to the shoulder: (L sin θ, 0, L cos θ) in the swing plane, turned with the heading,
     # differentiated twice (centripetal, tangential, and the turn's Coriolis parts)

@@ -13,10 +13,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from fusion.frames import dcm_body_to_ned
+from fusion.frames import axis_rotations, dcm_body_to_ned
 from fusion.recordings import ReferenceTrial
 from fusion.sim import G_MS2, fade_in
-from fusion.trials import _rotations
 
 _RAD = np.pi / 180.0
 
@@ -52,15 +51,15 @@ def running_phone_trial(rate_hz: float, seed: int, seconds: float = 40.0, style:
     # torso: heading wanders, leans forward, sways; the body bounces at the step rate
     heading = _wander(rng, t, 30 * _RAD, 0.1) * env + rng.uniform(-np.pi, np.pi)
     lean = (lean_deg * _RAD + 2 * _RAD * np.sin(2 * stride)) * env
-    torso = _rotations(2, heading) @ _rotations(1, -lean) @ _rotations(0, 4 * _RAD * np.sin(stride) * env)
+    torso = axis_rotations(2, heading) @ axis_rotations(1, -lean) @ axis_rotations(0, 4 * _RAD * np.sin(stride) * env)
     forward = np.stack([np.cos(heading), np.sin(heading), np.zeros(n)], axis=1)
     position = np.cumsum(speed_ms * env[:, None] * forward, axis=0) * dt
     position[:, 2] = -bounce_m * env * np.cos(2 * stride)
     # shoulder → upper arm (swing, abduction) → forearm (elbow flexion) → hand; torso axes x fwd, y right, z down
     shoulder = np.einsum("nij,j->ni", torso, np.array([0.0, 0.2, -0.45]))
-    upper = torso @ _rotations(1, swing_deg * _RAD * np.sin(stride) * env) @ _rotations(
+    upper = torso @ axis_rotations(1, swing_deg * _RAD * np.sin(stride) * env) @ axis_rotations(
         0, -(8 * _RAD + 4 * _RAD * np.sin(stride + 1.0)) * env)
-    fore = upper @ _rotations(1, (elbow_deg + elbow_amp_deg * np.sin(stride + 0.5)) * _RAD * env)
+    fore = upper @ axis_rotations(1, (elbow_deg + elbow_amp_deg * np.sin(stride + 0.5)) * _RAD * env)
     hand = (position + shoulder + np.einsum("nij,j->ni", upper, np.array([0.0, 0.0, 0.30]))
             + np.einsum("nij,j->ni", fore, np.array([0.0, 0.0, 0.35])))
     # the wrist: a slow wobble, and a 6–9 Hz ringing after each footfall
@@ -70,7 +69,7 @@ def running_phone_trial(rate_hz: float, seed: int, seconds: float = 40.0, style:
     wrist = [_wander(rng, t, 10 * _RAD, 0.5) * env + rng.uniform(2, 6) * _RAD * ring * rng.choice([-1, 1])
              for _ in range(3)]
     mount = dcm_body_to_ned(*(np.full(1, a) for a in rng.uniform(-np.pi, np.pi, 3) * (1.0, 0.5, 1.0)))[0]
-    body_to_ned = fore @ _rotations(0, wrist[0]) @ _rotations(1, wrist[1]) @ _rotations(2, wrist[2]) @ mount
+    body_to_ned = fore @ axis_rotations(0, wrist[0]) @ axis_rotations(1, wrist[1]) @ axis_rotations(2, wrist[2]) @ mount
     accel_ms2 = np.gradient(np.gradient(hand, dt, axis=0), dt, axis=0)
     # footfalls: a sharp up-and-braking pulse, its mean removed (the runner neither takes off nor stops)
     pulse = np.exp(-0.5 * ((step_phase - 0.5) / (0.025 * step_hz)) ** 2)
