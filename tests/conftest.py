@@ -31,8 +31,9 @@ logging.Logger.manager.loggerDict = _LoggerTable(logging.Logger.manager.loggerDi
 # more workers than cores overlap those waits; past that, each worker costs a second of CPU to
 # start and the tests slow each other down (2 cores, quiet: four per core 51-58 s, three per
 # core 55-56 s, with the CPU time 10 % lower).
-# The quick loop (`-m "not slow"`) waits on nothing: its tests only compute, so one worker per core
-# (each further worker is a second of CPU to start and collect).
+# The quick loop (`-m "not slow"`) hardly waits: its tests mostly compute, so one worker per core and
+# one more for the few that wait on a loopback socket (each further worker is a second of CPU to start
+# and collect; 2 cores, quiet: 2 workers 21 s, 3 workers 18 s, 4 workers 19 s).
 # PYTEST_XDIST_AUTO_NUM_WORKERS=N overrides it (on a machine busy with other work, fewer).
 WORKERS_PER_CORE = 3
 
@@ -41,8 +42,8 @@ def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
     override = os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS", "")
     if override.isdigit() and int(override) > 0:
         return int(override)
-    per_core = 1 if config.getoption("markexpr", "") == "not slow" else WORKERS_PER_CORE
-    return per_core * (os.cpu_count() or 1)
+    cores = os.cpu_count() or 1
+    return cores + 1 if config.getoption("markexpr", "") == "not slow" else WORKERS_PER_CORE * cores
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:

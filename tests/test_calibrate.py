@@ -61,6 +61,7 @@ def test_potentiometer_fit_from_marks_recovers_the_reports_instrument():
         fit_potentiometer(volts[:, CHANNELS.index("wz")], RATE_HZ, [0.0, 30.0, 60.0])
 
 
+@pytest.mark.slow(seconds=1)
 @pytest.mark.parametrize("axis", ["ax", "ay", "az"])
 def test_rig_recovers_accelerometer_bias_and_k(axis):
     rec, volts = rig_volts(axis)

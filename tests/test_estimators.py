@@ -112,6 +112,7 @@ def test_unknown_estimator_names_the_choices():
         make_estimator("madgwick-ish")
 
 
+@pytest.mark.slow(seconds=1)
 @pytest.mark.parametrize("weight", [1.0, 0.3])
 def test_the_default_estimators_bias_variance_matches_filterpy(weight):
     """The scalar Kalman variance of the gyro bias (fusion.estimators.helicopter.bias_variance_step)

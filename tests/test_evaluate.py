@@ -62,6 +62,7 @@ def write_rig_recording(path, seconds: float) -> np.ndarray:
     return roll_deg
 
 
+@pytest.mark.slow(seconds=1)
 def test_recording_is_scored_against_its_potentiometer(tmp_path, capsys):
     recording = tmp_path / "rig.bin"
     write_rig_recording(recording, seconds=12.0)
@@ -183,6 +184,7 @@ def test_inclination_error_is_the_angle_between_gravity_directions_whatever_the_
 FLIGHT = ROOT.parent / "shared" / "datasets" / "blackbird" / "clover_5mps_last91s.csv"
 
 
+@pytest.mark.slow(seconds=1)
 @pytest.mark.skipif(not FLIGHT.exists(), reason=f"{FLIGHT} not found (the shared development flight)")
 def test_evaluate_reads_the_blackbird_flight_in_frd_and_scores_vqf_beside_the_default(capsys):
     from fusion.recordings import read_trials

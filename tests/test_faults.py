@@ -52,6 +52,7 @@ def test_one_damaged_counter_byte_costs_one_sample_not_half_a_second():
         assert shift[name]["bad_counter"] == 1 and shift[name]["dropped"] == 1
 
 
+@pytest.mark.slow(seconds=1)
 def test_clean_flights_of_every_scenario_lose_no_frame_to_the_checks():
     assert set(faults.clean_rejections(seconds=8.0).values()) == {0}
 

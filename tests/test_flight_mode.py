@@ -90,6 +90,7 @@ def test_a_rotorcraft_flight_is_told_from_its_data_and_levelled_within_vqf(rate_
     assert rms[DEFAULT_ESTIMATOR] <= rms["vqf"]
 
 
+@pytest.mark.slow(seconds=1)
 def test_flight_is_never_taken_from_a_hand_or_a_knock_or_a_swing():
     """Where the force follows gravity (hand-held, a knock's gyro burst) or swings out (centripetal force), no
     flight: the hand-held and bench behaviour stays as it was."""

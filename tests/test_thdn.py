@@ -61,6 +61,7 @@ def _recording(volts: np.ndarray, channel: int) -> SimRecording:
     return SimRecording(np.arange(len(volts)) / RATE_HZ, counts, np.zeros(len(volts)))
 
 
+@pytest.mark.slow(seconds=1)
 def test_cli_measures_a_recording_and_plots_its_spectrum(tmp_path, capsys):
     volts, true = sine(100.0)
     write_raw(str(tmp_path / "100Hz.bin"), _recording(volts, 2).counts)
