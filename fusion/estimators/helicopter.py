@@ -242,6 +242,7 @@ class Helicopter:
         r = (gz - bias[2]) * _RAD
         # how much the board translates (or vibrates): every sample counts, a railed one too (it read at least this)
         raw = math.sqrt(ax * ax + ay * ay + az * az) - 1.0
+        rate2_dps2 = gx * gx + gy * gy + gz * gz
         self._activity_g2 += self._activity_c * (raw * raw - self._activity_g2)
         if not self.bias_from_still:
             # the same without the vibration: how hard the board is swung or shaken (centripetal, impacts)
@@ -249,7 +250,7 @@ class Helicopter:
             mlp[0] += mc * (raw - mlp[0])
             mlp[1] += mc * (mlp[0] - mlp[1])
             self._moving_g2 += self._activity_c * (mlp[1] * mlp[1] - self._moving_g2)
-            self._moving_rate_dps2 += self._activity_c * (gx * gx + gy * gy + gz * gz - self._moving_rate_dps2)
+            self._moving_rate_dps2 += self._activity_c * (rate2_dps2 - self._moving_rate_dps2)
         # railed: the low-pass still takes the clipped sample (leaving it out would bias the mean the other
         # way: the clipped peaks are the ones missing), but no correction until RAIL_HOLD_S after the last one
         holding = self._accel_hold_s > 0.0
@@ -266,8 +267,9 @@ class Helicopter:
         acc[2] += fd
         acc[3] += dt_s
         acc[4] += 1
+        settled = still and still_for >= STILL_CONFIRM_S
         if acc[4] >= self._flight_every:
-            flight_mode.step(self.still.lp, still and still_for >= STILL_CONFIRM_S, self._t_s)
+            flight_mode.step(self.still.lp, settled, self._t_s)
         # 2nd-order low-pass in NED (transposed direct form II)
         b0, a1, a2 = self._lp
         st = self._lp_state
@@ -287,7 +289,6 @@ class Helicopter:
         st[5] = b0 * fd - a2 * ld
         # the motion weight's |f| always from the low-pass: one vibrating sample says nothing
         magnitude = math.sqrt(ln * ln + le * le + ld * ld)
-        settled = still and still_for >= STILL_CONFIRM_S
         if settled:
             # still: the still detector's body-axis low-pass, rotated now, lags nothing and closes no loop
             bx, by, bz = self.still.lp[0], self.still.lp[1], self.still.lp[2]
@@ -302,21 +303,18 @@ class Helicopter:
             # The raw force enters linearly (its scale k stays the low-pass's): vibration averages out
             ln, le, ld = fn, fe, fd
             horizontal = math.sqrt(ln * ln + le * le)
-        elif not settled and not self.bias_from_still:
-            # until the bias is known the correction must be quick, which the low-pass's lag would not allow:
-            # the raw force, unless the board is swung or run with (g's of centripetal and impact
-            # acceleration that no gain averages out), where the low-pass is the measurement
-            ratio = (self._moving_g2 * (1.0 / (MOVING_ACTIVITY_G * MOVING_ACTIVITY_G))
-                     * min(1.0, self._moving_rate_dps2 * (1.0 / (MOVING_RATE_DPS * MOVING_RATE_DPS))))
-            share = 1.0 / (1.0 + ratio * ratio)
-            ln += share * (fn - ln)
-            le += share * (fe - le)
-            ld += share * (fd - ld)
-            horizontal = math.sqrt(ln * ln + le * le)
-        elif BLEND_ACTIVITY_G and not settled:
-            # the low-pass follows the motion: with little translation (|f| near 1 g sample by sample)
-            # the raw force is as good and has no lag; the more translation, the more low-pass
-            share = 1.0 / (1.0 + self._activity_g2 * (1.0 / (BLEND_ACTIVITY_G * BLEND_ACTIVITY_G)))
+        elif not settled and (BLEND_ACTIVITY_G or not self.bias_from_still):
+            if not self.bias_from_still:
+                # until the bias is known the correction must be quick, which the low-pass's lag would not
+                # allow: the raw force, unless the board is swung or run with (g's of centripetal and impact
+                # acceleration that no gain averages out), where the low-pass is the measurement
+                ratio = (self._moving_g2 * (1.0 / (MOVING_ACTIVITY_G * MOVING_ACTIVITY_G))
+                         * min(1.0, self._moving_rate_dps2 * (1.0 / (MOVING_RATE_DPS * MOVING_RATE_DPS))))
+                share = 1.0 / (1.0 + ratio * ratio)
+            else:
+                # the low-pass follows the motion: with little translation (|f| near 1 g sample by sample)
+                # the raw force is as good and has no lag; the more translation, the more low-pass
+                share = 1.0 / (1.0 + self._activity_g2 * (1.0 / (BLEND_ACTIVITY_G * BLEND_ACTIVITY_G)))
             ln += share * (fn - ln)
             le += share * (fe - le)
             ld += share * (fd - ld)
@@ -328,7 +326,7 @@ class Helicopter:
             gain, bias_gain = INITIAL_GAIN_PER_S, 0.0
         else:
             dev = (magnitude - 1.0) / s.motion_g
-            rate_sq = (gx * gx + gy * gy + gz * gz) * (1.0 / (MOTION_RATE_DPS * MOTION_RATE_DPS))
+            rate_sq = rate2_dps2 * (1.0 / (MOTION_RATE_DPS * MOTION_RATE_DPS))
             weight = 1.0 / (1.0 + dev * dev + rate_sq)
             # the bias's own uncertainty (a Kalman variance: it grows by the bias's random walk and falls as
             # the tilt observes the bias, at a rate set by the motion weight) sets how fast the tilt must be
