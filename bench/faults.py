@@ -185,9 +185,12 @@ def hostile_peers(datagrams: int = 10_000, ports: int = 200, seconds: float = 2.
     """
     rng = random.Random(seed)
     broken, valid = _hostile_packets(rng)
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(ports)]
+    for s in socks:      # bound before the gateway's port is chosen, so that none of them is given it
+        s.setblocking(False)
+        s.bind(("127.0.0.1", 0))
     port = free_port()
     gateway = Gateway(["--out", f"udpin:127.0.0.1:{port}"], workdir())
-    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(ports)]
     sent_before = [0] * ports          # bytes each port sent before its first valid packet
     got_before = [0] * ports           # bytes it received before it sent that packet
     got_after = [0] * ports
@@ -211,9 +214,6 @@ def hostile_peers(datagrams: int = 10_000, ports: int = 200, seconds: float = 2.
                     got_before[i] += n
 
     try:
-        for s in socks:
-            s.setblocking(False)
-            s.bind(("127.0.0.1", 0))
         gateway.wait_for_log("-> udpin:")
         time.sleep(0.5)
         lines_before = len(gateway.stderr().splitlines())

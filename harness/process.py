@@ -8,11 +8,12 @@ import shutil
 import signal
 import socket
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any, Callable, Sequence, TypeVar
+from typing import Any, Callable, ClassVar, Sequence, TypeVar
+
+from harness import warm
 
 ROOT = Path(__file__).resolve().parents[1]
 # the checkout whose gateway runs: this one, or another for a before/after comparison of a benchmark
@@ -55,10 +56,15 @@ class Gateway:
     ARGS that begin with an option are ``run``'s. ``run`` gets a ``--params-file`` in ``folder``
     unless ARGS name one, and HOME and XDG_CONFIG_HOME are ``folder`` as well, so no gateway
     started here reads or writes the user's overrides. ``n`` numbers the gateways sharing a folder
-    (their files are ``gateway{n}.*``); by default the next free number.
+    (their files are ``gateway{n}.*``); by default the next free number. ``cold``: start it as
+    ``python -m gateway.cli`` even where :attr:`warm_start` is set.
     """
 
-    def __init__(self, args: Sequence[str], folder: Path, n: int | None = None) -> None:
+    # The tests start theirs warm (harness.warm: 0.05 s of CPU instead of 0.25 s; tests/conftest.py
+    # sets this); the benchmarks, which measure a gateway's CPU and memory from its start, cold.
+    warm_start: ClassVar[bool] = False
+
+    def __init__(self, args: Sequence[str], folder: Path, n: int | None = None, cold: bool = False) -> None:
         args = list(args)
         if not args or args[0].startswith("-"):
             args = ["run", *args]
@@ -72,8 +78,12 @@ class Gateway:
         env = dict(os.environ, HOME=str(folder), XDG_CONFIG_HOME=str(folder / ".config"),
                    PYTHONPATH=str(GATEWAY_ROOT))
         with open(self.out_path, "wb") as out, open(self.err_path, "wb") as err:
-            self.proc = subprocess.Popen([sys.executable, "-m", "gateway.cli", *args], cwd=GATEWAY_ROOT, env=env,
-                                         stdin=subprocess.DEVNULL, stdout=out, stderr=err)
+            options: dict[str, Any] = dict(cwd=GATEWAY_ROOT, env=env, stdin=subprocess.DEVNULL, stdout=out, stderr=err)
+            self.proc: subprocess.Popen | warm.WarmProcess
+            if self.warm_start and not cold and GATEWAY_ROOT == ROOT:
+                self.proc = warm.popen(args, **options)
+            else:
+                self.proc = subprocess.Popen(warm.cold_command(args), **options)
 
     @property
     def pid(self) -> int:
@@ -122,7 +132,7 @@ class Gateway:
                 self.proc.wait(timeout_s)
             except subprocess.TimeoutExpired:
                 self.kill()
-        return self.proc.returncode
+        return self.proc.wait()
 
     def kill(self) -> None:
         """SIGKILL (kill -9: no clean-up) if it still runs."""

@@ -10,6 +10,10 @@ from pathlib import Path
 import pytest
 
 from gateway import cli
+from harness.process import Gateway
+
+# gateways started through harness.process start warm (harness.warm), unless IMU_GATEWAY_COLD_STARTS=1
+Gateway.warm_start = True
 
 
 class _LoggerTable(dict):

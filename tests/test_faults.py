@@ -11,7 +11,6 @@ import os
 import signal
 import socket
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -20,6 +19,7 @@ import pytest
 
 from bench import faults
 from gateway.framing import NO_FRAMES_HINT, encode_protocol1
+from harness import warm
 from harness.device import RATE_HZ, PtyDevice, flight_frames
 from harness.listeners import Listener
 from harness.process import Gateway
@@ -32,8 +32,8 @@ def _env(tmp_path: Path) -> dict[str, str]:
 
 
 def _cli(tmp_path: Path, *args: str, timeout_s: float = 30.0) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "gateway.cli", *args], cwd=ROOT, env=_env(tmp_path),
-                          stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=timeout_s)
+    return warm.run(args, cwd=ROOT, env=_env(tmp_path), stdin=subprocess.DEVNULL, capture_output=True, text=True,
+                    timeout=timeout_s)
 
 
 # ---------------------------------------------------------------- hostile bytes, damaged frames
@@ -264,9 +264,8 @@ def test_a_replay_that_decodes_nothing_exits_non_zero_with_the_hint(tmp_path):
 def test_a_replay_interrupted_by_ctrl_c_says_so_and_exits_130(tmp_path):
     raw = tmp_path / "flight.bin"
     raw.write_bytes(b"".join(flight_frames(30.0)[1]))
-    proc = subprocess.Popen([sys.executable, "-m", "gateway.cli", "replay", str(raw), "--out",
-                             f"tlog:{tmp_path / 'x.tlog'}"], cwd=ROOT, env=_env(tmp_path),
-                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = warm.popen(["replay", str(raw), "--out", f"tlog:{tmp_path / 'x.tlog'}"], cwd=ROOT, env=_env(tmp_path),
+                      stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 20
         while not (tmp_path / "x.tlog").exists() or (tmp_path / "x.tlog").stat().st_size == 0:

@@ -20,6 +20,7 @@ from fusion.estimators import summary as estimator_summary
 from gateway.cli import build_parser
 from gateway.mavlink.estimator_params import estimator_params
 from gateway.mavlink.service import load_signing_key
+from harness import warm
 from harness.device import flight
 from harness.process import ROOT, free_port
 from tests.support import chunks_of, write_capture
@@ -85,9 +86,9 @@ def test_a_replay_with_web_keeps_the_page_up_after_the_end_until_ctrl_c(tmp_path
     capture = write_capture(tmp_path / "short.imucap", chunks_of(flight(0.5)))
     port = free_port(socket.SOCK_STREAM)
     env = {**os.environ, "HOME": str(tmp_path), "XDG_CONFIG_HOME": str(tmp_path / ".config")}
-    proc = subprocess.Popen([sys.executable, "-m", "gateway.cli", "replay", str(capture), "--speed", "0", "--web",
-                             str(port), "--out", f"udpout:127.0.0.1:{free_port()}"], cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = warm.popen(["replay", str(capture), "--speed", "0", "--web", str(port), "--out",
+                       f"udpout:127.0.0.1:{free_port()}"], cwd=ROOT, env=env,
+                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 20
         said = ""

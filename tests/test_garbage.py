@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import random
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -12,6 +10,7 @@ import pytest
 from bench import faults
 from gateway import cli
 from gateway.framing import MIN_FRAME_SHARE, NO_FRAMES_HINT, encode_protocol1
+from harness import warm
 from harness.device import flight_frames
 
 
@@ -57,9 +56,8 @@ def test_a_file_source_of_mostly_garbage_exits_1_with_the_hint(tmp_path):
     rng = random.Random(8)
     path = tmp_path / "mixed.bin"
     path.write_bytes(b"".join(f + rng.randbytes(20) for f in frames))
-    done = subprocess.run([sys.executable, "-m", "gateway.cli", "run", "--source", f"file:{path}", "--out",
-                           f"tlog:{tmp_path / 'x.tlog'}", "--params-file", str(tmp_path / "p.yaml")],
-                          cwd=Path(__file__).parents[1], capture_output=True, text=True, timeout=60)
+    done = warm.run(["run", "--source", f"file:{path}", "--out", f"tlog:{tmp_path / 'x.tlog'}", "--params-file",
+                     str(tmp_path / "p.yaml")], capture_output=True, text=True, timeout=60)
     assert done.returncode == 1, done.stderr
     assert NO_FRAMES_HINT in done.stderr.splitlines()[-1] and "bytes are frames" in done.stderr
 

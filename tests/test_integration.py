@@ -16,7 +16,6 @@ import re
 import select
 import struct
 import subprocess
-import sys
 import threading
 import time
 import tty
@@ -31,6 +30,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from fusion.boards import load_board
 from fusion.sim import SCENARIOS, FlightSimulator, SimBlock
 from gateway.links.sim import encode_block
+from harness import warm
 from harness.listeners import Listener
 from harness.process import ROOT, START_TIMEOUT_S, Gateway
 
@@ -125,8 +125,8 @@ def gateway(tmp_path):
     """Factory: ``gateway(*args)`` starts one; all are killed at teardown."""
     started: list[Gateway] = []
 
-    def start(*args: str) -> Gateway:
-        gw = Gateway(list(args), tmp_path, len(started))
+    def start(*args: str, cold: bool = False) -> Gateway:
+        gw = Gateway(list(args), tmp_path, len(started), cold=cold)
         started.append(gw)
         return gw
 
@@ -136,9 +136,8 @@ def gateway(tmp_path):
 
 
 def run_cli(*args: str, timeout_s: float = 30.0) -> subprocess.CompletedProcess:
-    """A command that ends by itself; subprocess.run kills it on timeout."""
-    return subprocess.run([sys.executable, "-m", "gateway.cli", *args], cwd=ROOT, stdin=subprocess.DEVNULL,
-                          capture_output=True, text=True, timeout=timeout_s)
+    """A command that ends by itself, started warm; killed on timeout."""
+    return warm.run(args, cwd=ROOT, stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=timeout_s)
 
 
 # ---------------------------------------------------------------- the pty serial port
@@ -436,7 +435,7 @@ def test_two_replays_of_one_file_give_byte_identical_tlogs(replayed):
 # ================================================================ 3. the default run
 
 def test_default_run_is_the_simulated_imu_and_sigterm_exits_0(gateway, listener):
-    gw = gateway("run", "--out", listener.url)
+    gw = gateway("run", "--out", listener.url, cold=True)     # the interpreter's own start and imports too
     hb = listener.wait_for("HEARTBEAT", START_TIMEOUT_S)
     assert hb.msg.type == mavlink2.MAV_TYPE_HELICOPTER
     listener.wait_for("ATTITUDE", 2.0)
@@ -615,3 +614,20 @@ def test_run_from_a_file_source_plays_it_in_real_time(tmp_path):
     attitude = [m for m in read_tlog(tlog) if m.get_type() == "ATTITUDE"]
     assert len(attitude) == 150
     assert 2.9 < took_s < 8.0
+
+
+def test_a_warm_start_is_the_cold_start_seen_from_outside(tmp_path):
+    """The suite starts most gateways warm (harness.warm); what a user sees of a start is the same."""
+    cases = [["--version"], ["run", "--help"], ["run", "--source", "nowhere", "--params-file", str(tmp_path / "p.yaml")],
+             ["replay", str(tmp_path / "missing.bin")]]
+    env = dict(os.environ, HOME=str(tmp_path), XDG_CONFIG_HOME=str(tmp_path / ".config"), COLUMNS="100")
+    for args in cases:
+        cold = subprocess.run(warm.cold_command(args), cwd=ROOT, env=env, stdin=subprocess.DEVNULL,
+                              capture_output=True, text=True, timeout=30)
+        hot = warm.run(args, cwd=ROOT, env=env, stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=30)
+        assert (hot.returncode, hot.stdout, _without_clock(hot.stderr)) == \
+            (cold.returncode, cold.stdout, _without_clock(cold.stderr)), args
+
+
+def _without_clock(log: str) -> str:
+    return re.sub(r"^\d\d:\d\d:\d\d ", "", log, flags=re.M)

@@ -11,8 +11,6 @@ import os
 import re
 import socket
 import struct
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -23,6 +21,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from fusion.boards import load_board
 from fusion.sim import SCENARIOS, FlightSimulator
+from harness import warm
 from harness.process import Gateway, free_port
 from tests.support import MavProxy, needs_mavproxy
 
@@ -353,8 +352,7 @@ def test_signing_keeps_unsigned_udpin_listeners_out_by_default(start, tmp_path, 
 def test_bad_signing_key_file_is_a_clear_error(tmp_path):
     path = tmp_path / "short.key"
     path.write_bytes(b"tooshort")
-    result = subprocess.run([sys.executable, "-m", "gateway.cli", "run", "--signing-key", str(path)], cwd=ROOT,
-                            capture_output=True, text=True, timeout=30)
+    result = warm.run(["run", "--signing-key", str(path)], cwd=ROOT, capture_output=True, text=True, timeout=30)
     assert result.returncode == 2
     assert "signing key" in result.stderr and "32 raw bytes or 64 hex digits" in result.stderr
     assert "Traceback" not in result.stderr
@@ -447,9 +445,9 @@ def test_replay_does_not_pick_up_the_live_gateways_overrides(tmp_path):
     from gateway.links.sim import encode_block
     (tmp_path / "f.bin").write_bytes(encode_block(FlightSimulator(SCENARIOS["bench"], cal, 510.0, 1).next_block(1020)))
     env = {**os.environ, "XDG_CONFIG_HOME": str(home)}
-    subprocess.run([sys.executable, "-m", "gateway.cli", "replay", str(tmp_path / "f.bin"), "--speed", "0", "-q",
-                    "--out", f"tlog:{tmp_path / 'f.tlog'}"], cwd=ROOT, env=env, check=True, timeout=60,
-                   capture_output=True)
+    done = warm.run(["replay", str(tmp_path / "f.bin"), "--speed", "0", "-q", "--out", f"tlog:{tmp_path / 'f.tlog'}"],
+                    cwd=ROOT, env=env, timeout=60, capture_output=True)
+    assert done.returncode == 0, done.stderr
     log = mavutil.mavlink_connection(str(tmp_path / "f.tlog"), dialect="common")
     count = 0
     while log.recv_match(type="ATTITUDE") is not None:

@@ -30,6 +30,7 @@ from pymavlink import mavutil
 from fusion.sim import SimBlock
 from gateway.files import iter_capture_chunks, open_recording
 from gateway.links.sim import encode_block
+from harness import warm
 from harness.device import RATE_HZ, flight
 from harness.process import free_port
 from tests.filetools import read_tlog
@@ -39,17 +40,20 @@ ROOT = Path(__file__).parents[1]
 START_TIMEOUT_S = 15.0
 
 @contextmanager
-def child_process(*argv: str, **popen) -> Iterator[subprocess.Popen]:
-    """``imu-gateway ARGV`` as a child, killed at the end if it is still running."""
-    child = subprocess.Popen([sys.executable, "-m", "gateway.cli", *argv], cwd=ROOT, stderr=subprocess.PIPE,
-                             text=True, **popen)
+def child_process(*argv: str, **popen) -> Iterator[subprocess.Popen | warm.WarmProcess]:
+    """``imu-gateway ARGV`` as a child, killed at the end if it is still running: started warm, or cold
+    where it needs a ``preexec_fn`` (which only ``subprocess`` runs)."""
+    options = dict(cwd=ROOT, stderr=subprocess.PIPE, text=True, **popen)
+    cold = "preexec_fn" in popen
+    child = subprocess.Popen(warm.cold_command(argv), **options) if cold else warm.popen(argv, **options)
     try:
         yield child
     finally:
         if child.poll() is None:
             child.kill()
             child.wait()
-        child.stderr.close()
+        if child.stderr:
+            child.stderr.close()
 
 
 def wait_for(condition, timeout_s: float, what: str) -> None:

@@ -32,6 +32,7 @@ from gateway import cli
 from gateway.framing import DecoderStats
 from gateway.links.sim import encode_block
 from gateway.web import web_address
+from harness import warm
 from harness.listeners import AttitudeListener, angle_error_deg
 from harness.process import ROOT, free_port, wait_for
 from harness.web import WebGateway, browser_missing, close_browser, number, open_browser, read_page, sample_page
@@ -241,9 +242,9 @@ def test_replay_web_shows_a_recording_and_nothing_on_the_page_writes(tmp_path):
     recording.write_bytes(encode_block(sim.next_block(510 * 20)))
     web_port = free_port(socket.SOCK_STREAM)
     env = {**os.environ, "HOME": str(tmp_path), "XDG_CONFIG_HOME": str(tmp_path / ".config")}
-    process = subprocess.Popen([sys.executable, "-m", "gateway.cli", "replay", str(recording), "--speed", "2",
-                                "--web", str(web_port), "--out", f"udpout:127.0.0.1:{free_port(socket.SOCK_DGRAM)}"],
-                               cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    process = warm.popen(["replay", str(recording), "--speed", "2", "--web", str(web_port), "--out",
+                          f"udpout:127.0.0.1:{free_port(socket.SOCK_DGRAM)}"],
+                         cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     base = f"http://127.0.0.1:{web_port}"
     try:
         wait_for(lambda: _answers(base + "/"), 30, "the replay's web view")
