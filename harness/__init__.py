@@ -1,6 +1,7 @@
 """What the tests and the benchmarks share: the gateway as a user starts it, and what talks to it.
 
 - :mod:`harness.process`: ``python -m gateway.cli`` as a subprocess, free loopback ports, bounded waits;
+- :mod:`harness.warm`: the same gateway started warm, forked from a server that has done its imports once;
 - :mod:`harness.device`: a pty standing in for the serial device, and the simulated frames to write to it;
 - :mod:`harness.listeners`: a ground station's UDP socket (kernel receive times) and an ATTITUDE listener;
 - :mod:`harness.web`: the gateway with its web view, and Debian's headless Chromium to open it.

@@ -12,6 +12,10 @@ import pytest
 from gateway import cli
 from harness.process import Gateway
 
+# Hypothesis looks for plugins through every installed package's entry points on its import, 0.1 s of
+# each test worker's start; none is installed here
+os.environ.setdefault("HYPOTHESIS_NO_PLUGINS", "1")
+
 # gateways started through harness.process start warm (harness.warm), unless IMU_GATEWAY_COLD_STARTS=1
 Gateway.warm_start = True
 

@@ -618,8 +618,8 @@ def test_run_from_a_file_source_plays_it_in_real_time(tmp_path):
 
 def test_a_warm_start_is_the_cold_start_seen_from_outside(tmp_path):
     """The suite starts most gateways warm (harness.warm); what a user sees of a start is the same."""
-    cases = [["--version"], ["run", "--help"], ["run", "--source", "nowhere", "--params-file", str(tmp_path / "p.yaml")],
-             ["replay", str(tmp_path / "missing.bin")]]
+    cases = [["--version"], ["run", "--help"], ["replay", str(tmp_path / "missing.bin")],
+             ["run", "--source", "nowhere", "--params-file", str(tmp_path / "p.yaml")]]
     env = dict(os.environ, HOME=str(tmp_path), XDG_CONFIG_HOME=str(tmp_path / ".config"), COLUMNS="100")
     for args in cases:
         cold = subprocess.run(warm.cold_command(args), cwd=ROOT, env=env, stdin=subprocess.DEVNULL,

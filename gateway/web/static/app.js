@@ -155,10 +155,12 @@ class Trace {
     this.dirty = false;
     const c = this.canvas;
     const ratio = devicePixelRatio;
-    c.width = Math.round(c.clientWidth * ratio);
-    c.height = Math.round(c.clientHeight * ratio);
+    // a canvas given its size again reallocates its pixels: only when the layout changed it
+    const width = Math.round(c.clientWidth * ratio), height = Math.round(c.clientHeight * ratio);
+    if (c.width !== width || c.height !== height) { c.width = width; c.height = height; }
     const g = c.getContext('2d');
-    g.scale(ratio, ratio);
+    g.setTransform(ratio, 0, 0, ratio, 0, 0);
+    g.clearRect(0, 0, c.clientWidth, c.clientHeight);
     const w = c.clientWidth, h = c.clientHeight, left = 44, bottom = 18;
     const plotW = w - left - 6, plotH = h - bottom - 6;
     let lo = Infinity, hi = -Infinity;
