@@ -317,9 +317,10 @@ def test_the_wheel_ships_the_page_and_not_the_harness(tmp_path):
                         ignore=shutil.ignore_patterns("__pycache__", "artifacts"))
     for name in ("pyproject.toml", "README.md"):
         shutil.copy(ROOT / name, source / name)
-    # as `pip install .` builds it (an isolated build environment with pyproject's setuptools)
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "-w", str(tmp_path / "dist"),
-                    str(source)], check=True, capture_output=True)
+    # with the backend `pip install .` builds it with (pyproject's setuptools, here from the test extra),
+    # without the isolated build environment pip would install it into first (3 s of CPU)
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation", "-w",
+                    str(tmp_path / "dist"), str(source)], check=True, capture_output=True)
     (wheel,) = (tmp_path / "dist").glob("imu_gateway-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
     for shipped in ("index.html", "app.js", "style.css", "vendor/three/three.module.js",
