@@ -168,6 +168,10 @@ class _Server:
             return self._exits.get(pid)
 
     def close(self) -> None:
+        if self._channel.fileno() < 0:
+            return
+        # shut down first: a close alone neither wakes the listening thread's recv nor tells the server
+        self._channel.shutdown(socket.SHUT_RDWR)
         self._channel.close()
         try:
             self._process.wait(10)
