@@ -4,7 +4,9 @@ What failed before and what this does instead (the equations are in
 docs/estimator.md):
 
 - Attitude: a unit quaternion (body FRD → NED) integrated from the
-  bias-corrected gyro, trapezoid between samples.
+  bias-corrected gyro, each sample's rate over the step that ends at it
+  (a real gyro's sample is its filtered rate over the step before; as VQF,
+  Fusion, Madgwick and Mahony integrate).
 - Tilt correction: the specific force is rotated into NED with the current
   attitude and low-passed there (``accel_lowpass_hz``; gravity is constant in
   NED, so the low-pass filters motion and vibration, not the body's
@@ -161,7 +163,6 @@ class Helicopter:
         self._lp = (0.0, 0.0, 0.0)
         self._dt_s = 0.0
         self._t_s = 0.0
-        self._rate_rads = (0.0, 0.0, 0.0)
         self._accel_hold_s = 0.0
         self._recover_until_s = 0.0
         self._activity_g2 = 0.0
@@ -193,9 +194,8 @@ class Helicopter:
         self._flight_every = max(1, round(FLIGHT_STEP_S / dt_s))
         self.flight.start(sample, self._flight_every * dt_s)
         self.still.start(sample)
-        self._rate_rads = (sample[3] * _RAD, sample[4] * _RAD, sample[5] * _RAD)
         self._t_s = dt_s
-        return quaternion_attitude(*self.q, *self._rate_rads)
+        return quaternion_attitude(*self.q, sample[3] * _RAD, sample[4] * _RAD, sample[5] * _RAD)
 
     def update(self, sample: Sequence[float], dt_s: float, railed: int = 0) -> Attitude:
         if self.q is None:
@@ -382,10 +382,10 @@ class Helicopter:
             self._rotate_ned(gain * dt_s * math.pi, 0.0)
             flight_mode.turn[0] += gain * dt_s * math.pi
 
-        # integrate the bias-corrected body rates from the previous sample to this one (trapezoid)
-        p0, q0, r0 = self._rate_rads
-        self._rate_rads = (p, q, r)
-        a, b, c = 0.25 * dt_s * (p + p0), 0.25 * dt_s * (q + q0), 0.25 * dt_s * (r + r0)
+        # integrate the bias-corrected body rates over the step that ends at this sample: a real gyro's sample
+        # is its (filtered) rate over the step before, not the rate at its instant; the trapezoid between
+        # samples lags that by half a step (BROAD's fast rotation: 1.54° → 1.21°, docs/estimator.md)
+        a, b, c = 0.5 * dt_s * p, 0.5 * dt_s * q, 0.5 * dt_s * r
         w, x, y, z = self.q
         w, x, y, z = (w - x * a - y * b - z * c, x + w * a + y * c - z * b, y - x * c + w * b + z * a,
                       z + x * b - y * a + w * c)
