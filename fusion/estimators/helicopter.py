@@ -102,6 +102,8 @@ MOVING_RATE_DPS = 60.0          # … and in full only where the RMS body rate o
 RAIL_HOLD_S = 0.25              # no tilt correction this long after a railed accelerometer sample
 RAIL_RECOVERY_S = 5.0           # how long the faster correction lasts after a railed gyro sample
 BIAS_MAX_DPS = 20.0             # the bias integral stays within this (a larger offset is a calibration fault)
+BIAS_GATE_SIGMA = 2.0           # after a still period the integral stays within this many of the bias's own σ of
+                                # that period's mean: it tracks the bias's drift, not the motion's leftovers
 FLIGHT_TOLD_S = 1.0 / STILL_LOWPASS_HZ + THRUST_TAU_S  # the detector's start transient and one average: told
 FLIGHT_BIAS_GAIN_PER_S2 = 0.007 # in flight, the bias integral's gain: critically damped (k²/4) for a loop of 6 s,
                                 # twice the low-pass's 3 s
@@ -158,6 +160,7 @@ class Helicopter:
         self.gyro_bias_dps = [0.0, 0.0, 0.0]
         self.bias_from_still = False
         self.bias_var_dps2 = BIAS_SIGMA0_DPS * BIAS_SIGMA0_DPS
+        self._still_bias_dps = (0.0, 0.0, 0.0)  # the last still period's mean gyro
         self.still = StillDetector()
         self._lp_state = [0.0] * 6      # z1, z2 of the N, E, D low-passes
         self._lp = (0.0, 0.0, 0.0)
@@ -222,6 +225,7 @@ class Helicopter:
             mean = self.still.mean_gyro_dps()
             if mean is not None:
                 bias[0], bias[1], bias[2] = mean
+                self._still_bias_dps = mean
                 self.bias_from_still = True
                 self.bias_var_dps2 = STILL_BIAS_SIGMA_DPS * STILL_BIAS_SIGMA_DPS
                 logged = self._logged_bias_dps
@@ -374,9 +378,15 @@ class Helicopter:
             if bias_gain:
                 # Mahony's integral in body axes: b −= k_I Rᵀ e Δt, so only the axes the tilt observes move
                 c = -bias_gain * dt_s * _DEG
-                bias[0] = _clamp(bias[0] + c * (r00 * ex + r10 * ey), BIAS_MAX_DPS)
-                bias[1] = _clamp(bias[1] + c * (r01 * ex + r11 * ey), BIAS_MAX_DPS)
-                bias[2] = _clamp(bias[2] + c * (r02 * ex + r12 * ey), BIAS_MAX_DPS)
+                if self.bias_from_still:
+                    # a still period's mean is a measurement of the bias: the integral moves it no further
+                    # from there than the bias's own uncertainty allows (its σ grows by the random walk)
+                    centre, limit = self._still_bias_dps, BIAS_GATE_SIGMA * math.sqrt(self.bias_var_dps2)
+                else:
+                    centre, limit = (0.0, 0.0, 0.0), BIAS_MAX_DPS
+                bias[0] = centre[0] + _clamp(bias[0] - centre[0] + c * (r00 * ex + r10 * ey), limit)
+                bias[1] = centre[1] + _clamp(bias[1] - centre[1] + c * (r01 * ex + r11 * ey), limit)
+                bias[2] = centre[2] + _clamp(bias[2] - centre[2] + c * (r02 * ex + r12 * ey), limit)
         elif ld > 0.0:
             # exactly upside down: any horizontal axis will do
             self._rotate_ned(gain * dt_s * math.pi, 0.0)
