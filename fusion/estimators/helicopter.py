@@ -89,7 +89,8 @@ BIAS_MOTION_G = 0.03            # before a still period the bias integral's weig
 RAIL_RECOVERY_GAIN_PER_S = 1.0  # … and for RAIL_RECOVERY_S after a railed gyro sample (bias learning stays slow)
 MOTION_RATE_DPS = 200.0         # body rate at which the tilt correction halves (centripetal and lever-arm acceleration)
 STILL_CONFIRM_S = 0.3           # still this long before the still re-levelling starts
-BLEND_ACTIVITY_G = 0.15         # RMS of |f| − 1 g at which raw and low-passed force count half each
+BLEND_ACTIVITY_G = 0.05         # RMS of |f| − 1 g at which raw and low-passed force count half each (once a
+                                # still period gave the bias, the low-pass's lag costs little; 0.05 g is 3°)
 ACTIVITY_WINDOW_S = 0.5         # averaging time of that RMS
 MOVING_ACTIVITY_G = 0.45        # before a still period: the RMS of the low-passed |f| − 1 g at which raw and
                                 # low-passed force count half each (a 4th-power knee: flight's manoeuvres
