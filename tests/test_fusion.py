@@ -18,7 +18,7 @@ from fusion.boards import load_board
 from fusion.estimators import DEFAULT_ESTIMATOR, ESTIMATORS, make_estimator
 from fusion.estimators.helicopter import Helicopter, HelicopterSettings
 from fusion.evaluation import Run, errors, fed_from_calibration, first_and_last_rms_deg, run, score, settled_after_s
-from fusion.recordings import FLIGHT_WARMUP_S, read_blackbird
+from fusion.recordings import FLIGHT_WARMUP_S, read_blackbird, read_broad
 from fusion.sim import SCENARIOS, FlightSimulator
 from fusion.trials import (
     BROADBAND_STYLES,
@@ -335,6 +335,33 @@ def test_in_real_flight_with_no_still_moment_the_error_does_not_grow():
           f"in the last 30 s, {score(result, trial).inclination_rms_deg:.2f}° overall")
     assert last <= first
     assert score(result, trial).inclination_rms_deg < 8.0
+
+
+BROAD_MAGNET = ROOT.parent / "shared" / "datasets" / "broad" / "33_disturbed_attached_magnet_2cm.mat"
+
+
+@pytest.mark.skipif(not BROAD_MAGNET.exists(), reason=f"{BROAD_MAGNET} not found: the shared BROAD trials are "
+                                                      "not on this machine")
+@pytest.mark.slow(seconds=3)
+def test_in_hand_held_motion_the_bias_of_a_still_period_is_not_walked_away():
+    """BROAD 33 (D. Laidig et al., Data 2021, CC BY 4.0): rest, two minutes in the hand, rest; the rest phases agree
+    on the gyro bias within 0.02 °/s. What the hand's motion leaves in the tilt error (it walked the bias 1.2 °/s
+    off, 1.7 × VQF) must not be learnt as bias."""
+    trial = read_broad(BROAD_MAGNET)
+    fed = replay_through_gateway(trial, CAL).fed
+    estimator = Helicopter()
+    biases, out = [], []
+    for sample, dt_s, railed in zip(fed.samples.tolist(), fed.dt_s.tolist(), fed.railed.tolist(), strict=True):
+        out.append(estimator.update(tuple(sample), dt_s, railed))
+        biases.append(tuple(estimator.gyro_bias_dps))
+    at_rest = np.array(biases[int(np.searchsorted(trial.t_s, trial.still_s))])
+    walked = np.abs(np.array(biases)[trial.scored] - at_rest).max()
+    default = score(Run(DEFAULT_ESTIMATOR, np.degrees(np.array(out)), 0.0), trial).inclination_rms_deg
+    vqf = score(run("vqf", trial, fed), trial).inclination_rms_deg
+    print(f"\nBROAD 33: bias at most {walked:.2f} °/s from the still period's, inclination RMS {default:.2f}° "
+          f"(vqf {vqf:.2f}°)")
+    assert walked < 0.5
+    assert default <= vqf
 
 
 def _biased_moving_start(position_rms_m: float, bias_dps: tuple[float, float, float], seconds: float = 60.0):
