@@ -4,7 +4,9 @@ What failed before and what this does instead (the equations are in
 docs/estimator.md):
 
 - Attitude: a unit quaternion (body FRD → NED) integrated from the
-  bias-corrected gyro, trapezoid between samples.
+  bias-corrected gyro, each sample's rate over the step that ends at it
+  (a real gyro's sample is its filtered rate over the step before; as VQF,
+  Fusion, Madgwick and Mahony integrate).
 - Tilt correction: the specific force is rotated into NED with the current
   attitude and low-passed there (``accel_lowpass_hz``; gravity is constant in
   NED, so the low-pass filters motion and vibration, not the body's
@@ -87,7 +89,8 @@ BIAS_MOTION_G = 0.03            # before a still period the bias integral's weig
 RAIL_RECOVERY_GAIN_PER_S = 1.0  # … and for RAIL_RECOVERY_S after a railed gyro sample (bias learning stays slow)
 MOTION_RATE_DPS = 200.0         # body rate at which the tilt correction halves (centripetal and lever-arm acceleration)
 STILL_CONFIRM_S = 0.3           # still this long before the still re-levelling starts
-BLEND_ACTIVITY_G = 0.15         # RMS of |f| − 1 g at which raw and low-passed force count half each
+BLEND_ACTIVITY_G = 0.05         # RMS of |f| − 1 g at which raw and low-passed force count half each (once a
+                                # still period gave the bias, the low-pass's lag costs little; 0.05 g is 3°)
 ACTIVITY_WINDOW_S = 0.5         # averaging time of that RMS
 MOVING_ACTIVITY_G = 0.45        # before a still period: the RMS of the low-passed |f| − 1 g at which raw and
                                 # low-passed force count half each (a 4th-power knee: flight's manoeuvres
@@ -100,6 +103,8 @@ MOVING_RATE_DPS = 60.0          # … and in full only where the RMS body rate o
 RAIL_HOLD_S = 0.25              # no tilt correction this long after a railed accelerometer sample
 RAIL_RECOVERY_S = 5.0           # how long the faster correction lasts after a railed gyro sample
 BIAS_MAX_DPS = 20.0             # the bias integral stays within this (a larger offset is a calibration fault)
+BIAS_GATE_SIGMA = 2.0           # after a still period the integral stays within this many of the bias's own σ of
+                                # that period's mean: it tracks the bias's drift, not the motion's leftovers
 FLIGHT_TOLD_S = 1.0 / STILL_LOWPASS_HZ + THRUST_TAU_S  # the detector's start transient and one average: told
 FLIGHT_BIAS_GAIN_PER_S2 = 0.007 # in flight, the bias integral's gain: critically damped (k²/4) for a loop of 6 s,
                                 # twice the low-pass's 3 s
@@ -156,12 +161,12 @@ class Helicopter:
         self.gyro_bias_dps = [0.0, 0.0, 0.0]
         self.bias_from_still = False
         self.bias_var_dps2 = BIAS_SIGMA0_DPS * BIAS_SIGMA0_DPS
+        self._still_bias_dps = (0.0, 0.0, 0.0)  # the last still period's mean gyro
         self.still = StillDetector()
         self._lp_state = [0.0] * 6      # z1, z2 of the N, E, D low-passes
         self._lp = (0.0, 0.0, 0.0)
         self._dt_s = 0.0
         self._t_s = 0.0
-        self._rate_rads = (0.0, 0.0, 0.0)
         self._accel_hold_s = 0.0
         self._recover_until_s = 0.0
         self._activity_g2 = 0.0
@@ -193,9 +198,8 @@ class Helicopter:
         self._flight_every = max(1, round(FLIGHT_STEP_S / dt_s))
         self.flight.start(sample, self._flight_every * dt_s)
         self.still.start(sample)
-        self._rate_rads = (sample[3] * _RAD, sample[4] * _RAD, sample[5] * _RAD)
         self._t_s = dt_s
-        return quaternion_attitude(*self.q, *self._rate_rads)
+        return quaternion_attitude(*self.q, sample[3] * _RAD, sample[4] * _RAD, sample[5] * _RAD)
 
     def update(self, sample: Sequence[float], dt_s: float, railed: int = 0) -> Attitude:
         if self.q is None:
@@ -222,6 +226,7 @@ class Helicopter:
             mean = self.still.mean_gyro_dps()
             if mean is not None:
                 bias[0], bias[1], bias[2] = mean
+                self._still_bias_dps = mean
                 self.bias_from_still = True
                 self.bias_var_dps2 = STILL_BIAS_SIGMA_DPS * STILL_BIAS_SIGMA_DPS
                 logged = self._logged_bias_dps
@@ -374,18 +379,24 @@ class Helicopter:
             if bias_gain:
                 # Mahony's integral in body axes: b −= k_I Rᵀ e Δt, so only the axes the tilt observes move
                 c = -bias_gain * dt_s * _DEG
-                bias[0] = _clamp(bias[0] + c * (r00 * ex + r10 * ey), BIAS_MAX_DPS)
-                bias[1] = _clamp(bias[1] + c * (r01 * ex + r11 * ey), BIAS_MAX_DPS)
-                bias[2] = _clamp(bias[2] + c * (r02 * ex + r12 * ey), BIAS_MAX_DPS)
+                if self.bias_from_still:
+                    # a still period's mean is a measurement of the bias: the integral moves it no further
+                    # from there than the bias's own uncertainty allows (its σ grows by the random walk)
+                    centre, limit = self._still_bias_dps, BIAS_GATE_SIGMA * math.sqrt(self.bias_var_dps2)
+                else:
+                    centre, limit = (0.0, 0.0, 0.0), BIAS_MAX_DPS
+                bias[0] = centre[0] + _clamp(bias[0] - centre[0] + c * (r00 * ex + r10 * ey), limit)
+                bias[1] = centre[1] + _clamp(bias[1] - centre[1] + c * (r01 * ex + r11 * ey), limit)
+                bias[2] = centre[2] + _clamp(bias[2] - centre[2] + c * (r02 * ex + r12 * ey), limit)
         elif ld > 0.0:
             # exactly upside down: any horizontal axis will do
             self._rotate_ned(gain * dt_s * math.pi, 0.0)
             flight_mode.turn[0] += gain * dt_s * math.pi
 
-        # integrate the bias-corrected body rates from the previous sample to this one (trapezoid)
-        p0, q0, r0 = self._rate_rads
-        self._rate_rads = (p, q, r)
-        a, b, c = 0.25 * dt_s * (p + p0), 0.25 * dt_s * (q + q0), 0.25 * dt_s * (r + r0)
+        # integrate the bias-corrected body rates over the step that ends at this sample: a real gyro's sample
+        # is its (filtered) rate over the step before, not the rate at its instant; the trapezoid between
+        # samples lags that by half a step (BROAD's fast rotation: 1.54° → 1.21°, docs/estimator.md)
+        a, b, c = 0.5 * dt_s * p, 0.5 * dt_s * q, 0.5 * dt_s * r
         w, x, y, z = self.q
         w, x, y, z = (w - x * a - y * b - z * c, x + w * a + y * c - z * b, y - x * c + w * b + z * a,
                       z + x * b - y * a + w * c)
