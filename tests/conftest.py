@@ -36,14 +36,14 @@ logging.Logger.manager.loggerDict = _LoggerTable(logging.Logger.manager.loggerDi
 
 # `-n auto` (pyproject.toml) starts this many workers per core: most of the suite's time is
 # real-time tests (gateway subprocesses, paced replays) that wait on sockets and clocks, so
-# more workers than cores overlap those waits; past that, each worker costs a second of CPU to
-# start and the tests slow each other down (2 cores, quiet: four per core 51-58 s, three per
-# core 55-56 s, with the CPU time 10 % lower).
+# more workers than cores overlap those waits; past that, each worker costs two seconds of CPU to
+# start and collect, and the tests slow each other down (2 cores, quiet, the gateways started warm:
+# 6 workers 71-76 s, 7 70 s, 8 64-71 s, 9 73 s, 10 74 s).
 # The quick loop (`-m "not slow"`) hardly waits: its tests mostly compute, so one worker per core and
 # one more for the few that wait on a loopback socket (each further worker is a second of CPU to start
 # and collect; 2 cores, quiet: 2 workers 21 s, 3 workers 18 s, 4 workers 19 s).
 # PYTEST_XDIST_AUTO_NUM_WORKERS=N overrides it (on a machine busy with other work, fewer).
-WORKERS_PER_CORE = 3
+WORKERS_PER_CORE = 4
 
 
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
