@@ -18,7 +18,7 @@ from typing import Sequence
 import numpy as np
 
 from fusion.boards import ACCEL_RANGES, CHANNELS, Calibration, load_board
-from fusion.estimators import DEFAULT_ESTIMATOR, ESTIMATORS
+from fusion.estimators import ESTIMATORS
 from fusion.estimators.base import Attitude
 from fusion.evaluation import AXES, Fed, Run, Score, format_table, potentiometer_trial, run, score
 from fusion.peers import PEER_MODULES, PEERS
@@ -132,33 +132,32 @@ def _trials(args: argparse.Namespace, calibration: Calibration) -> list[Referenc
 
 @dataclasses.dataclass
 class GatewayReplay:
-    """A trial as the gateway saw it: what its estimator was fed, what the default estimator said, the rails."""
+    """A trial as the gateway saw it: what its estimator was fed, and the rails."""
 
     fed: Fed
-    attitude_deg: np.ndarray     # N×6 of the estimator the pipeline ran (°, °/s)
     rail_episodes: int
     clip_counts: list[int]
 
 
-def replay_through_gateway(trial: ReferenceTrial, calibration: Calibration, board: str = "ts2",
-                           estimator: str = DEFAULT_ESTIMATOR) -> GatewayReplay:
-    """The trial's counts as protocol-1 bytes (with frame counters), through ``build_pipeline``'s path."""
+def replay_through_gateway(trial: ReferenceTrial, calibration: Calibration, board: str = "ts2") -> GatewayReplay:
+    """The trial's counts as protocol-1 bytes (with frame counters), through ``build_pipeline``'s path.
+
+    The pipeline runs an estimator, which changes nothing of what the stages before it feed it: the
+    cheapest one runs (gyro-only, 2 µs a sample), and the callers run theirs on ``fed``."""
     counts = trial.counts(calibration)
     data = b"".join(encode_protocol1(c, i & 0xFF) for i, c in enumerate(counts.tolist()))
     cfg = load_config(None, {"source": None, "protocol": 1, "frame_variant": 10, "board": board,
                              "accel_range": calibration.accel_range, "rate_hz": trial.rate_hz,
-                             "estimator": estimator})
+                             "estimator": "gyro-only"})
     samples: list[Sequence[float]] = []
     railed: list[int] = []
     stamps: list[float] = []
-    attitudes: list[Attitude] = []
     pipeline: Pipeline
 
     def tap(t_s: float, frame_counts: Sequence[int] | None, sample: Sequence[float], attitude: Attitude) -> None:
         samples.append(sample)
         railed.append(pipeline.railed_mask)
         stamps.append(t_s)
-        attitudes.append(attitude)
 
     pipeline = build_pipeline(cfg, calibration, None, tap=tap)
     chunk = 4096
@@ -169,8 +168,7 @@ def replay_through_gateway(trial: ReferenceTrial, calibration: Calibration, boar
     t = np.array(stamps)
     dt = np.diff(t, prepend=t[0] - 1.0 / trial.rate_hz)
     fed = Fed(np.array(samples, dtype=float), dt, np.array(railed, dtype=np.int64))
-    return GatewayReplay(fed, np.degrees(np.array(attitudes, dtype=float)), pipeline.rail_episodes,
-                         list(pipeline.clip_counts))
+    return GatewayReplay(fed, pipeline.rail_episodes, list(pipeline.clip_counts))
 
 
 def _summary(trials: Sequence[ReferenceTrial], scores: dict[str, list[Score]]) -> str:
