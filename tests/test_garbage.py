@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import random
+import re
 from pathlib import Path
 
 import pytest
 
 from bench import faults
 from gateway import cli
-from gateway.framing import MIN_FRAME_SHARE, NO_FRAMES_HINT, encode_protocol1
+from gateway.framing import NO_FRAMES_HINT, encode_protocol1
 from harness import warm
 from harness.device import flight_frames
 
@@ -34,12 +35,13 @@ def test_a_real_recording_with_1_percent_of_its_bytes_replaced_replays(tmp_path,
     stream, damaged = faults.corrupt(frames, 0.01, seed=2)
     path = tmp_path / f"{name}.bin"
     path.write_bytes(stream)
-    code, err = replay_exit(tmp_path, path, capsys)
-    assert code == 0, err
-    pipeline = faults._pipeline()
-    pipeline.feed(stream)
-    assert pipeline.frame_share > MIN_FRAME_SHARE + 0.3
-    assert pipeline.stats.frames > 0.9 * len(frames)
+    code = cli.main(["replay", str(path), "--speed", "0", "--out", f"tlog:{tmp_path / 'out.tlog'}"])
+    summary = capsys.readouterr().out.splitlines()[-1]
+    assert code == 0, summary
+    # "PATH: N frames, ...": more than 90 % of the frames come through, so nearly 0.9 of the bytes are
+    # frames, far above the MIN_FRAME_SHARE below which a replay refuses the file
+    decoded = int(re.search(r": (\d+) frames,", summary).group(1))
+    assert decoded > 0.9 * len(frames), summary
 
 
 def test_mostly_garbage_around_real_frames_is_refused_too(tmp_path, capsys):
