@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 import signal
@@ -96,3 +97,10 @@ def imu_gateway(capsys):
         assert status == 0, out.err
         return out.out
     return run
+
+
+def pytest_collection_finish(session: pytest.Session) -> None:
+    """What the imports and the collection made lives as long as the session: out of the collector's
+    reach (``gc.freeze``), its full collections stop walking them again and again (5 % of the CPU of
+    test_fusion, test_framing and test_mavlink_peer run together)."""
+    gc.freeze()
