@@ -55,9 +55,20 @@ class StillDetector:
             self._dt_s = dt_s
             self._c = 1.0 - math.exp(-2.0 * math.pi * STILL_LOWPASS_HZ * dt_s)
         c, lp, lp1, anchor = self._c, self.lp, self._lp1, self.anchor
-        for i in range(6):
-            lp1[i] += c * (sample[i] - lp1[i])
-            lp[i] += c * (lp1[i] - lp[i])
+        # the six channels written out, not looped over: 3.1 → 2.6 µs a sample (the same arithmetic)
+        a0, a1, a2, g0, g1, g2 = sample
+        f0 = lp1[0] = lp1[0] + c * (a0 - lp1[0])
+        f1 = lp1[1] = lp1[1] + c * (a1 - lp1[1])
+        f2 = lp1[2] = lp1[2] + c * (a2 - lp1[2])
+        f3 = lp1[3] = lp1[3] + c * (g0 - lp1[3])
+        f4 = lp1[4] = lp1[4] + c * (g1 - lp1[4])
+        f5 = lp1[5] = lp1[5] + c * (g2 - lp1[5])
+        lp[0] += c * (f0 - lp[0])
+        lp[1] += c * (f1 - lp[1])
+        lp[2] += c * (f2 - lp[2])
+        lp[3] += c * (f3 - lp[3])
+        lp[4] += c * (f4 - lp[4])
+        lp[5] += c * (f5 - lp[5])
         band = STILL_ACCEL_G
         still = (abs(math.sqrt(lp[0] * lp[0] + lp[1] * lp[1] + lp[2] * lp[2]) - 1.0) < STILL_MAGNITUDE_G
                  and -band < lp[0] - anchor[0] < band and -band < lp[1] - anchor[1] < band
