@@ -31,10 +31,7 @@ from fusion.trials import (
 )
 from harness.process import ROOT
 from tests.running_phone import running_phone_trial
-from tests.support import SCIENCE_GROUP
 from tools.evaluate import replay_through_gateway
-
-pytestmark = SCIENCE_GROUP
 
 RATE_HZ = 510.0
 DT = 1.0 / RATE_HZ
