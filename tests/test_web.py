@@ -74,6 +74,19 @@ def hover(tmp_path_factory):
         yield gateway, mav
 
 
+@pytest.fixture
+def hover_page(chromium, hover):
+    """The shared Chromium on the hover gateway's page: kept open from the test before if it left this
+    page as it found it (a load and its wait for data cost seconds of a busy machine, the page drawing
+    all along), opened afresh otherwise."""
+    gateway, mav = hover
+    if chromium.current_url == gateway.url:
+        wait_for(lambda: _showing_data(chromium), 20, "the page to show data at the link's rate")
+    else:
+        _open_page(chromium, gateway.url)
+    return chromium, gateway, mav
+
+
 def _showing_data(browser) -> dict[str, str] | None:
     state = read_page(browser)
     if (number(state["link-rate"]) or 0) > 400 and number(state["fused-roll"]) is not None:
@@ -88,9 +101,9 @@ def _open_page(browser, url: str) -> dict[str, str]:
 
 @pytest.mark.slow
 @BROWSER_GROUP
-def test_readouts_agree_with_the_mavlink_attitude_sent_at_the_same_moment(browser, hover):
-    gateway, mav = hover
-    state = _open_page(browser, gateway.url)
+def test_readouts_agree_with_the_mavlink_attitude_sent_at_the_same_moment(hover_page):
+    browser, gateway, mav = hover_page
+    state = read_page(browser)
     assert state["estimator-name"] == "helicopter"
     assert state["connection"] == "connected"
     for state in sample_page(browser, 8, 0.25):
@@ -106,9 +119,8 @@ def test_readouts_agree_with_the_mavlink_attitude_sent_at_the_same_moment(browse
 
 @pytest.mark.slow
 @BROWSER_GROUP
-def test_the_two_models_differ_under_rotor_vibration(browser, hover):
-    gateway, _ = hover
-    _open_page(browser, gateway.url)
+def test_the_two_models_differ_under_rotor_vibration(hover_page):
+    browser, _, _ = hover_page
     fused, raw, models_apart = [], [], 0
     for state in sample_page(browser, 25, 0.1):
         fused.append(float(state["fused-roll"]))
@@ -129,11 +141,10 @@ def test_the_two_models_differ_under_rotor_vibration(browser, hover):
 
 @pytest.mark.slow
 @BROWSER_GROUP
-def test_the_right_hand_slot_runs_another_estimator_for_this_page_only(browser, hover):
+def test_the_right_hand_slot_runs_another_estimator_for_this_page_only(hover_page):
     from selenium.webdriver.support.ui import Select
 
-    gateway, mav = hover
-    _open_page(browser, gateway.url)
+    browser, gateway, mav = hover_page
     Select(browser.find_element("id", "right-estimator")).select_by_value("complementary")
     wait_for(lambda: "complementary" in read_page(browser)["right-label"], 5, "the right-hand label")
     wait_for(lambda: number(read_page(browser)["raw-roll"]) is not None, 10, "the compared estimator's roll")
