@@ -34,58 +34,63 @@ class StillDetector:
     """
 
     def __init__(self) -> None:
-        self.lp = [0.0] * 6
-        self._lp1 = [0.0] * 6
-        self.anchor = [0.0] * 6
+        self.lp: tuple[float, ...] = (0.0,) * 6
+        self._lp1: tuple[float, ...] = (0.0,) * 6
+        self.anchor: tuple[float, ...] = (0.0,) * 6
         self.still_for_s = 0.0
         self._sums = [0.0] * 4          # gyro x y z, samples: complete blocks except the newest
         self._pending = [0.0] * 4       # the newest complete block
         self._block = [0.0] * 4         # filling now
         self._block_s = 0.0
+        self._counting = False          # a still period's sums hold something
         self._c = 0.0
         self._dt_s = 0.0
 
     def start(self, sample: Sequence[float]) -> None:
-        self.lp = list(sample)
-        self._lp1 = list(sample)
-        self.anchor = list(sample)
+        self.lp = self._lp1 = self.anchor = tuple(sample)
 
     def update(self, sample: Sequence[float], dt_s: float, rate_band_dps: float) -> bool:
         if dt_s != self._dt_s:
             self._dt_s = dt_s
             self._c = 1.0 - math.exp(-2.0 * math.pi * STILL_LOWPASS_HZ * dt_s)
-        c, lp, lp1, anchor = self._c, self.lp, self._lp1, self.anchor
-        # the six channels written out, not looped over: 3.1 → 2.6 µs a sample (the same arithmetic)
+        c = self._c
+        # the six channels written out, not looped over (the same arithmetic)
         a0, a1, a2, g0, g1, g2 = sample
-        f0 = lp1[0] = lp1[0] + c * (a0 - lp1[0])
-        f1 = lp1[1] = lp1[1] + c * (a1 - lp1[1])
-        f2 = lp1[2] = lp1[2] + c * (a2 - lp1[2])
-        f3 = lp1[3] = lp1[3] + c * (g0 - lp1[3])
-        f4 = lp1[4] = lp1[4] + c * (g1 - lp1[4])
-        f5 = lp1[5] = lp1[5] + c * (g2 - lp1[5])
-        lp[0] += c * (f0 - lp[0])
-        lp[1] += c * (f1 - lp[1])
-        lp[2] += c * (f2 - lp[2])
-        lp[3] += c * (f3 - lp[3])
-        lp[4] += c * (f4 - lp[4])
-        lp[5] += c * (f5 - lp[5])
+        p0, p1, p2, p3, p4, p5 = self._lp1
+        f0 = p0 + c * (a0 - p0)
+        f1 = p1 + c * (a1 - p1)
+        f2 = p2 + c * (a2 - p2)
+        f3 = p3 + c * (g0 - p3)
+        f4 = p4 + c * (g1 - p4)
+        f5 = p5 + c * (g2 - p5)
+        self._lp1 = (f0, f1, f2, f3, f4, f5)
+        l0, l1, l2, l3, l4, l5 = self.lp
+        l0 += c * (f0 - l0)
+        l1 += c * (f1 - l1)
+        l2 += c * (f2 - l2)
+        l3 += c * (f3 - l3)
+        l4 += c * (f4 - l4)
+        l5 += c * (f5 - l5)
+        lp = self.lp = (l0, l1, l2, l3, l4, l5)
+        n0, n1, n2, n3, n4, n5 = self.anchor
         band = STILL_ACCEL_G
-        still = (abs(math.sqrt(lp[0] * lp[0] + lp[1] * lp[1] + lp[2] * lp[2]) - 1.0) < STILL_MAGNITUDE_G
-                 and -band < lp[0] - anchor[0] < band and -band < lp[1] - anchor[1] < band
-                 and -band < lp[2] - anchor[2] < band
-                 and -rate_band_dps < lp[3] - anchor[3] < rate_band_dps
-                 and -rate_band_dps < lp[4] - anchor[4] < rate_band_dps
-                 and -rate_band_dps < lp[5] - anchor[5] < rate_band_dps)
+        still = (-rate_band_dps < l3 - n3 < rate_band_dps and -rate_band_dps < l4 - n4 < rate_band_dps
+                 and -rate_band_dps < l5 - n5 < rate_band_dps
+                 and -band < l0 - n0 < band and -band < l1 - n1 < band and -band < l2 - n2 < band
+                 and abs(math.sqrt(l0 * l0 + l1 * l1 + l2 * l2) - 1.0) < STILL_MAGNITUDE_G)
         if not still:
-            self.anchor = lp[:]
-            self.still_for_s = 0.0
-            self._sums, self._pending, self._block, self._block_s = [0.0] * 4, [0.0] * 4, [0.0] * 4, 0.0
+            self.anchor = lp
+            if self._counting:
+                self.still_for_s = 0.0
+                self._sums, self._pending, self._block, self._block_s = [0.0] * 4, [0.0] * 4, [0.0] * 4, 0.0
+                self._counting = False
             return False
+        self._counting = True
         self.still_for_s += dt_s
         block = self._block
-        block[0] += sample[3]
-        block[1] += sample[4]
-        block[2] += sample[5]
+        block[0] += g0
+        block[1] += g1
+        block[2] += g2
         block[3] += 1.0
         self._block_s += dt_s
         if self._block_s >= STILL_GUARD_S:
@@ -133,8 +138,8 @@ class FlightDetector:
         self._body_motion = 0.0         # B and N (g² per step)
         self._ned_motion = 0.0
         self._lp = (0.0, 0.0, 0.0)
-        self._lp_state = [0.0] * 6
-        self._ned = [0.0] * 6           # m_N: 1st stage N, E, D, 2nd stage N, E, D
+        self._lp_state: tuple[float, ...] = (0.0,) * 6
+        self._ned: tuple[float, ...] = (0.0,) * 6    # m_N: 1st stage N, E, D, 2nd stage N, E, D
         self._body = (0.0, 0.0, 0.0)    # m_B at the last step
         self._span_s = 0.0
         self._c = 0.0
@@ -143,15 +148,19 @@ class FlightDetector:
         """Steady for 1 g straight up in NED (the first sample's tilt), the body's force as it reads."""
         self._coefficients(span_s)
         b0, _, a2 = self._lp
-        self._lp_state = [0.0, 0.0, -(1.0 - b0), 0.0, 0.0, -(b0 - a2)]
+        self._lp_state = (0.0, 0.0, -(1.0 - b0), 0.0, 0.0, -(b0 - a2))
         f = math.sqrt(sample[0] * sample[0] + sample[1] * sample[1] + sample[2] * sample[2])
-        self._ned = [0.0, 0.0, -f, 0.0, 0.0, -f]
+        self._ned = (0.0, 0.0, -f, 0.0, 0.0, -f)
         self._body = (sample[0], sample[1], sample[2])
 
     def _coefficients(self, span_s: float) -> None:
         self._span_s = span_s
         self._lp = butterworth_lowpass(FLIGHT_LOWPASS_HZ, span_s)
         self._c = 1.0 - math.exp(-2.0 * math.pi * STILL_LOWPASS_HZ * span_s)
+        # a body rate of THRUST_RATE_RADS turns 1 g by this much per step: slower motion says nothing
+        self._eps = (THRUST_RATE_RADS * span_s) ** 2
+        self._short_a = span_s / (THRUST_SHORT_S + span_s)
+        self._tau_a = span_s / (THRUST_TAU_S + span_s)
 
     def step(self, body_lp: Sequence[float], still: bool, t_s: float) -> None:
         """One step on the samples summed since the last; ``body_lp`` is the still detector's low-pass (m_B)."""
@@ -163,43 +172,43 @@ class FlightDetector:
         fn, fe, fd = sn * inv, se * inv, sd * inv
         ex, ey = self.turn
         self.turn = [0.0, 0.0]
-        st, m = self._lp_state, self._ned
-        # turned with the corrections since (v += e × v, e = (ex, ey, 0))
-        for v in (st, m):
-            for i in (0, 3):
-                n, e, d = v[i], v[i + 1], v[i + 2]
-                v[i], v[i + 1], v[i + 2] = n + ey * d, e - ex * d, d + ex * e - ey * n
-        # 2nd-order low-pass (transposed direct form II; state z1 N, E, D, then z2 N, E, D)
+        # the low-pass's state (z1 N, E, D, then z2 N, E, D) and m_N (1st stage N, E, D, then 2nd), turned with
+        # the corrections since (v += e × v, e = (ex, ey, 0))
+        n, e, d, n2, e2, d2 = self._lp_state
+        z1n, z1e, z1d = n + ey * d, e - ex * d, d + ex * e - ey * n
+        z2n, z2e, z2d = n2 + ey * d2, e2 - ex * d2, d2 + ex * e2 - ey * n2
+        n, e, d, n2, e2, d2 = self._ned
+        m0, m1, m2 = n + ey * d, e - ex * d, d + ex * e - ey * n
+        qn, qe, qd = n2 + ey * d2, e2 - ex * d2, d2 + ex * e2 - ey * n2
+        # 2nd-order low-pass (transposed direct form II)
         b0, a1, a2 = self._lp
-        gn, ge, gd = b0 * fn + st[0], b0 * fe + st[1], b0 * fd + st[2]
-        st[0], st[1], st[2] = (2.0 * b0 * fn - a1 * gn + st[3], 2.0 * b0 * fe - a1 * ge + st[4],
-                               2.0 * b0 * fd - a1 * gd + st[5])
-        st[3], st[4], st[5] = b0 * fn - a2 * gn, b0 * fe - a2 * ge, b0 * fd - a2 * gd
+        gn, ge, gd = b0 * fn + z1n, b0 * fe + z1e, b0 * fd + z1d
+        self._lp_state = (2.0 * b0 * fn - a1 * gn + z2n, 2.0 * b0 * fe - a1 * ge + z2e, 2.0 * b0 * fd - a1 * gd + z2d,
+                          b0 * fn - a2 * gn, b0 * fe - a2 * ge, b0 * fd - a2 * gd)
         self.force_ned = (gn, ge, gd)
         c = self._c
-        qn, qe, qd = m[3], m[4], m[5]
-        m[0] += c * (fn - m[0])
-        m[1] += c * (fe - m[1])
-        m[2] += c * (fd - m[2])
-        m[3] += c * (m[0] - qn)
-        m[4] += c * (m[1] - qe)
-        m[5] += c * (m[2] - qd)
+        m0 += c * (fn - m0)
+        m1 += c * (fe - m1)
+        m2 += c * (fd - m2)
+        m3 = qn + c * (m0 - qn)
+        m4 = qe + c * (m1 - qe)
+        m5 = qd + c * (m2 - qd)
+        self._ned = (m0, m1, m2, m3, m4, m5)
         mx, my, mz = body_lp[0], body_lp[1], body_lp[2]
         px, py, pz = self._body
         self._body = (mx, my, mz)
         if t_s < 1.0 / STILL_LOWPASS_HZ:
             return      # the low-passes' start transient (they start on one vibrating sample) is no motion
         body = (mx - px) * (mx - px) + (my - py) * (my - py) + (mz - pz) * (mz - pz)
-        ned = (m[3] - qn) * (m[3] - qn) + (m[4] - qe) * (m[4] - qe) + (m[5] - qd) * (m[5] - qd)
-        # a body rate of THRUST_RATE_RADS turns 1 g by this much per step: slower motion says nothing
-        eps = (THRUST_RATE_RADS * span_s) ** 2
-        a = span_s / (THRUST_SHORT_S + span_s)
-        self._body_motion += a * (body - self._body_motion)
-        self._ned_motion += a * (ned - self._ned_motion)
+        ned = (m3 - qn) * (m3 - qn) + (m4 - qe) * (m4 - qe) + (m5 - qd) * (m5 - qd)
+        eps = self._eps
+        a = self._short_a
+        body_motion = self._body_motion = self._body_motion + a * (body - self._body_motion)
+        ned_motion = self._ned_motion = self._ned_motion + a * (ned - self._ned_motion)
         # a running mean until THRUST_TAU_S: a flight joined mid-air is told from its first seconds
-        a = span_s / (min(THRUST_TAU_S, t_s - 1.0 / STILL_LOWPASS_HZ) + span_s)
-        self._share += a * ((self._body_motion + eps) / (self._body_motion + self._ned_motion + eps) - self._share)
-        share = self._share
+        elapsed_s = t_s - 1.0 / STILL_LOWPASS_HZ
+        a = span_s / (elapsed_s + span_s) if elapsed_s < THRUST_TAU_S else self._tau_a
+        share = self._share = self._share + a * ((body_motion + eps) / (body_motion + ned_motion + eps) - self._share)
         if share <= THRUST_SHARE:
             self.airborne = True
         elif still or share >= 4.0 * THRUST_SHARE:
@@ -207,4 +216,8 @@ class FlightDetector:
         # once airborne, the rotorcraft flies until it is still or its force plainly follows gravity: a
         # stretch of gentle manoeuvres (drag's turning in the body then weighs as much as the tilt's) is
         # no landing
-        self.weight = 1.0 if self.airborne else min(1.0, max(0.0, 2.0 - share * (1.0 / THRUST_SHARE)))
+        if self.airborne:
+            self.weight = 1.0
+        else:
+            weight = 2.0 - share * (1.0 / THRUST_SHARE)
+            self.weight = 1.0 if weight >= 1.0 else weight if weight > 0.0 else 0.0

@@ -63,6 +63,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from math import atan2, sqrt
 from typing import Sequence
 
 from fusion.estimators.base import Attitude, Settings, setting
@@ -163,67 +164,77 @@ class Helicopter:
         self.bias_var_dps2 = BIAS_SIGMA0_DPS * BIAS_SIGMA0_DPS
         self._still_bias_dps = (0.0, 0.0, 0.0)  # the last still period's mean gyro
         self.still = StillDetector()
-        self._lp_state = [0.0] * 6      # z1, z2 of the N, E, D low-passes
+        self._lp_state = (0.0,) * 6     # z1, z2 of the N low-pass, then E, then D
         self._lp = (0.0, 0.0, 0.0)
         self._dt_s = 0.0
         self._t_s = 0.0
         self._accel_hold_s = 0.0
         self._recover_until_s = 0.0
         self._activity_g2 = 0.0
-        self._activity_c = 0.0
-        self._magnitude_lp = [0.0, 0.0]     # |f| − 1 g through the two MOVING_LOWPASS_HZ stages
+        self._magnitude_lp1 = 0.0           # |f| − 1 g through the two MOVING_LOWPASS_HZ stages
+        self._magnitude_lp2 = 0.0
         self._moving_g2 = 0.0               # the mean square of that over ACTIVITY_WINDOW_S
         self._moving_rate_dps2 = 0.0        # the mean square body rate over ACTIVITY_WINDOW_S
-        self._moving_c = 0.0
         self._logged_bias_dps = (math.inf, math.inf, math.inf)  # the bias last logged
         self.flight = FlightDetector()
-        self._flight_every = 1          # samples per step of the flight detector
 
     def configure(self, settings: HelicopterSettings) -> None:
         """New tuning from the next sample on; attitude, bias and filter states carry on."""
         self.settings = settings
         self._dt_s = 0.0
 
+    def _rate(self, dt_s: float) -> None:
+        """The coefficients for samples ``dt_s`` apart (and the constants' reciprocals the update multiplies by)."""
+        self._dt_s = dt_s
+        self._lp = butterworth_lowpass(self.settings.accel_lowpass_hz, dt_s)
+        self._lp_b0_2 = 2.0 * self._lp[0]
+        self._flight_every = max(1, round(FLIGHT_STEP_S / dt_s))   # samples per step of the flight detector
+        self._activity_c = dt_s / (ACTIVITY_WINDOW_S + dt_s)
+        self._moving_c = 1.0 - math.exp(-2.0 * math.pi * MOVING_LOWPASS_HZ * dt_s)
+        self._half_dt_s = 0.5 * dt_s
+        self._initial_end_s = INITIAL_S + dt_s
+        self._inv_motion_rate2 = 1.0 / (MOTION_RATE_DPS * MOTION_RATE_DPS)
+        self._inv_blend_g2 = 1.0 / (BLEND_ACTIVITY_G * BLEND_ACTIVITY_G) if BLEND_ACTIVITY_G else 0.0
+        self._inv_moving_g2 = 1.0 / (MOVING_ACTIVITY_G * MOVING_ACTIVITY_G)
+        self._inv_moving_rate2 = 1.0 / (MOVING_RATE_DPS * MOVING_RATE_DPS)
+        self._bias_rate_per_sigma = _RAD / BIAS_TILT_RAD
+
     def _start(self, sample: Sequence[float], dt_s: float) -> Attitude:
         ax, ay, az = sample[0], sample[1], sample[2]
         self.q = tilt_quaternion(ax, ay, az)
-        self._lp = butterworth_lowpass(self.settings.accel_lowpass_hz, dt_s)
-        self._activity_c = dt_s / (ACTIVITY_WINDOW_S + dt_s)
-        self._moving_c = 1.0 - math.exp(-2.0 * math.pi * MOVING_LOWPASS_HZ * dt_s)
-        self._dt_s = dt_s
+        self._rate(dt_s)
         b0, _, a2 = self._lp
         f = -1.0
         # the low-pass starts in its steady state for 1 g straight up in NED (this sample may be vibrating)
-        self._lp_state = [0.0, 0.0, 0.0, 0.0, (1.0 - b0) * f, (b0 - a2) * f]
-        self._flight_every = max(1, round(FLIGHT_STEP_S / dt_s))
+        self._lp_state = (0.0, 0.0, 0.0, 0.0, (1.0 - b0) * f, (b0 - a2) * f)
         self.flight.start(sample, self._flight_every * dt_s)
         self.still.start(sample)
         self._t_s = dt_s
         return quaternion_attitude(*self.q, sample[3] * _RAD, sample[4] * _RAD, sample[5] * _RAD)
 
     def update(self, sample: Sequence[float], dt_s: float, railed: int = 0) -> Attitude:
+        # The per-frame path: state in locals, helpers inlined, constants per rate (_rate); every expression
+        # keeps its order of operations, which rounding depends on (a faster rewrite must stay bit-identical)
         if self.q is None:
             return self._start(sample, dt_s)
         s = self.settings
         if dt_s != self._dt_s:
-            self._dt_s = dt_s
-            self._lp = butterworth_lowpass(s.accel_lowpass_hz, dt_s)
-            self._flight_every = max(1, round(FLIGHT_STEP_S / dt_s))
-            self._activity_c = dt_s / (ACTIVITY_WINDOW_S + dt_s)
-            self._moving_c = 1.0 - math.exp(-2.0 * math.pi * MOVING_LOWPASS_HZ * dt_s)
+            self._rate(dt_s)
         ax, ay, az, gx, gy, gz = sample
-        self._t_s += dt_s
-        if railed & GYRO_MASK:
-            self._recover_until_s = self._t_s + RAIL_RECOVERY_S
-        if railed & ACCEL_MASK:
-            self._accel_hold_s = RAIL_HOLD_S + dt_s
+        t_s = self._t_s = self._t_s + dt_s
+        if railed:
+            if railed & GYRO_MASK:
+                self._recover_until_s = t_s + RAIL_RECOVERY_S
+            if railed & ACCEL_MASK:
+                self._accel_hold_s = RAIL_HOLD_S + dt_s
         bias = self.gyro_bias_dps
 
         # stillness: its mean gyro is the bias, and it re-levels
-        still = self.still.update(sample, dt_s, s.still_rate_dps)
-        still_for = self.still.still_for_s
+        detector = self.still
+        still = detector.update(sample, dt_s, s.still_rate_dps)
+        still_for = detector.still_for_s
         if still and still_for >= s.still_s:
-            mean = self.still.mean_gyro_dps()
+            mean = detector.mean_gyro_dps()
             if mean is not None:
                 bias[0], bias[1], bias[2] = mean
                 self._still_bias_dps = mean
@@ -233,6 +244,8 @@ class Helicopter:
                 if max(abs(bias[0] - logged[0]), abs(bias[1] - logged[1]), abs(bias[2] - logged[2])) > 0.1:
                     log.info("gyro bias from %.1f s still: %.2f %.2f %.2f deg/s", still_for, *bias)
                     self._logged_bias_dps = (bias[0], bias[1], bias[2])
+        from_still = self.bias_from_still
+        bias_x, bias_y, bias_z = bias
 
         w, x, y, z = self.q
         # body → NED rotation of the current estimate, the rows that rotate the specific force
@@ -242,20 +255,21 @@ class Helicopter:
         r10, r11, r12 = 2.0 * (xy + wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx)
         r20, r21, r22 = 2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy)
 
-        p = (gx - bias[0]) * _RAD
-        q = (gy - bias[1]) * _RAD
-        r = (gz - bias[2]) * _RAD
+        p = (gx - bias_x) * _RAD
+        q = (gy - bias_y) * _RAD
+        r = (gz - bias_z) * _RAD
         # how much the board translates (or vibrates): every sample counts, a railed one too (it read at least this)
-        raw = math.sqrt(ax * ax + ay * ay + az * az) - 1.0
+        raw = sqrt(ax * ax + ay * ay + az * az) - 1.0
         rate2_dps2 = gx * gx + gy * gy + gz * gz
-        self._activity_g2 += self._activity_c * (raw * raw - self._activity_g2)
-        if not self.bias_from_still:
+        activity_c = self._activity_c
+        self._activity_g2 += activity_c * (raw * raw - self._activity_g2)
+        if not from_still:
             # the same without the vibration: how hard the board is swung or shaken (centripetal, impacts)
-            mlp, mc = self._magnitude_lp, self._moving_c
-            mlp[0] += mc * (raw - mlp[0])
-            mlp[1] += mc * (mlp[0] - mlp[1])
-            self._moving_g2 += self._activity_c * (mlp[1] * mlp[1] - self._moving_g2)
-            self._moving_rate_dps2 += self._activity_c * (rate2_dps2 - self._moving_rate_dps2)
+            mc = self._moving_c
+            m1 = self._magnitude_lp1 = self._magnitude_lp1 + mc * (raw - self._magnitude_lp1)
+            m2 = self._magnitude_lp2 = self._magnitude_lp2 + mc * (m1 - self._magnitude_lp2)
+            self._moving_g2 += activity_c * (m2 * m2 - self._moving_g2)
+            self._moving_rate_dps2 += activity_c * (rate2_dps2 - self._moving_rate_dps2)
         # railed: the low-pass still takes the clipped sample (leaving it out would bias the mean the other
         # way: the clipped peaks are the ones missing), but no correction until RAIL_HOLD_S after the last one
         holding = self._accel_hold_s > 0.0
@@ -274,64 +288,65 @@ class Helicopter:
         acc[4] += 1
         settled = still and still_for >= STILL_CONFIRM_S
         if acc[4] >= self._flight_every:
-            flight_mode.step(self.still.lp, settled, self._t_s)
+            flight_mode.step(detector.lp, settled, t_s)
         # 2nd-order low-pass in NED (transposed direct form II)
         b0, a1, a2 = self._lp
-        st = self._lp_state
-        if INITIAL_S <= self._t_s < INITIAL_S + dt_s:
+        b0_2 = self._lp_b0_2
+        z1n, z2n, z1e, z2e, z1d, z2d = self._lp_state
+        if INITIAL_S <= t_s < self._initial_end_s:
             # the first samples' fast levelling is done: what the low-pass holds from before it was measured
             # with the start's tilt error; it starts again, steady for 1 g straight up
-            st[0] = st[1] = st[2] = st[3] = 0.0
-            st[4], st[5] = -(1.0 - b0), -(b0 - a2)
-        ln = b0 * fn + st[0]
-        st[0] = 2.0 * b0 * fn - a1 * ln + st[1]
-        st[1] = b0 * fn - a2 * ln
-        le = b0 * fe + st[2]
-        st[2] = 2.0 * b0 * fe - a1 * le + st[3]
-        st[3] = b0 * fe - a2 * le
-        ld = b0 * fd + st[4]
-        st[4] = 2.0 * b0 * fd - a1 * ld + st[5]
-        st[5] = b0 * fd - a2 * ld
+            z1n = z2n = z1e = z2e = 0.0
+            z1d, z2d = -(1.0 - b0), -(b0 - a2)
+        ln = b0 * fn + z1n
+        z1n = b0_2 * fn - a1 * ln + z2n
+        z2n = b0 * fn - a2 * ln
+        le = b0 * fe + z1e
+        z1e = b0_2 * fe - a1 * le + z2e
+        z2e = b0 * fe - a2 * le
+        ld = b0 * fd + z1d
+        z1d = b0_2 * fd - a1 * ld + z2d
+        z2d = b0 * fd - a2 * ld
+        self._lp_state = (z1n, z2n, z1e, z2e, z1d, z2d)
         # the motion weight's |f| always from the low-pass: one vibrating sample says nothing
-        magnitude = math.sqrt(ln * ln + le * le + ld * ld)
+        magnitude = sqrt(ln * ln + le * le + ld * ld)
         if settled:
             # still: the still detector's body-axis low-pass, rotated now, lags nothing and closes no loop
-            bx, by, bz = self.still.lp[0], self.still.lp[1], self.still.lp[2]
-            ln = r00 * bx + r01 * by + r02 * bz
-            le = r10 * bx + r11 * by + r12 * bz
-            ld = r20 * bx + r21 * by + r22 * bz
-        horizontal = math.sqrt(ln * ln + le * le)
+            sx, sy, sz = detector.lp[0], detector.lp[1], detector.lp[2]
+            ln = r00 * sx + r01 * sy + r02 * sz
+            le = r10 * sx + r11 * sy + r12 * sz
+            ld = r20 * sx + r21 * sy + r22 * sz
+        horizontal = sqrt(ln * ln + le * le)
         # the angle per unit of horizontal specific force (1/|f| for small angles)
-        k = math.atan2(horizontal, -ld) / horizontal if horizontal > 1e-12 else 1.0
-        if not settled and self._t_s < INITIAL_S:
+        k = atan2(horizontal, -ld) / horizontal if horizontal > 1e-12 else 1.0
+        if settled:
+            gain, bias_gain = s.still_gain_per_s, 0.0
+        elif t_s < INITIAL_S:
             # the first sample's tilt is off by the vibration it caught: average it out at once.
             # The raw force enters linearly (its scale k stays the low-pass's): vibration averages out
             ln, le, ld = fn, fe, fd
-            horizontal = math.sqrt(ln * ln + le * le)
-        elif not settled and (BLEND_ACTIVITY_G or not self.bias_from_still):
-            if not self.bias_from_still:
-                # until the bias is known the correction must be quick, which the low-pass's lag would not
-                # allow: the raw force, unless the board is swung or run with (g's of centripetal and impact
-                # acceleration that no gain averages out), where the low-pass is the measurement
-                ratio = (self._moving_g2 * (1.0 / (MOVING_ACTIVITY_G * MOVING_ACTIVITY_G))
-                         * min(1.0, self._moving_rate_dps2 * (1.0 / (MOVING_RATE_DPS * MOVING_RATE_DPS))))
-                share = 1.0 / (1.0 + ratio * ratio)
-            else:
-                # the low-pass follows the motion: with little translation (|f| near 1 g sample by sample)
-                # the raw force is as good and has no lag; the more translation, the more low-pass
-                share = 1.0 / (1.0 + self._activity_g2 * (1.0 / (BLEND_ACTIVITY_G * BLEND_ACTIVITY_G)))
-            ln += share * (fn - ln)
-            le += share * (fe - le)
-            ld += share * (fd - ld)
-            horizontal = math.sqrt(ln * ln + le * le)
-        flight = 0.0
-        if settled:
-            gain, bias_gain = s.still_gain_per_s, 0.0
-        elif self._t_s < INITIAL_S:
+            horizontal = sqrt(ln * ln + le * le)
             gain, bias_gain = INITIAL_GAIN_PER_S, 0.0
         else:
-            dev = (magnitude - 1.0) / s.motion_g
-            rate_sq = rate2_dps2 * (1.0 / (MOTION_RATE_DPS * MOTION_RATE_DPS))
+            if BLEND_ACTIVITY_G or not from_still:
+                if not from_still:
+                    # until the bias is known the correction must be quick, which the low-pass's lag would not
+                    # allow: the raw force, unless the board is swung or run with (g's of centripetal and impact
+                    # acceleration that no gain averages out), where the low-pass is the measurement
+                    turning = self._moving_rate_dps2 * self._inv_moving_rate2
+                    ratio = self._moving_g2 * self._inv_moving_g2 * (turning if turning < 1.0 else 1.0)
+                    share = 1.0 / (1.0 + ratio * ratio)
+                else:
+                    # the low-pass follows the motion: with little translation (|f| near 1 g sample by sample)
+                    # the raw force is as good and has no lag; the more translation, the more low-pass
+                    share = 1.0 / (1.0 + self._activity_g2 * self._inv_blend_g2)
+                ln += share * (fn - ln)
+                le += share * (fe - le)
+                ld += share * (fd - ld)
+                horizontal = sqrt(ln * ln + le * le)
+            excess_g = magnitude - 1.0
+            dev = excess_g / s.motion_g
+            rate_sq = rate2_dps2 * self._inv_motion_rate2
             weight = 1.0 / (1.0 + dev * dev + rate_sq)
             # the bias's own uncertainty (a Kalman variance: it grows by the bias's random walk and falls as
             # the tilt observes the bias, at a rate set by the motion weight) sets how fast the tilt must be
@@ -339,79 +354,85 @@ class Helicopter:
             # k_I = k² / 4 at every weight, critically damped (with k_I ∝ w the loop rings where the weight
             # is low, and takes thrust and centripetal acceleration for bias there)
             # until the flight detector has seen THRUST_TAU_S, no bias is learnt in motion (the force may be thrust)
-            told = self.bias_from_still or self._t_s > FLIGHT_TOLD_S
+            told = from_still or t_s > FLIGHT_TOLD_S
             var = self.bias_var_dps2 = bias_variance_step(self.bias_var_dps2, weight if told else 0.0, dt_s)
-            bias_rate = math.sqrt(var) * (_RAD / BIAS_TILT_RAD)
-            gain = max(s.tilt_gain_per_s, bias_rate) * weight
-            bias_dev = (magnitude - 1.0) / BIAS_MOTION_G
+            bias_rate = sqrt(var) * self._bias_rate_per_sigma
+            tilt_gain = s.tilt_gain_per_s
+            if bias_rate > tilt_gain:
+                tilt_gain = bias_rate
+            gain = tilt_gain * weight
+            bias_dev = excess_g / BIAS_MOTION_G
             bias_weight = 1.0 / (1.0 + bias_dev * bias_dev + rate_sq)
             bias_gain = 0.25 * bias_rate * bias_rate * bias_weight * bias_weight if told else 0.0
-            if self.bias_from_still:
+            if from_still:
                 # a still period's bias is good to ~0.1 °/s: the integral in motion only tracks its drift
-                bias_gain = max(bias_gain, s.bias_gain_per_s2 * weight)
-            if self._t_s < self._recover_until_s:
-                gain = max(gain, RAIL_RECOVERY_GAIN_PER_S * weight)
+                floor = s.bias_gain_per_s2 * weight
+                if floor > bias_gain:
+                    bias_gain = floor
+            if t_s < self._recover_until_s:
+                floor = RAIL_RECOVERY_GAIN_PER_S * weight
+                if floor > gain:
+                    gain = floor
             flight = flight_mode.weight
             if flight:
                 # in flight the low-pass is the whole measurement: it averages the motion out, so the
                 # correction needs no motion weight
-                gain += flight * (max(s.tilt_gain_per_s, bias_rate) - gain)
+                gain += flight * (tilt_gain - gain)
                 bias_gain += flight * (FLIGHT_BIAS_GAIN_PER_S2 - bias_gain)
-        if flight:
-            # in flight the force is thrust: only its long NED mean is gravity's (VQF's correction)
-            gn, ge, gd = flight_mode.force_ned
-            ln += flight * (gn - ln)
-            le += flight * (ge - le)
-            ld += flight * (gd - ld)
-            horizontal = math.sqrt(ln * ln + le * le)
-            k = math.atan2(horizontal, -ld) / horizontal if horizontal > 1e-12 else 1.0
+                # in flight the force is thrust: only its long NED mean is gravity's (VQF's correction)
+                gn, ge, gd = flight_mode.force_ned
+                ln += flight * (gn - ln)
+                le += flight * (ge - le)
+                ld += flight * (gd - ld)
+                horizontal = sqrt(ln * ln + le * le)
+                k = atan2(horizontal, -ld) / horizontal if horizontal > 1e-12 else 1.0
         if holding:
             gain = bias_gain = 0.0
-        if horizontal > 1e-12:
-            # measured down (−f / |f|) against NED down: the angle between, about the horizontal axis
-            # (−le, ln) / horizontal that turns the estimate onto it
-            ex, ey = -le * k, ln * k
-            step = gain * dt_s
-            self._rotate_ned(step * ex, step * ey)
-            turn = flight_mode.turn
-            turn[0] += step * ex
-            turn[1] += step * ey
-            if bias_gain:
-                # Mahony's integral in body axes: b −= k_I Rᵀ e Δt, so only the axes the tilt observes move
-                c = -bias_gain * dt_s * _DEG
-                if self.bias_from_still:
-                    # a still period's mean is a measurement of the bias: the integral moves it no further
-                    # from there than the bias's own uncertainty allows (its σ grows by the random walk)
-                    centre, limit = self._still_bias_dps, BIAS_GATE_SIGMA * math.sqrt(self.bias_var_dps2)
-                else:
-                    centre, limit = (0.0, 0.0, 0.0), BIAS_MAX_DPS
-                bias[0] = centre[0] + _clamp(bias[0] - centre[0] + c * (r00 * ex + r10 * ey), limit)
-                bias[1] = centre[1] + _clamp(bias[1] - centre[1] + c * (r01 * ex + r11 * ey), limit)
-                bias[2] = centre[2] + _clamp(bias[2] - centre[2] + c * (r02 * ex + r12 * ey), limit)
-        elif ld > 0.0:
-            # exactly upside down: any horizontal axis will do
-            self._rotate_ned(gain * dt_s * math.pi, 0.0)
-            flight_mode.turn[0] += gain * dt_s * math.pi
+        if horizontal > 1e-12 or ld > 0.0:
+            if horizontal > 1e-12:
+                # measured down (−f / |f|) against NED down: the angle between, about the horizontal axis
+                # (−le, ln) / horizontal that turns the estimate onto it
+                ex, ey = -le * k, ln * k
+                step = gain * dt_s
+                turn_n, turn_e = step * ex, step * ey
+                turn = flight_mode.turn
+                turn[0] += turn_n
+                turn[1] += turn_e
+                if bias_gain:
+                    # Mahony's integral in body axes: b −= k_I Rᵀ e Δt, so only the axes the tilt observes move
+                    c = -bias_gain * dt_s * _DEG
+                    if from_still:
+                        # a still period's mean is a measurement of the bias: the integral moves it no further
+                        # from there than the bias's own uncertainty allows (its σ grows by the random walk)
+                        centre, limit = self._still_bias_dps, BIAS_GATE_SIGMA * sqrt(self.bias_var_dps2)
+                    else:
+                        centre, limit = _NO_BIAS, BIAS_MAX_DPS
+                    # each axis clamped to ± limit about the centre
+                    value = bias_x - centre[0] + c * (r00 * ex + r10 * ey)
+                    bias[0] = centre[0] + (limit if value > limit else -limit if value < -limit else value)
+                    value = bias_y - centre[1] + c * (r01 * ex + r11 * ey)
+                    bias[1] = centre[1] + (limit if value > limit else -limit if value < -limit else value)
+                    value = bias_z - centre[2] + c * (r02 * ex + r12 * ey)
+                    bias[2] = centre[2] + (limit if value > limit else -limit if value < -limit else value)
+            else:
+                # exactly upside down: any horizontal axis will do
+                turn_n, turn_e = gain * dt_s * math.pi, 0.0
+                flight_mode.turn[0] += turn_n
+            # the attitude turned by the NED rotation vector (turn_n, turn_e, 0) rad: yaw is never touched
+            hx, hy = 0.5 * turn_n, 0.5 * turn_e
+            w, x, y, z = w - hx * x - hy * y, x + hx * w + hy * z, y - hx * z + hy * w, z + hx * y - hy * x
 
         # integrate the bias-corrected body rates over the step that ends at this sample: a real gyro's sample
         # is its (filtered) rate over the step before, not the rate at its instant; the trapezoid between
         # samples lags that by half a step (BROAD's fast rotation: 1.54° → 1.21°, docs/estimator.md)
-        a, b, c = 0.5 * dt_s * p, 0.5 * dt_s * q, 0.5 * dt_s * r
-        w, x, y, z = self.q
+        half_dt_s = self._half_dt_s
+        a, b, c = half_dt_s * p, half_dt_s * q, half_dt_s * r
         w, x, y, z = (w - x * a - y * b - z * c, x + w * a + y * c - z * b, y - x * c + w * b + z * a,
                       z + x * b - y * a + w * c)
-        norm = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+        norm = 1.0 / sqrt(w * w + x * x + y * y + z * z)
         w, x, y, z = w * norm, x * norm, y * norm, z * norm
         self.q = (w, x, y, z)
         return quaternion_attitude(w, x, y, z, p, q, r)
 
-    def _rotate_ned(self, ex: float, ey: float) -> None:
-        """Turn the attitude by the NED rotation vector (ex, ey, 0) rad: yaw is never touched."""
-        assert self.q is not None
-        hx, hy = 0.5 * ex, 0.5 * ey
-        w, x, y, z = self.q
-        self.q = (w - hx * x - hy * y, x + hx * w + hy * z, y - hx * z + hy * w, z + hx * y - hy * x)
 
-
-def _clamp(value: float, limit: float) -> float:
-    return limit if value > limit else -limit if value < -limit else value
+_NO_BIAS = (0.0, 0.0, 0.0)
