@@ -37,14 +37,14 @@ logging.Logger.manager.loggerDict = _LoggerTable(logging.Logger.manager.loggerDi
 
 # `-n auto` (pyproject.toml) starts this many workers per core: most of the suite's time is
 # real-time tests (gateway subprocesses, paced replays) that wait on sockets and clocks, so
-# more workers than cores overlap those waits; past that, each worker costs two seconds of CPU to
-# start and collect, and the tests slow each other down (2 cores, quiet, the gateways started warm:
-# 6 workers 71-76 s, 7 70 s, 8 64-71 s, 9 73 s, 10 74 s).
+# more workers than cores overlap those waits; past that, each worker costs about a second of CPU to
+# start and collect, and the tests slow each other down (2 cores, quiet, the gateways started warm,
+# the tests in the order below: 8 workers 57-59 s, 9 55 s, 10 52-53 s, 11 51-53 s, 12 56 s).
 # The quick loop (`-m "not slow"`) hardly waits: its tests mostly compute, so one worker per core and
 # one more for the few that wait on a loopback socket (each further worker is a second of CPU to start
 # and collect; 2 cores, quiet: 2 workers 21 s, 3 workers 18 s, 4 workers 19 s).
 # PYTEST_XDIST_AUTO_NUM_WORKERS=N overrides it (on a machine busy with other work, fewer).
-WORKERS_PER_CORE = 4
+WORKERS_PER_CORE = 5
 
 
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
@@ -56,13 +56,25 @@ def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Real-time (``slow``) tests first, the longest (``slow(seconds=N)``) first of all, each file's
-    order kept otherwise: the workers start on the long waits at once and the quick tests fill the
-    gaps at the end, instead of a 15 s test starting last."""
-    def order(item: pytest.Item) -> tuple[bool, float]:
-        slow = item.get_closest_marker("slow")
-        return slow is None, -float(slow.kwargs.get("seconds", 0)) if slow else 0.0
-    items.sort(key=order)
+    """The order the workers take the tests in: they overlap one test's waits with another's computing.
+
+    First the ``slow(seconds=N)`` tests, longest first: the workers start on the long ones at once,
+    instead of a 15 s test starting last. Then the other real-time (``slow``) tests, which mostly wait
+    on sockets and clocks, spread evenly among the first three quarters of the quick tests, which
+    mostly compute: taken one after another, eight workers all waiting at once left the two cores
+    a third idle for ten seconds, and the quick tests alone fill the gaps at the end. Each file's
+    order is kept otherwise.
+    """
+    marks = {item: item.get_closest_marker("slow") for item in items}
+    seconds = {item: float(mark.kwargs.get("seconds", 0)) for item, mark in marks.items() if mark is not None}
+    longest = sorted((item for item, s in seconds.items() if s > 0), key=lambda item: -seconds[item])
+    waiting = [item for item, s in seconds.items() if s == 0]
+    quick = [item for item, mark in marks.items() if mark is None]
+    mixed = quick[:len(quick) * 3 // 4]
+    per_wait = len(mixed) / max(len(waiting), 1)
+    interleaved = sorted([*((i * per_wait, 0, item) for i, item in enumerate(waiting)),
+                          *((j, 1, item) for j, item in enumerate(mixed))], key=lambda entry: entry[:2])
+    items[:] = [*longest, *(item for _, _, item in interleaved), *quick[len(mixed):]]
 
 
 @pytest.fixture(autouse=True)
