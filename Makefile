@@ -30,10 +30,12 @@ $(TEST_STAMP): $(STAMP)
 
 # lint and types first (configured in pyproject.toml), then the tests. The suite starts about a
 # hundred Python processes (workers, gateways, tools): their bytecode is cached even where the
-# machine sets PYTHONDONTWRITEBYTECODE.
+# machine sets PYTHONDONTWRITEBYTECODE, and on a fresh clone it is compiled once, by a collection
+# in one process, before the ten workers start (each would compile all of it at once otherwise).
 test: $(TEST_STAMP)
 	$(BIN)/ruff check --quiet .
 	$(BIN)/mypy
+	PYTHONDONTWRITEBYTECODE= $(BIN)/python -m pytest --collect-only -qq -n 0 -p no:cacheprovider > /dev/null
 	PYTHONDONTWRITEBYTECODE= $(BIN)/python -m pytest $(PYTEST_ARGS)
 
 # The speed and accuracy figures the issues name (about 25 minutes; bench/web.py needs chromium).
