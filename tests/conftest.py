@@ -39,12 +39,15 @@ logging.Logger.manager.loggerDict = _LoggerTable(logging.Logger.manager.loggerDi
 # real-time tests (gateway subprocesses, paced replays) that wait on sockets and clocks, so
 # more workers than cores overlap those waits; past that, each worker costs about a second of CPU to
 # start and collect, and the tests slow each other down (2 cores, quiet, the gateways started warm,
-# the tests in the order below: 8 workers 57-59 s, 9 55 s, 10 52-53 s, 11 51-53 s, 12 56 s).
+# the tests in the order below: 8 workers 57 s, 9 54-56 s, 10 52-55 s, 11 51-53 s, 12 56 s). But
+# ten failed one of four fresh-clone runs: MAVProxy counted a lost packet in its link, most likely
+# starved at the start, when the longest real-time tests begin together (a UDP socket here holds
+# 256 small datagrams, 2 s of the gateway's stream). Eight never did in 24 runs.
 # The quick loop (`-m "not slow"`) hardly waits: its tests mostly compute, so one worker per core and
 # one more for the few that wait on a loopback socket (each further worker is a second of CPU to start
 # and collect; 2 cores, quiet: 2 workers 21 s, 3 workers 18 s, 4 workers 19 s).
 # PYTEST_XDIST_AUTO_NUM_WORKERS=N overrides it (on a machine busy with other work, fewer).
-WORKERS_PER_CORE = 5
+WORKERS_PER_CORE = 4
 
 
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
