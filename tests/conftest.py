@@ -42,7 +42,7 @@ logging.Logger.manager.loggerDict = _LoggerTable(logging.Logger.manager.loggerDi
 # the tests in the order below: 8 workers 57 s, 9 54-56 s, 10 52-55 s, 11 51-53 s, 12 56 s). But
 # ten failed one of four fresh-clone runs: MAVProxy counted a lost packet in its link, most likely
 # starved at the start, when the longest real-time tests begin together (a UDP socket here holds
-# 256 small datagrams, 2 s of the gateway's stream). Eight never did in 24 runs.
+# 256 small datagrams, 2 s of the gateway's stream). Six or eight never did, in 19 fresh-clone runs.
 # The quick loop (`-m "not slow"`) hardly waits: its tests mostly compute, so one worker per core and
 # one more for the few that wait on a loopback socket (each further worker is a second of CPU to start
 # and collect; 2 cores, quiet: 2 workers 21 s, 3 workers 18 s, 4 workers 19 s).
