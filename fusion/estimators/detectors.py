@@ -14,6 +14,9 @@ STILL_LOWPASS_HZ = 1.0          # corner of each of the two 1st-order low-passes
 STILL_ACCEL_G = 0.02            # a still board's low-passed accelerometer stays this close to where it came to rest
 STILL_MAGNITUDE_G = 0.05        # … and its magnitude this close to 1 g
 STILL_GUARD_S = 0.25            # the last samples of a still period, left out of its bias mean
+STILL_MEAN_S = 1.0              # the bias mean weighs the still period's blocks by their age with this time constant:
+                                # a gyro's offset moves with vibration and temperature (on BROAD's vibration-motor
+                                # trial it shifts by 0.3 °/s while the board lies still), so the recent seconds count
 THRUST_SHORT_S = 0.3            # flight detection: averaging time of the force's motion in body axes and NED …
 THRUST_TAU_S = 2.0              # … and of the gravity share of that motion
 THRUST_SHARE = 0.125            # at this gravity share or less: in flight (none at twice it)
@@ -30,7 +33,8 @@ class StillDetector:
     vibration on the pad does not look like motion); the board is still
     while every low-passed channel stays within a band around where it came
     to rest and |f| is near 1 g. The bias mean is taken in blocks of
-    :data:`STILL_GUARD_S` and leaves the newest block out.
+    :data:`STILL_GUARD_S`, leaves the newest block out and weighs the older
+    ones down with their age (:data:`STILL_MEAN_S`).
     """
 
     def __init__(self) -> None:
@@ -38,7 +42,7 @@ class StillDetector:
         self._lp1: tuple[float, ...] = (0.0,) * 6
         self.anchor: tuple[float, ...] = (0.0,) * 6
         self.still_for_s = 0.0
-        self._sums = [0.0] * 4          # gyro x y z, samples: complete blocks except the newest
+        self._sums = [0.0] * 4          # gyro x y z, samples: complete blocks except the newest, weighed by age
         self._pending = [0.0] * 4       # the newest complete block
         self._block = [0.0] * 4         # filling now
         self._block_s = 0.0
@@ -94,12 +98,14 @@ class StillDetector:
         block[3] += 1.0
         self._block_s += dt_s
         if self._block_s >= STILL_GUARD_S:
-            self._sums = [a + b for a, b in zip(self._sums, self._pending, strict=True)]
+            age = math.exp(-self._block_s / STILL_MEAN_S)     # once per block: the older blocks weigh less
+            self._sums = [age * a + b for a, b in zip(self._sums, self._pending, strict=True)]
             self._pending, self._block, self._block_s = block, [0.0] * 4, 0.0
         return True
 
     def mean_gyro_dps(self) -> tuple[float, float, float] | None:
-        """Mean gyro of the still period less its newest block; None before one block is complete."""
+        """Mean gyro of the still period less its newest block, its recent seconds weighing most; None before one block
+        is complete."""
         s = self._sums
         if not s[3]:
             return None
