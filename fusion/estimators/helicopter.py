@@ -67,7 +67,14 @@ from math import atan2, sqrt
 from typing import Sequence
 
 from fusion.estimators.base import Attitude, Settings, setting
-from fusion.estimators.detectors import FLIGHT_STEP_S, STILL_LOWPASS_HZ, THRUST_TAU_S, FlightDetector, StillDetector
+from fusion.estimators.detectors import (
+    FLIGHT_LOWPASS_HZ,
+    FLIGHT_STEP_S,
+    STILL_LOWPASS_HZ,
+    THRUST_TAU_S,
+    FlightDetector,
+    StillDetector,
+)
 from fusion.filters import butterworth_lowpass
 from fusion.frames import DEG_PER_RAD as _DEG
 from fusion.frames import RAD_PER_DEG as _RAD
@@ -93,6 +100,15 @@ STILL_CONFIRM_S = 0.3           # still this long before the still re-levelling 
 BLEND_ACTIVITY_G = 0.05         # RMS of |f| − 1 g at which raw and low-passed force count half each (once a
                                 # still period gave the bias, the low-pass's lag costs little; 0.05 g is 3°)
 ACTIVITY_WINDOW_S = 0.5         # averaging time of that RMS
+HORIZONTAL_ACTIVITY_SHARE = 0.3 # … which also counts this share of the mean square of the raw NED force's horizontal
+                                # departure from the low-pass: translation turns the force, |f| hardly changes
+STRONG_MOTION_G = 0.4           # once a still period gave the bias: the RMS of |f| − 1 g at which the low-pass at
+                                # FLIGHT_LOWPASS_HZ (VQF's 3 s) counts half against accel_lowpass_hz's (a 4th-power
+                                # knee: hand-held rotation and translation, 0.05–0.3 g, keep the quicker one; fast
+                                # turning's centripetal pull and swinging, 0.5 g and more, go slow)
+ROTATION_GAIN_DPS = 50.0        # once a still period gave the bias, the tilt gain grows by its own value per this
+                                # body rate: a gyro's scale and axis errors tilt the estimate in proportion to the
+                                # rate (not where the motion is strong: there the slow low-pass is the measurement)
 MOVING_ACTIVITY_G = 0.45        # before a still period: the RMS of the low-passed |f| − 1 g at which raw and
                                 # low-passed force count half each (a 4th-power knee: flight's manoeuvres
                                 # 0.15–0.4 g stay raw, a swung or run-with board's 0.5–2.5 g go low-passed)
@@ -116,7 +132,7 @@ class HelicopterSettings(Settings):
     """The ground station's EST_ parameters: each a physical quantity with its unit."""
 
     accel_lowpass_hz: float = setting(
-        0.3, "Hz", 0.05, 50.0, "EST_ACC_LPF",
+        0.2, "Hz", 0.05, 50.0, "EST_ACC_LPF",
         "corner of the 2nd-order low-pass on the NED specific force: lower rejects more motion, lags more")
     tilt_gain_per_s: float = setting(
         0.3, "1/s", 0.0, 20.0, "EST_TILT_GAIN",
@@ -165,12 +181,14 @@ class Helicopter:
         self._still_bias_dps = (0.0, 0.0, 0.0)  # the last still period's mean gyro
         self.still = StillDetector()
         self._lp_state = (0.0,) * 6     # z1, z2 of the N low-pass, then E, then D
+        self._slow_state = (0.0,) * 6   # the same at FLIGHT_LOWPASS_HZ
         self._lp = (0.0, 0.0, 0.0)
         self._dt_s = 0.0
         self._t_s = 0.0
         self._accel_hold_s = 0.0
         self._recover_until_s = 0.0
         self._activity_g2 = 0.0
+        self._horizontal_g2 = 0.0           # mean square horizontal departure of the raw NED force from the low-pass
         self._magnitude_lp1 = 0.0           # |f| − 1 g through the two MOVING_LOWPASS_HZ stages
         self._magnitude_lp2 = 0.0
         self._moving_g2 = 0.0               # the mean square of that over ACTIVITY_WINDOW_S
@@ -188,6 +206,9 @@ class Helicopter:
         self._dt_s = dt_s
         self._lp = butterworth_lowpass(self.settings.accel_lowpass_hz, dt_s)
         self._lp_b0_2 = 2.0 * self._lp[0]
+        self._slow = butterworth_lowpass(FLIGHT_LOWPASS_HZ, dt_s)
+        self._inv_strong_g2 = 1.0 / (STRONG_MOTION_G * STRONG_MOTION_G)
+        self._inv_rotation_gain_dps = 1.0 / ROTATION_GAIN_DPS
         self._flight_every = max(1, round(FLIGHT_STEP_S / dt_s))   # samples per step of the flight detector
         self._activity_c = dt_s / (ACTIVITY_WINDOW_S + dt_s)
         self._moving_c = 1.0 - math.exp(-2.0 * math.pi * MOVING_LOWPASS_HZ * dt_s)
@@ -207,6 +228,8 @@ class Helicopter:
         f = -1.0
         # the low-pass starts in its steady state for 1 g straight up in NED (this sample may be vibrating)
         self._lp_state = (0.0, 0.0, 0.0, 0.0, (1.0 - b0) * f, (b0 - a2) * f)
+        c0, _, c2 = self._slow
+        self._slow_state = (0.0, 0.0, 0.0, 0.0, (1.0 - c0) * f, (c0 - c2) * f)
         self.flight.start(sample, self._flight_every * dt_s)
         self.still.start(sample)
         self._t_s = dt_s
@@ -307,9 +330,31 @@ class Helicopter:
         ld = b0 * fd + z1d
         z1d = b0_2 * fd - a1 * ld + z2d
         z2d = b0 * fd - a2 * ld
-        self._lp_state = (z1n, z2n, z1e, z2e, z1d, z2d)
         # the motion weight's |f| always from the low-pass: one vibrating sample says nothing
         magnitude = sqrt(ln * ln + le * le + ld * ld)
+        slow_share = 0.0
+        if from_still:
+            # translation: how far the raw force's direction departs from the low-pass's (its size hardly changes)
+            dn, de = fn - ln, fe - le
+            self._horizontal_g2 += activity_c * (dn * dn + de * de - self._horizontal_g2)
+            # the low-pass at VQF's 3 s, the measurement where the motion is strong
+            c0, c1, c2 = self._slow
+            y1n, y2n, y1e, y2e, y1d, y2d = self._slow_state
+            sn = c0 * fn + y1n
+            y1n = 2.0 * c0 * fn - c1 * sn + y2n
+            y2n = c0 * fn - c2 * sn
+            se = c0 * fe + y1e
+            y1e = 2.0 * c0 * fe - c1 * se + y2e
+            y2e = c0 * fe - c2 * se
+            sd = c0 * fd + y1d
+            y1d = 2.0 * c0 * fd - c1 * sd + y2d
+            y2d = c0 * fd - c2 * sd
+            strong = self._activity_g2 * self._inv_strong_g2
+            strong *= strong
+            slow_share = strong / (1.0 + strong)
+            ln += slow_share * (sn - ln)
+            le += slow_share * (se - le)
+            ld += slow_share * (sd - ld)
         if settled:
             # still: the still detector's body-axis low-pass, rotated now, lags nothing and closes no loop
             sx, sy, sz = detector.lp[0], detector.lp[1], detector.lp[2]
@@ -339,7 +384,8 @@ class Helicopter:
                 else:
                     # the low-pass follows the motion: with little translation (|f| near 1 g sample by sample)
                     # the raw force is as good and has no lag; the more translation, the more low-pass
-                    share = 1.0 / (1.0 + self._activity_g2 * self._inv_blend_g2)
+                    share = 1.0 / (1.0 + (self._activity_g2 + HORIZONTAL_ACTIVITY_SHARE * self._horizontal_g2)
+                                   * self._inv_blend_g2)
                 ln += share * (fn - ln)
                 le += share * (fe - le)
                 ld += share * (fd - ld)
@@ -358,6 +404,8 @@ class Helicopter:
             var = self.bias_var_dps2 = bias_variance_step(self.bias_var_dps2, weight if told else 0.0, dt_s)
             bias_rate = sqrt(var) * self._bias_rate_per_sigma
             tilt_gain = s.tilt_gain_per_s
+            if from_still:
+                tilt_gain *= 1.0 + sqrt(rate2_dps2) * (1.0 - slow_share) * self._inv_rotation_gain_dps
             if bias_rate > tilt_gain:
                 tilt_gain = bias_rate
             gain = tilt_gain * weight
@@ -421,6 +469,18 @@ class Helicopter:
             # the attitude turned by the NED rotation vector (turn_n, turn_e, 0) rad: yaw is never touched
             hx, hy = 0.5 * turn_n, 0.5 * turn_e
             w, x, y, z = w - hx * x - hy * y, x + hx * w + hy * z, y - hx * z + hy * w, z + hx * y - hy * x
+            if from_still:
+                # the low-passes' memory turns with it (v += e × v, e = (turn_n, turn_e, 0)): as if they ran in the
+                # gyro's own frame (VQF's almost-inertial one), so a correction is not fed back through their lag
+                # (that loop rings at a low corner and high gain). Not before a still period: turned there, the
+                # phones run with from the first sample are lost (tests/running_phone.py: 1.14 → 1.29 × VQF)
+                z1n, z1e, z1d = z1n + turn_e * z1d, z1e - turn_n * z1d, z1d + turn_n * z1e - turn_e * z1n
+                z2n, z2e, z2d = z2n + turn_e * z2d, z2e - turn_n * z2d, z2d + turn_n * z2e - turn_e * z2n
+                y1n, y1e, y1d = y1n + turn_e * y1d, y1e - turn_n * y1d, y1d + turn_n * y1e - turn_e * y1n
+                y2n, y2e, y2d = y2n + turn_e * y2d, y2e - turn_n * y2d, y2d + turn_n * y2e - turn_e * y2n
+        self._lp_state = (z1n, z2n, z1e, z2e, z1d, z2d)
+        if from_still:
+            self._slow_state = (y1n, y2n, y1e, y2e, y1d, y2d)
 
         # integrate the bias-corrected body rates over the step that ends at this sample: a real gyro's sample
         # is its (filtered) rate over the step before, not the rate at its instant; the trapezoid between
