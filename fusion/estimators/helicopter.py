@@ -95,7 +95,7 @@ STILL_BIAS_SIGMA_DPS = 0.1      # the bias's uncertainty after a still period's 
 BIAS_MOTION_G = 0.03            # before a still period the bias integral's weight halves where the low-passed |f|
                                 # is this far from 1 g: thrust in a climb or a turn's centripetal pull is not bias
 RAIL_RECOVERY_GAIN_PER_S = 1.0  # … and for RAIL_RECOVERY_S after a railed gyro sample (bias learning stays slow)
-MOTION_RATE_DPS = 200.0         # body rate at which the tilt correction halves (centripetal and lever-arm acceleration)
+MOTION_RATE_DPS = 300.0         # body rate at which the tilt correction halves (centripetal and lever-arm acceleration)
 STILL_CONFIRM_S = 0.3           # still this long before the still re-levelling starts
 BLEND_ACTIVITY_G = 0.05         # RMS of |f| − 1 g at which raw and low-passed force count half each (once a
                                 # still period gave the bias, the low-pass's lag costs little; 0.05 g is 3°)
@@ -106,7 +106,7 @@ STRONG_MOTION_G = 0.4           # once a still period gave the bias: the RMS of 
                                 # FLIGHT_LOWPASS_HZ (VQF's 3 s) counts half against accel_lowpass_hz's (a 4th-power
                                 # knee: hand-held rotation and translation, 0.05–0.3 g, keep the quicker one; fast
                                 # turning's centripetal pull and swinging, 0.5 g and more, go slow)
-ROTATION_GAIN_DPS = 50.0        # once a still period gave the bias, the tilt gain grows by its own value per this
+ROTATION_GAIN_DPS = 40.0        # once a still period gave the bias, the tilt gain grows by its own value per this
                                 # body rate: a gyro's scale and axis errors tilt the estimate in proportion to the
                                 # rate (not where the motion is strong: there the slow low-pass is the measurement)
 MOVING_ACTIVITY_G = 0.45        # before a still period: the RMS of the low-passed |f| − 1 g at which raw and
@@ -118,6 +118,8 @@ MOVING_RATE_DPS = 60.0          # … and in full only where the RMS body rate o
                                 # more (a swing turns the board; a board that barely turns and vibrates or
                                 # clips keeps the raw force)
 RAIL_HOLD_S = 0.25              # no tilt correction this long after a railed accelerometer sample
+RAIL_SLOW_S = 6.0               # … nor on the 3 s low-pass this long (clipped peaks bias its mean; its memory is e⁻²
+                                # after 6 s)
 RAIL_RECOVERY_S = 5.0           # how long the faster correction lasts after a railed gyro sample
 BIAS_MAX_DPS = 20.0             # the bias integral stays within this (a larger offset is a calibration fault)
 BIAS_GATE_SIGMA = 2.0           # after a still period the integral stays within this many of the bias's own σ of
@@ -186,6 +188,7 @@ class Helicopter:
         self._dt_s = 0.0
         self._t_s = 0.0
         self._accel_hold_s = 0.0
+        self._accel_railed_s = -math.inf
         self._recover_until_s = 0.0
         self._activity_g2 = 0.0
         self._horizontal_g2 = 0.0           # mean square horizontal departure of the raw NED force from the low-pass
@@ -250,6 +253,7 @@ class Helicopter:
                 self._recover_until_s = t_s + RAIL_RECOVERY_S
             if railed & ACCEL_MASK:
                 self._accel_hold_s = RAIL_HOLD_S + dt_s
+                self._accel_railed_s = t_s
         bias = self.gyro_bias_dps
 
         # stillness: its mean gyro is the bias, and it re-levels
@@ -332,11 +336,13 @@ class Helicopter:
         z2d = b0 * fd - a2 * ld
         # the motion weight's |f| always from the low-pass: one vibrating sample says nothing
         magnitude = sqrt(ln * ln + le * le + ld * ld)
-        slow_share = 0.0
+        slow_share = strong_share = 0.0
         if from_still:
             # translation: how far the raw force's direction departs from the low-pass's (its size hardly changes)
             dn, de = fn - ln, fe - le
-            self._horizontal_g2 += activity_c * (dn * dn + de * de - self._horizontal_g2)
+            # (not after a railed gyro sample: the attitude is lost there, and the departure is its tilt error)
+            h2 = dn * dn + de * de if t_s >= self._recover_until_s else 0.0
+            self._horizontal_g2 += activity_c * (h2 - self._horizontal_g2)
             # the low-pass at VQF's 3 s, the measurement where the motion is strong
             c0, c1, c2 = self._slow
             y1n, y2n, y1e, y2e, y1d, y2d = self._slow_state
@@ -351,7 +357,8 @@ class Helicopter:
             y2d = c0 * fd - c2 * sd
             strong = self._activity_g2 * self._inv_strong_g2
             strong *= strong
-            slow_share = strong / (1.0 + strong)
+            strong_share = strong / (1.0 + strong)
+            slow_share = strong_share if t_s - self._accel_railed_s > RAIL_SLOW_S else 0.0
             ln += slow_share * (sn - ln)
             le += slow_share * (se - le)
             ld += slow_share * (sd - ld)
@@ -405,7 +412,7 @@ class Helicopter:
             bias_rate = sqrt(var) * self._bias_rate_per_sigma
             tilt_gain = s.tilt_gain_per_s
             if from_still:
-                tilt_gain *= 1.0 + sqrt(rate2_dps2) * (1.0 - slow_share) * self._inv_rotation_gain_dps
+                tilt_gain *= 1.0 + sqrt(rate2_dps2) * (1.0 - strong_share) * self._inv_rotation_gain_dps
             if bias_rate > tilt_gain:
                 tilt_gain = bias_rate
             gain = tilt_gain * weight
