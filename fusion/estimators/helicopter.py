@@ -95,7 +95,7 @@ STILL_BIAS_SIGMA_DPS = 0.1      # the bias's uncertainty after a still period's 
 BIAS_MOTION_G = 0.03            # before a still period the bias integral's weight halves where the low-passed |f|
                                 # is this far from 1 g: thrust in a climb or a turn's centripetal pull is not bias
 RAIL_RECOVERY_GAIN_PER_S = 1.0  # … and for RAIL_RECOVERY_S after a railed gyro sample (bias learning stays slow)
-MOTION_RATE_DPS = 300.0         # body rate at which the tilt correction halves (centripetal and lever-arm acceleration)
+MOTION_RATE_DPS = 250.0         # body rate at which the tilt correction halves (centripetal and lever-arm acceleration)
 STILL_CONFIRM_S = 0.3           # still this long before the still re-levelling starts
 BLEND_ACTIVITY_G = 0.05         # RMS of |f| − 1 g at which raw and low-passed force count half each (once a
                                 # still period gave the bias, the low-pass's lag costs little; 0.05 g is 3°)
