@@ -191,6 +191,19 @@ def test_bias_is_taken_again_in_a_later_still_period():
     assert math.degrees(attitude.pitch_rad) == pytest.approx(-15.0, abs=0.5)
 
 
+def test_a_gyro_offset_that_moves_while_the_board_lies_still_is_the_bias_of_the_recent_seconds():
+    """A vibration motor starting on a still board moves the gyro's offset by 0.2–0.3 °/s (BROAD's trial 26):
+    the still period goes on, and the bias follows within seconds rather than staying the old period's mean."""
+    estimator = Helicopter()
+    for sample in still_samples(10.0, 5.0, seconds=10.0, bias_dps=(0.7, -0.05, 0.1), seed=5):
+        estimator.update(sample, DT)
+    assert estimator.gyro_bias_dps == pytest.approx([0.7, -0.05, 0.1], abs=0.05)
+    for sample in still_samples(10.0, 5.0, seconds=4.0, bias_dps=(0.45, 0.2, 0.35), seed=8):
+        estimator.update(sample, DT)
+    assert estimator.still.still_for_s > 13.5      # one still period throughout
+    assert estimator.gyro_bias_dps == pytest.approx([0.45, 0.2, 0.35], abs=0.06)
+
+
 def tilt_errors(name: str, trial, fed) -> np.ndarray:
     """N×2 roll and pitch errors (°)."""
     return errors(run(name, trial, fed), trial)[:, 1:]
