@@ -23,6 +23,14 @@ docs/estimator.md):
 - The correction rate adapts to motion: ``tilt_gain_per_s`` while the
   low-passed |f| is 1 g and the rates are small, falling as
   1 / (1 + (Δ|f| / motion_g)² + (|ω| / MOTION_RATE_DPS)²).
+- Once a still period has given the bias: the NED low-passes' states turn
+  with every correction (they run as in the gyro's own frame, so the loop
+  does not ring through their lag); where the motion is strong
+  (:data:`STRONG_MOTION_G`) a second low-pass at VQF's 3 s is the
+  measurement; the blend counts translation from the force's direction as
+  well as its size (:data:`HORIZONTAL_ACTIVITY_SHARE`); and the tilt gain
+  grows with the body rate (:data:`ROTATION_GAIN_DPS`: a gyro's scale and
+  axis errors tilt the estimate in proportion to it).
 - Gyro bias: the mean gyro of every still period (gyro and accelerometer
   steady for ``still_s``, less the last :data:`STILL_GUARD_S`, where a motion
   may already have begun), and in motion an integral of the tilt
