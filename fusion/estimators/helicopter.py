@@ -218,6 +218,7 @@ class Helicopter:
         self._lp = butterworth_lowpass(self.settings.accel_lowpass_hz, dt_s)
         self._lp_b0_2 = 2.0 * self._lp[0]
         self._slow = butterworth_lowpass(FLIGHT_LOWPASS_HZ, dt_s)
+        self._slow_b0_2 = 2.0 * self._slow[0]
         self._inv_strong_g2 = 1.0 / (STRONG_MOTION_G * STRONG_MOTION_G)
         self._inv_rotation_gain_dps = 1.0 / ROTATION_GAIN_DPS
         self._flight_every = max(1, round(FLIGHT_STEP_S / dt_s))   # samples per step of the flight detector
@@ -353,15 +354,16 @@ class Helicopter:
             self._horizontal_g2 += activity_c * (h2 - self._horizontal_g2)
             # the low-pass at VQF's 3 s, the measurement where the motion is strong
             c0, c1, c2 = self._slow
+            c0_2 = self._slow_b0_2
             y1n, y2n, y1e, y2e, y1d, y2d = self._slow_state
             sn = c0 * fn + y1n
-            y1n = 2.0 * c0 * fn - c1 * sn + y2n
+            y1n = c0_2 * fn - c1 * sn + y2n
             y2n = c0 * fn - c2 * sn
             se = c0 * fe + y1e
-            y1e = 2.0 * c0 * fe - c1 * se + y2e
+            y1e = c0_2 * fe - c1 * se + y2e
             y2e = c0 * fe - c2 * se
             sd = c0 * fd + y1d
-            y1d = 2.0 * c0 * fd - c1 * sd + y2d
+            y1d = c0_2 * fd - c1 * sd + y2d
             y2d = c0 * fd - c2 * sd
             strong = self._activity_g2 * self._inv_strong_g2
             strong *= strong
