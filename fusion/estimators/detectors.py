@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
-from fusion.filters import butterworth_lowpass
+from fusion.filters import NedLowpass
 
 STILL_LOWPASS_HZ = 1.0          # corner of each of the two 1st-order low-passes on gyro and accelerometer for stillness
 STILL_ACCEL_G = 0.02            # a still board's low-passed accelerometer stays this close to where it came to rest
@@ -143,8 +143,7 @@ class FlightDetector:
         self._share = 1.0
         self._body_motion = 0.0         # B and N (g² per step)
         self._ned_motion = 0.0
-        self._lp = (0.0, 0.0, 0.0)
-        self._lp_state: tuple[float, ...] = (0.0,) * 6
+        self._lowpass = NedLowpass()
         self._ned: tuple[float, ...] = (0.0,) * 6    # m_N: 1st stage N, E, D, 2nd stage N, E, D
         self._body = (0.0, 0.0, 0.0)    # m_B at the last step
         self._span_s = 0.0
@@ -153,15 +152,14 @@ class FlightDetector:
     def start(self, sample: Sequence[float], span_s: float) -> None:
         """Steady for 1 g straight up in NED (the first sample's tilt), the body's force as it reads."""
         self._coefficients(span_s)
-        b0, _, a2 = self._lp
-        self._lp_state = (0.0, 0.0, -(1.0 - b0), 0.0, 0.0, -(b0 - a2))
+        self._lowpass.settle()
         f = math.sqrt(sample[0] * sample[0] + sample[1] * sample[1] + sample[2] * sample[2])
         self._ned = (0.0, 0.0, -f, 0.0, 0.0, -f)
         self._body = (sample[0], sample[1], sample[2])
 
     def _coefficients(self, span_s: float) -> None:
         self._span_s = span_s
-        self._lp = butterworth_lowpass(FLIGHT_LOWPASS_HZ, span_s)
+        self._lowpass.design(FLIGHT_LOWPASS_HZ, span_s)
         self._c = 1.0 - math.exp(-2.0 * math.pi * STILL_LOWPASS_HZ * span_s)
         # a body rate of THRUST_RATE_RADS turns 1 g by this much per step: slower motion says nothing
         self._eps = (THRUST_RATE_RADS * span_s) ** 2
@@ -178,20 +176,13 @@ class FlightDetector:
         fn, fe, fd = sn * inv, se * inv, sd * inv
         ex, ey = self.turn
         self.turn = [0.0, 0.0]
-        # the low-pass's state (z1 N, E, D, then z2 N, E, D) and m_N (1st stage N, E, D, then 2nd), turned with
-        # the corrections since (v += e × v, e = (ex, ey, 0))
-        n, e, d, n2, e2, d2 = self._lp_state
-        z1n, z1e, z1d = n + ey * d, e - ex * d, d + ex * e - ey * n
-        z2n, z2e, z2d = n2 + ey * d2, e2 - ex * d2, d2 + ex * e2 - ey * n2
+        # the low-pass's state and m_N (1st stage N, E, D, then 2nd), turned with the corrections since
+        # (v += e × v, e = (ex, ey, 0))
+        self._lowpass.turn(ex, ey)
         n, e, d, n2, e2, d2 = self._ned
         m0, m1, m2 = n + ey * d, e - ex * d, d + ex * e - ey * n
         qn, qe, qd = n2 + ey * d2, e2 - ex * d2, d2 + ex * e2 - ey * n2
-        # 2nd-order low-pass (transposed direct form II)
-        b0, a1, a2 = self._lp
-        gn, ge, gd = b0 * fn + z1n, b0 * fe + z1e, b0 * fd + z1d
-        self._lp_state = (2.0 * b0 * fn - a1 * gn + z2n, 2.0 * b0 * fe - a1 * ge + z2e, 2.0 * b0 * fd - a1 * gd + z2d,
-                          b0 * fn - a2 * gn, b0 * fe - a2 * ge, b0 * fd - a2 * gd)
-        self.force_ned = (gn, ge, gd)
+        self.force_ned = self._lowpass.step(fn, fe, fd)
         c = self._c
         m0 += c * (fn - m0)
         m1 += c * (fe - m1)

@@ -83,7 +83,7 @@ from fusion.estimators.detectors import (
     FlightDetector,
     StillDetector,
 )
-from fusion.filters import butterworth_lowpass
+from fusion.filters import NedLowpass
 from fusion.frames import DEG_PER_RAD as _DEG
 from fusion.frames import RAD_PER_DEG as _RAD
 from fusion.quaternions import quaternion_attitude, tilt_quaternion
@@ -190,9 +190,8 @@ class Helicopter:
         self.bias_var_dps2 = BIAS_SIGMA0_DPS * BIAS_SIGMA0_DPS
         self._still_bias_dps = (0.0, 0.0, 0.0)  # the last still period's mean gyro
         self.still = StillDetector()
-        self._lp_state = (0.0,) * 6     # z1, z2 of the N low-pass, then E, then D
-        self._slow_state = (0.0,) * 6   # the same at FLIGHT_LOWPASS_HZ
-        self._lp = (0.0, 0.0, 0.0)
+        self._lowpass = NedLowpass()        # at accel_lowpass_hz
+        self._slow = NedLowpass()           # at FLIGHT_LOWPASS_HZ, once a still period gave the bias
         self._dt_s = 0.0
         self._t_s = 0.0
         self._accel_hold_s = 0.0
@@ -215,10 +214,8 @@ class Helicopter:
     def _rate(self, dt_s: float) -> None:
         """The coefficients for samples ``dt_s`` apart (and the constants' reciprocals the update multiplies by)."""
         self._dt_s = dt_s
-        self._lp = butterworth_lowpass(self.settings.accel_lowpass_hz, dt_s)
-        self._lp_b0_2 = 2.0 * self._lp[0]
-        self._slow = butterworth_lowpass(FLIGHT_LOWPASS_HZ, dt_s)
-        self._slow_b0_2 = 2.0 * self._slow[0]
+        self._lowpass.design(self.settings.accel_lowpass_hz, dt_s)
+        self._slow.design(FLIGHT_LOWPASS_HZ, dt_s)
         self._inv_strong_g2 = 1.0 / (STRONG_MOTION_G * STRONG_MOTION_G)
         self._inv_rotation_gain_dps = 1.0 / ROTATION_GAIN_DPS
         self._flight_every = max(1, round(FLIGHT_STEP_S / dt_s))   # samples per step of the flight detector
@@ -236,12 +233,9 @@ class Helicopter:
         ax, ay, az = sample[0], sample[1], sample[2]
         self.q = tilt_quaternion(ax, ay, az)
         self._rate(dt_s)
-        b0, _, a2 = self._lp
-        f = -1.0
-        # the low-pass starts in its steady state for 1 g straight up in NED (this sample may be vibrating)
-        self._lp_state = (0.0, 0.0, 0.0, 0.0, (1.0 - b0) * f, (b0 - a2) * f)
-        c0, _, c2 = self._slow
-        self._slow_state = (0.0, 0.0, 0.0, 0.0, (1.0 - c0) * f, (c0 - c2) * f)
+        # the low-passes start in their steady state for 1 g straight up in NED (this sample may be vibrating)
+        self._lowpass.settle()
+        self._slow.settle()
         self.flight.start(sample, self._flight_every * dt_s)
         self.still.start(sample)
         self._t_s = dt_s
@@ -325,24 +319,12 @@ class Helicopter:
         settled = still and still_for >= STILL_CONFIRM_S
         if acc[4] >= self._flight_every:
             flight_mode.step(detector.lp, settled, t_s)
-        # 2nd-order low-pass in NED (transposed direct form II)
-        b0, a1, a2 = self._lp
-        b0_2 = self._lp_b0_2
-        z1n, z2n, z1e, z2e, z1d, z2d = self._lp_state
+        lowpass = self._lowpass
         if INITIAL_S <= t_s < self._initial_end_s:
             # the first samples' fast levelling is done: what the low-pass holds from before it was measured
             # with the start's tilt error; it starts again, steady for 1 g straight up
-            z1n = z2n = z1e = z2e = 0.0
-            z1d, z2d = -(1.0 - b0), -(b0 - a2)
-        ln = b0 * fn + z1n
-        z1n = b0_2 * fn - a1 * ln + z2n
-        z2n = b0 * fn - a2 * ln
-        le = b0 * fe + z1e
-        z1e = b0_2 * fe - a1 * le + z2e
-        z2e = b0 * fe - a2 * le
-        ld = b0 * fd + z1d
-        z1d = b0_2 * fd - a1 * ld + z2d
-        z2d = b0 * fd - a2 * ld
+            lowpass.settle()
+        ln, le, ld = lowpass.step(fn, fe, fd)
         # the motion weight's |f| always from the low-pass: one vibrating sample says nothing
         magnitude = sqrt(ln * ln + le * le + ld * ld)
         slow_share = strong_share = 0.0
@@ -353,18 +335,7 @@ class Helicopter:
             h2 = dn * dn + de * de if t_s >= self._recover_until_s else 0.0
             self._horizontal_g2 += activity_c * (h2 - self._horizontal_g2)
             # the low-pass at VQF's 3 s, the measurement where the motion is strong
-            c0, c1, c2 = self._slow
-            c0_2 = self._slow_b0_2
-            y1n, y2n, y1e, y2e, y1d, y2d = self._slow_state
-            sn = c0 * fn + y1n
-            y1n = c0_2 * fn - c1 * sn + y2n
-            y2n = c0 * fn - c2 * sn
-            se = c0 * fe + y1e
-            y1e = c0_2 * fe - c1 * se + y2e
-            y2e = c0 * fe - c2 * se
-            sd = c0 * fd + y1d
-            y1d = c0_2 * fd - c1 * sd + y2d
-            y2d = c0 * fd - c2 * sd
+            sn, se, sd = self._slow.step(fn, fe, fd)
             strong = self._activity_g2 * self._inv_strong_g2
             strong *= strong
             strong_share = strong / (1.0 + strong)
@@ -487,17 +458,12 @@ class Helicopter:
             hx, hy = 0.5 * turn_n, 0.5 * turn_e
             w, x, y, z = w - hx * x - hy * y, x + hx * w + hy * z, y - hx * z + hy * w, z + hx * y - hy * x
             if from_still:
-                # the low-passes' memory turns with it (v += e × v, e = (turn_n, turn_e, 0)): as if they ran in the
-                # gyro's own frame (VQF's almost-inertial one), so a correction is not fed back through their lag
-                # (that loop rings at a low corner and high gain). Not before a still period: turned there, the
-                # phones run with from the first sample are lost (tests/running_phone.py: 1.14 → 1.29 × VQF)
-                z1n, z1e, z1d = z1n + turn_e * z1d, z1e - turn_n * z1d, z1d + turn_n * z1e - turn_e * z1n
-                z2n, z2e, z2d = z2n + turn_e * z2d, z2e - turn_n * z2d, z2d + turn_n * z2e - turn_e * z2n
-                y1n, y1e, y1d = y1n + turn_e * y1d, y1e - turn_n * y1d, y1d + turn_n * y1e - turn_e * y1n
-                y2n, y2e, y2d = y2n + turn_e * y2d, y2e - turn_n * y2d, y2d + turn_n * y2e - turn_e * y2n
-        self._lp_state = (z1n, z2n, z1e, z2e, z1d, z2d)
-        if from_still:
-            self._slow_state = (y1n, y2n, y1e, y2e, y1d, y2d)
+                # the low-passes' memory turns with it: as if they ran in the gyro's own frame (VQF's
+                # almost-inertial one), so a correction is not fed back through their lag (that loop rings at a
+                # low corner and high gain). Not before a still period: turned there, the phones run with from
+                # the first sample are lost (tests/running_phone.py: 1.14 → 1.29 × VQF)
+                lowpass.turn(turn_n, turn_e)
+                self._slow.turn(turn_n, turn_e)
 
         # integrate the bias-corrected body rates over the step that ends at this sample: a real gyro's sample
         # is its (filtered) rate over the step before, not the rate at its instant; the trapezoid between
