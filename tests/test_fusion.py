@@ -374,6 +374,22 @@ def test_in_hand_held_motion_the_bias_of_a_still_period_is_not_walked_away():
     assert default <= vqf
 
 
+@pytest.mark.slow(seconds=5)
+def test_in_a_helicopters_thrust_coupled_flight_no_worse_than_vqf():
+    """Airborne from the first sample: thrust tilts the force with the body, so the accelerometer shows 40 % of
+    each tilt (``fusion.trials``' helicopter style, seeds the benchmark does not use). The fast correction an
+    unknown bias needs learnt the manoeuvre as bias there: 1.03 × VQF before the thrust coupling was regressed."""
+    defaults, vqfs = [], []
+    for seed in (2, 3, 4, 5):
+        trial = broadband_trial("helicopter", 40.0, RATE_HZ, seed)
+        fed = fed_from_calibration(trial, CAL)
+        defaults.append(score(run(DEFAULT_ESTIMATOR, trial, fed), trial).inclination_rms_deg)
+        vqfs.append(score(run("vqf", trial, fed), trial).inclination_rms_deg)
+    default, vqf = math.sqrt(np.mean(np.square(defaults))), math.sqrt(np.mean(np.square(vqfs)))
+    print(f"\nhelicopter broadband, moving start: inclination RMS {default:.2f}° (vqf {vqf:.2f}°)")
+    assert default <= vqf
+
+
 def _biased_moving_start(position_rms_m: float, bias_dps: tuple[float, float, float], seconds: float = 60.0):
     style = dataclasses.replace(BROADBAND_STYLES["handheld"], still_start_s=0.0, gyro_bias_dps=0.0,
                                 position_rms_m=position_rms_m)

@@ -42,6 +42,9 @@ docs/estimator.md):
   still period has come, the integral learns only where the low-passed |f|
   is within :data:`BIAS_MOTION_G` of 1 g (a climb's thrust, a turn's
   centripetal pull are not bias).
+- Thrust coupling, before a still period: a rotorcraft accelerates by tilting its thrust, so the horizontal
+  force follows the tilt and shows a tilt error at only part of its size. Its share is regressed on the
+  estimate's own tilt (:meth:`Helicopter._regress_coupling`); the gain an unknown bias needs shrinks by it.
 - Every still period re-levels at ``still_gain_per_s``. The first
   :data:`INITIAL_S` level fast on the unfiltered specific force; until a
   still period has given the bias, the correction stays on the unfiltered
@@ -132,6 +135,10 @@ RAIL_RECOVERY_S = 5.0           # how long the faster correction lasts after a r
 BIAS_MAX_DPS = 20.0             # the bias integral stays within this (a larger offset is a calibration fault)
 BIAS_GATE_SIGMA = 2.0           # after a still period the integral stays within this many of the bias's own σ of
                                 # that period's mean: it tracks the bias's drift, not the motion's leftovers
+COUPLING_S = 10.0               # before a still period: the thrust coupling's regression averages over this long …
+COUPLING_TILT_DEG = 5.0         # … shrunk towards 0 where the tilt varies by less than this RMS (nothing to regress on)
+COUPLING_FLOOR = 0.05           # … less this: where the accelerometer tells the truth (hand-held rotation), the
+                                # estimate's own error, correlated with its tilt, gives up to 0.05
 FLIGHT_TOLD_S = 1.0 / STILL_LOWPASS_HZ + THRUST_TAU_S  # the detector's start transient and one average: told
 FLIGHT_BIAS_GAIN_PER_S2 = 0.007 # in flight, the bias integral's gain: critically damped (k²/4) for a loop of 6 s,
                                 # twice the low-pass's 3 s
@@ -205,6 +212,11 @@ class Helicopter:
         self._moving_rate_dps2 = 0.0        # the mean square body rate over ACTIVITY_WINDOW_S
         self._logged_bias_dps = (math.inf, math.inf, math.inf)  # the bias last logged
         self.flight = FlightDetector()
+        self.thrust_coupling = 0.0          # share of the NED horizontal force that follows the tilt (pre-still)
+        self._tilt_mean = [0.0, 0.0]        # the regression's means over COUPLING_S: tan-tilt N, E; force N, E (g)
+        self._force_mean = [0.0, 0.0]
+        self._coupling_cov = 0.0
+        self._coupling_var = 0.0
 
     def configure(self, settings: HelicopterSettings) -> None:
         """New tuning from the next sample on; attitude, bias and filter states carry on."""
@@ -220,6 +232,8 @@ class Helicopter:
         self._inv_rotation_gain_dps = 1.0 / ROTATION_GAIN_DPS
         self._flight_every = max(1, round(FLIGHT_STEP_S / dt_s))   # samples per step of the flight detector
         self._activity_c = dt_s / (ACTIVITY_WINDOW_S + dt_s)
+        self._coupling_c = dt_s / (COUPLING_S + dt_s)
+        self._coupling_eps = (COUPLING_TILT_DEG * _RAD) ** 2
         self._moving_c = 1.0 - math.exp(-2.0 * math.pi * MOVING_LOWPASS_HZ * dt_s)
         self._half_dt_s = 0.5 * dt_s
         self._initial_end_s = INITIAL_S + dt_s
@@ -228,6 +242,25 @@ class Helicopter:
         self._inv_moving_g2 = 1.0 / (MOVING_ACTIVITY_G * MOVING_ACTIVITY_G)
         self._inv_moving_rate2 = 1.0 / (MOVING_RATE_DPS * MOVING_RATE_DPS)
         self._bias_rate_per_sigma = _RAD / BIAS_TILT_RAD
+
+    def _regress_coupling(self, fn: float, fe: float, tn: float, te: float) -> None:
+        """The thrust coupling: the regression of the NED horizontal force (g) on the estimate's tan-tilt vector.
+
+        A thrust along body −z that holds height accelerates the airframe by tan(tilt) g towards where
+        it leans; a rotorcraft turns part of that into acceleration. Both series less their means over
+        :data:`COUPLING_S`; shrunk towards 0 where the tilt hardly varies, within [0, 1].
+        """
+        c = self._coupling_c
+        tilt, force = self._tilt_mean, self._force_mean
+        tilt[0] += c * (tn - tilt[0])
+        tilt[1] += c * (te - tilt[1])
+        force[0] += c * (fn - force[0])
+        force[1] += c * (fe - force[1])
+        dn, de = tn - tilt[0], te - tilt[1]
+        self._coupling_cov += c * ((fn - force[0]) * dn + (fe - force[1]) * de - self._coupling_cov)
+        self._coupling_var += c * (dn * dn + de * de - self._coupling_var)
+        coupling = self._coupling_cov / (self._coupling_var + self._coupling_eps) - COUPLING_FLOOR
+        self.thrust_coupling = 0.0 if coupling < 0.0 else 1.0 if coupling > 1.0 else coupling
 
     def _start(self, sample: Sequence[float], dt_s: float) -> Attitude:
         ax, ay, az = sample[0], sample[1], sample[2]
@@ -369,6 +402,8 @@ class Helicopter:
                     turning = self._moving_rate_dps2 * self._inv_moving_rate2
                     ratio = self._moving_g2 * self._inv_moving_g2 * (turning if turning < 1.0 else 1.0)
                     share = 1.0 / (1.0 + ratio * ratio)
+                    if r22 > 0.3:   # tilted less than 73°
+                        self._regress_coupling(fn, fe, -r02 / r22, -r12 / r22)
                 else:
                     # the low-pass follows the motion: with little translation (|f| near 1 g sample by sample)
                     # the raw force is as good and has no lag; the more translation, the more low-pass
@@ -391,6 +426,12 @@ class Helicopter:
             told = from_still or t_s > FLIGHT_TOLD_S
             var = self.bias_var_dps2 = bias_variance_step(self.bias_var_dps2, weight if told else 0.0, dt_s)
             bias_rate = sqrt(var) * self._bias_rate_per_sigma
+            if not from_still:
+                # where thrust tilts the force with the body, a tilt error shows in the accelerometer at only
+                # (1 − coupling) of its size and the manoeuvre's tilt as an error of coupling × it: the gain an
+                # unknown bias needs costs more than it gains. Not where the board is swung or run with (the
+                # low-pass is the measurement there) nor in flight (the 3 s NED mean is)
+                bias_rate *= 1.0 - self.thrust_coupling * share * (1.0 - flight_mode.weight)
             tilt_gain = s.tilt_gain_per_s
             if from_still:
                 tilt_gain *= 1.0 + sqrt(rate2_dps2) * (1.0 - strong_share) * self._inv_rotation_gain_dps
