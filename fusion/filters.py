@@ -51,10 +51,10 @@ class NedLowpass:
         self._b0, self._a1, self._a2 = butterworth_lowpass(corner_hz, dt_s)
         self._b0_2 = 2.0 * self._b0
 
-    def settle(self) -> None:
-        """The steady state for 1 g straight up in NED, (0, 0, −1) g."""
-        b0, a2 = self._b0, self._a2
-        self.state = (0.0, 0.0, -(1.0 - b0), 0.0, 0.0, -(b0 - a2))
+    def settle(self, fn: float = 0.0, fe: float = 0.0, fd: float = -1.0) -> None:
+        """The steady state for a constant input (g): by default 1 g straight up in NED, (0, 0, −1) g."""
+        c1, c2 = 1.0 - self._b0, self._b0 - self._a2
+        self.state = (c1 * fn, c1 * fe, c1 * fd, c2 * fn, c2 * fe, c2 * fd)
 
     def step(self, fn: float, fe: float, fd: float) -> tuple[float, float, float]:
         """One sample in (g), the low-passed vector out."""

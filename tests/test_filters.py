@@ -40,20 +40,22 @@ def test_the_estimators_lowpass_is_scipys_below_0_45_of_the_rate(corner_hz, rate
     assert np.allclose([1.0, a1, a2], a, rtol=1e-9, atol=1e-12)
 
 
-def test_the_ned_lowpass_filters_each_axis_as_scipys_lfilter_from_its_settled_state():
-    """The estimator's NED low-pass, started settled on (0, 0, −1) g, is scipy's lfilter on each axis."""
+@pytest.mark.parametrize("rest_g", [(0.0, 0.0, -1.0), (0.3, -0.5, 0.8)])
+def test_the_ned_lowpass_filters_each_axis_as_scipys_lfilter_from_its_settled_state(rest_g):
+    """The estimator's NED low-pass, started settled on a force (1 g straight up, or where a railed gyro left
+    the estimate), is scipy's lfilter on each axis from that steady state."""
     from scipy import signal
 
     dt_s = 1.0 / 286.0
     rng = np.random.default_rng(5)
-    force = np.array([0.0, 0.0, -1.0]) + rng.normal(0.0, 0.3, (2000, 3))
+    force = np.array(rest_g) + rng.normal(0.0, 0.3, (2000, 3))
     lowpass = NedLowpass()
     lowpass.design(0.2, dt_s)
-    lowpass.settle()
+    lowpass.settle(*rest_g)
     out = np.array([lowpass.step(*f) for f in force.tolist()])
     b0, a1, a2 = butterworth_lowpass(0.2, dt_s)
     b, a = [b0, 2 * b0, b0], [1.0, a1, a2]
-    for axis, rest in enumerate((0.0, 0.0, -1.0)):
+    for axis, rest in enumerate(rest_g):
         reference, _ = signal.lfilter(b, a, force[:, axis], zi=signal.lfilter_zi(b, a) * rest)
         assert np.allclose(out[:, axis], reference, rtol=0, atol=1e-9)
 

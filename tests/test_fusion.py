@@ -269,6 +269,16 @@ def test_railed_flip_is_detected_and_back_within_1_degree_5_s_after():
     assert settled_after_s(np.abs(err).max(axis=1), trial.t_s, flip_end_s, 1.0) <= 5.0
 
 
+@pytest.mark.parametrize("rate_hz", [RATE_HZ, 286.0])
+def test_after_a_long_railed_gyro_the_low_pass_does_not_hold_the_re_levelling_back(rate_hz):
+    """0.37 s railed: what the NED low-pass held was measured in a frame that is gone. Kept, its mean of the
+    turned force shrank and set the motion weight to nothing: still 56° off 1.5 s after the flip."""
+    trial = railed_flip_trial(rate_hz, seed=0)
+    err = np.abs(tilt_errors(DEFAULT_ESTIMATOR, trial, replay_through_gateway(trial, CAL).fed)).max(axis=1)
+    flip_end_s = 8.8
+    assert err[(trial.t_s > flip_end_s + 1.5) & (trial.t_s < flip_end_s + 2.0)].max() < 20.0
+
+
 def test_railed_accelerometer_samples_stay_out_of_the_tilt():
     """A level still board whose accelerometer then reads 30° of roll: railed, it is ignored; not railed, followed."""
     level = still_samples(0.0, 0.0, seconds=3.0)

@@ -52,7 +52,8 @@ docs/estimator.md):
   (g's of centripetal and impact acceleration at 1–3 Hz, which no gain averages out:
   :data:`MOVING_ACTIVITY_G`); for :data:`RAIL_RECOVERY_S` after the gyro
   railed (the integrated angle is lost there) the tilt correction is at least
-  :data:`RAIL_RECOVERY_GAIN_PER_S`.
+  :data:`RAIL_RECOVERY_GAIN_PER_S`; once it has railed for :data:`RAIL_LOST_S` without a break, the NED
+  low-passes start again on the force as it reads (what they held was measured in a frame that is gone).
 - Flight, told from the data (:class:`FlightDetector`): a rotor's thrust stays
   fixed in the body as it turns, gravity stays fixed in NED. In flight the raw
   force is no tilt measurement (thrust and rotor drag: on a real quadrotor a
@@ -139,6 +140,8 @@ COUPLING_S = 10.0               # before a still period: the thrust coupling's r
 COUPLING_TILT_DEG = 5.0         # … shrunk towards 0 where the tilt varies by less than this RMS (nothing to regress on)
 COUPLING_FLOOR = 0.05           # … less this: where the accelerometer tells the truth (hand-held rotation), the
                                 # estimate's own error, correlated with its tilt, gives up to 0.05
+RAIL_LOST_S = 0.15              # a gyro railed this long has lost tens of degrees (BROAD's fastest trials rail it
+                                # for up to 60 ms at a time, the simulated 900 °/s flip for 370 ms)
 FLIGHT_TOLD_S = 1.0 / STILL_LOWPASS_HZ + THRUST_TAU_S  # the detector's start transient and one average: told
 FLIGHT_BIAS_GAIN_PER_S2 = 0.007 # in flight, the bias integral's gain: critically damped (k²/4) for a loop of 6 s,
                                 # twice the low-pass's 3 s
@@ -204,6 +207,7 @@ class Helicopter:
         self._accel_hold_s = 0.0
         self._accel_railed_s = -math.inf
         self._recover_until_s = 0.0
+        self._gyro_railed_s = 0.0           # how long the gyro has railed without a break
         self._activity_g2 = 0.0
         self._horizontal_g2 = 0.0           # mean square horizontal departure of the raw NED force from the low-pass
         self._magnitude_lp1 = 0.0           # |f| − 1 g through the two MOVING_LOWPASS_HZ stages
@@ -357,6 +361,15 @@ class Helicopter:
             # the first samples' fast levelling is done: what the low-pass holds from before it was measured
             # with the start's tilt error; it starts again, steady for 1 g straight up
             lowpass.settle()
+        if railed & GYRO_MASK:
+            self._gyro_railed_s += dt_s
+            if self._gyro_railed_s >= RAIL_LOST_S:
+                # the gyro has railed long enough to lose tens of degrees: what the low-passes hold was
+                # measured in a frame that is gone, and would hold the correction back once it rests
+                lowpass.settle(fn, fe, fd)
+                self._slow.settle(fn, fe, fd)
+        else:
+            self._gyro_railed_s = 0.0
         ln, le, ld = lowpass.step(fn, fe, fd)
         # the motion weight's |f| always from the low-pass: one vibrating sample says nothing
         magnitude = sqrt(ln * ln + le * le + ld * ld)
