@@ -217,9 +217,9 @@ class Helicopter:
         self._logged_bias_dps = (math.inf, math.inf, math.inf)  # the bias last logged
         self.flight = FlightDetector()
         self.thrust_coupling = 0.0          # share of the NED horizontal force that follows the tilt (pre-still)
-        self._tilt_mean = [0.0, 0.0]        # the regression's means over COUPLING_S: tan-tilt N, E; force N, E (g)
-        self._force_mean = [0.0, 0.0]
-        self._coupling_cov = 0.0
+        self._tilt_mean = [0.0, 0.0]        # the regression's means over COUPLING_S: tan-tilt N, E (–) …
+        self._force_mean_g = [0.0, 0.0]     # … and the NED force N, E
+        self._coupling_cov_g = 0.0          # their covariance, and the tan-tilt's variance (–)
         self._coupling_var = 0.0
 
     def configure(self, settings: HelicopterSettings) -> None:
@@ -237,7 +237,7 @@ class Helicopter:
         self._flight_every = max(1, round(FLIGHT_STEP_S / dt_s))   # samples per step of the flight detector
         self._activity_c = dt_s / (ACTIVITY_WINDOW_S + dt_s)
         self._coupling_c = dt_s / (COUPLING_S + dt_s)
-        self._coupling_eps = (COUPLING_TILT_DEG * _RAD) ** 2
+        self._coupling_eps_rad2 = (COUPLING_TILT_DEG * _RAD) ** 2
         self._moving_c = 1.0 - math.exp(-2.0 * math.pi * MOVING_LOWPASS_HZ * dt_s)
         self._half_dt_s = 0.5 * dt_s
         self._initial_end_s = INITIAL_S + dt_s
@@ -255,15 +255,15 @@ class Helicopter:
         :data:`COUPLING_S`; shrunk towards 0 where the tilt hardly varies, within [0, 1].
         """
         c = self._coupling_c
-        tilt, force = self._tilt_mean, self._force_mean
+        tilt, force = self._tilt_mean, self._force_mean_g
         tilt[0] += c * (tn - tilt[0])
         tilt[1] += c * (te - tilt[1])
         force[0] += c * (fn - force[0])
         force[1] += c * (fe - force[1])
         dn, de = tn - tilt[0], te - tilt[1]
-        self._coupling_cov += c * ((fn - force[0]) * dn + (fe - force[1]) * de - self._coupling_cov)
+        self._coupling_cov_g += c * ((fn - force[0]) * dn + (fe - force[1]) * de - self._coupling_cov_g)
         self._coupling_var += c * (dn * dn + de * de - self._coupling_var)
-        coupling = self._coupling_cov / (self._coupling_var + self._coupling_eps) - COUPLING_FLOOR
+        coupling = self._coupling_cov_g / (self._coupling_var + self._coupling_eps_rad2) - COUPLING_FLOOR
         self.thrust_coupling = 0.0 if coupling < 0.0 else 1.0 if coupling > 1.0 else coupling
 
     def _start(self, sample: Sequence[float], dt_s: float) -> Attitude:
@@ -279,8 +279,9 @@ class Helicopter:
         return quaternion_attitude(*self.q, sample[3] * _RAD, sample[4] * _RAD, sample[5] * _RAD)
 
     def update(self, sample: Sequence[float], dt_s: float, railed: int = 0) -> Attitude:
-        # The per-frame path: state in locals, helpers inlined, constants per rate (_rate); every expression
-        # keeps its order of operations, which rounding depends on (a faster rewrite must stay bit-identical)
+        # The per-frame path: state in locals, helpers inlined (but the coupling regression before a still
+        # period), constants per rate (_rate); every expression keeps its order of operations, which rounding
+        # depends on (a faster rewrite must stay bit-identical)
         if self.q is None:
             return self._start(sample, dt_s)
         s = self.settings
@@ -367,13 +368,14 @@ class Helicopter:
                 # the gyro has railed long enough to lose tens of degrees: what the low-passes hold was
                 # measured in a frame that is gone, and would hold the correction back once it rests
                 lowpass.settle(fn, fe, fd)
-                self._slow.settle(fn, fe, fd)
+                if from_still:      # (before, the 3 s low-pass is not run)
+                    self._slow.settle(fn, fe, fd)
         else:
             self._gyro_railed_s = 0.0
         ln, le, ld = lowpass.step(fn, fe, fd)
         # the motion weight's |f| always from the low-pass: one vibrating sample says nothing
         magnitude = sqrt(ln * ln + le * le + ld * ld)
-        slow_share = strong_share = 0.0
+        slow_share = strong_share = thrust_share = 0.0
         if from_still:
             # translation: how far the raw force's direction departs from the low-pass's (its size hardly changes)
             dn, de = fn - ln, fe - le
@@ -415,8 +417,12 @@ class Helicopter:
                     turning = self._moving_rate_dps2 * self._inv_moving_rate2
                     ratio = self._moving_g2 * self._inv_moving_g2 * (turning if turning < 1.0 else 1.0)
                     share = 1.0 / (1.0 + ratio * ratio)
-                    if r22 > 0.3:   # tilted less than 73°
+                    # tan(tilt) grows without bound towards 90°: a steep attitude (past 73°) would swamp the
+                    # regression; nor after a railed gyro sample (the re-levelling of a lost attitude follows the
+                    # force, which reads as coupling) or a railed accelerometer one (its force is clipped)
+                    if r22 > 0.3 and t_s >= self._recover_until_s and not holding:
                         self._regress_coupling(fn, fe, -r02 / r22, -r12 / r22)
+                    thrust_share = self.thrust_coupling * share
                 else:
                     # the low-pass follows the motion: with little translation (|f| near 1 g sample by sample)
                     # the raw force is as good and has no lag; the more translation, the more low-pass
@@ -439,12 +445,12 @@ class Helicopter:
             told = from_still or t_s > FLIGHT_TOLD_S
             var = self.bias_var_dps2 = bias_variance_step(self.bias_var_dps2, weight if told else 0.0, dt_s)
             bias_rate = sqrt(var) * self._bias_rate_per_sigma
-            if not from_still:
+            if thrust_share:
                 # where thrust tilts the force with the body, a tilt error shows in the accelerometer at only
                 # (1 − coupling) of its size and the manoeuvre's tilt as an error of coupling × it: the gain an
                 # unknown bias needs costs more than it gains. Not where the board is swung or run with (the
                 # low-pass is the measurement there) nor in flight (the 3 s NED mean is)
-                bias_rate *= 1.0 - self.thrust_coupling * share * (1.0 - flight_mode.weight)
+                bias_rate *= 1.0 - thrust_share * (1.0 - flight_mode.weight)
             tilt_gain = s.tilt_gain_per_s
             if from_still:
                 tilt_gain *= 1.0 + sqrt(rate2_dps2) * (1.0 - strong_share) * self._inv_rotation_gain_dps
