@@ -52,8 +52,9 @@ docs/estimator.md):
   (g's of centripetal and impact acceleration at 1–3 Hz, which no gain averages out:
   :data:`MOVING_ACTIVITY_G`); for :data:`RAIL_RECOVERY_S` after the gyro
   railed (the integrated angle is lost there) the tilt correction is at least
-  :data:`RAIL_RECOVERY_GAIN_PER_S`; once it has railed for :data:`RAIL_LOST_S` without a break, the NED
-  low-passes start again on the force as it reads (what they held was measured in a frame that is gone).
+  :data:`RAIL_RECOVERY_GAIN_PER_S`; once it has railed for :data:`RAIL_LOST_S` without a break, its own
+  NED low-passes (not the flight detector's) start again on the force as it reads (what they held was
+  measured in a frame that is gone).
 - Flight, told from the data (:class:`FlightDetector`): a rotor's thrust stays
   fixed in the body as it turns, gravity stays fixed in NED. In flight the raw
   force is no tilt measurement (thrust and rotor drag: on a real quadrotor a
