@@ -100,6 +100,16 @@ class ReferenceTrial:
         return np.degrees(tilt_from_down(self.down_body))
 
 
+def started_in_motion(trial: ReferenceTrial) -> ReferenceTrial:
+    """The trial from the end of its still start on, scored after :data:`FLIGHT_WARMUP_S`: a recording that
+    begins in motion, with no still period to give the gyro bias first (BROAD's trials all start still)."""
+    keep = trial.t_s >= trial.still_s
+    t_s = trial.t_s[keep] - trial.t_s[keep][0]
+    return ReferenceTrial(f"{trial.name} started in motion", trial.rate_hz, t_s, trial.accel_g[keep],
+                          trial.gyro_dps[keep], trial.down_body[keep], trial.yaw_deg[keep],
+                          trial.scored[keep] & (t_s >= FLIGHT_WARMUP_S), 0.0, trial.source)
+
+
 def tilt_from_down(down_body: np.ndarray) -> np.ndarray:
     """N×2 ZYX roll, pitch (rad) of the unit down vectors in body axes (the third row of body → NED)."""
     d = np.asarray(down_body, dtype=float)

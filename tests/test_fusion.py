@@ -18,7 +18,7 @@ from fusion.boards import load_board
 from fusion.estimators import DEFAULT_ESTIMATOR, ESTIMATORS, make_estimator
 from fusion.estimators.helicopter import Helicopter, HelicopterSettings
 from fusion.evaluation import Run, errors, fed_from_calibration, first_and_last_rms_deg, run, score, settled_after_s
-from fusion.recordings import FLIGHT_WARMUP_S, read_blackbird, read_broad
+from fusion.recordings import FLIGHT_WARMUP_S, read_blackbird, read_broad, started_in_motion
 from fusion.sim import SCENARIOS, FlightSimulator
 from fusion.trials import (
     BROADBAND_STYLES,
@@ -382,6 +382,55 @@ def test_in_hand_held_motion_the_bias_of_a_still_period_is_not_walked_away():
           f"(vqf {vqf:.2f}°)")
     assert walked < 0.5
     assert default <= vqf
+
+
+BROAD = BROAD_MAGNET.parent
+
+
+@pytest.mark.skipif(not BROAD.exists(), reason=f"{BROAD} not found: the shared BROAD trials are not on this machine")
+@pytest.mark.slow(seconds=2)
+def test_started_in_motion_the_re_levelling_after_a_railed_gyro_is_not_learnt_as_bias():
+    """BROAD 29 from the end of its still start (``started_in_motion``): fast hand-held motion that rails the
+    gyro again and again before the first still period. The tilt the rail lost, corrected afterwards, is no
+    bias: the integral took it for 6.6 °/s (the still periods say 0.2 °/s)."""
+    trial = started_in_motion(read_broad(BROAD / "29_disturbed_stationary_magnet_B.mat"))
+    fed = replay_through_gateway(trial, CAL).fed
+    estimator, largest_dps = Helicopter(), 0.0
+    for sample, dt_s, railed in zip(fed.samples.tolist(), fed.dt_s.tolist(), fed.railed.tolist(), strict=True):
+        estimator.update(tuple(sample), dt_s, railed)
+        if estimator.bias_from_still:
+            break
+        largest_dps = max(largest_dps, *map(abs, estimator.gyro_bias_dps))
+    assert estimator.bias_from_still
+    assert largest_dps < 1.0
+
+
+@pytest.mark.skipif(not BROAD.exists(), reason=f"{BROAD} not found: the shared BROAD trials are not on this machine")
+@pytest.mark.slow(seconds=3)
+@pytest.mark.parametrize("name", ["10_undisturbed_slow_translation_A", "25_disturbed_tapping_B"])
+def test_started_in_motion_a_hand_moving_the_board_to_and_fro_is_not_followed(name):
+    """BROAD 10 and 25 from the end of their still start: the hand translates the board at 0.3–2 Hz before the
+    first still period, where the correction an unknown bias needs ran on the raw force: 6.0 and 4.1 × VQF.
+    The low-pass is the measurement there now; still short of VQF, whose bias starts small."""
+    trial = started_in_motion(read_broad(BROAD / f"{name}.mat"))
+    fed = replay_through_gateway(trial, CAL).fed
+    default = score(run(DEFAULT_ESTIMATOR, trial, fed), trial).inclination_rms_deg
+    vqf = score(run("vqf", trial, fed), trial).inclination_rms_deg
+    print(f"\n{trial.name}: inclination RMS {default:.2f}° (vqf {vqf:.2f}°)")
+    assert default <= 2.0 * vqf
+
+
+@pytest.mark.slow(seconds=2)
+def test_a_hand_translating_the_board_from_the_first_sample_is_not_followed():
+    """``fusion.trials``' hand-held style moving from the first sample, 0.25 m RMS to and fro, a 0.5 °/s bias:
+    the raw force's translation went into the tilt (2.0 × VQF); the low-pass takes it out (1.4 ×)."""
+    style = dataclasses.replace(BROADBAND_STYLES["handheld"], still_start_s=0.0, gyro_bias_dps=0.5)
+    trial = broadband_trial(style, 60.0, 286.0, seed=6)
+    fed = fed_from_calibration(trial, CAL)
+    default = score(run(DEFAULT_ESTIMATOR, trial, fed), trial).inclination_rms_deg
+    vqf = score(run("vqf", trial, fed), trial).inclination_rms_deg
+    print(f"\nhand-held, translating from the first sample: inclination RMS {default:.2f}° (vqf {vqf:.2f}°)")
+    assert default <= 1.6 * vqf
 
 
 @pytest.mark.slow(seconds=5)

@@ -50,11 +50,13 @@ docs/estimator.md):
   still period has given the bias, the correction stays on the unfiltered
   force (a moving start converges within seconds) unless the board is swung or run with
   (g's of centripetal and impact acceleration at 1–3 Hz, which no gain averages out:
-  :data:`MOVING_ACTIVITY_G`); for :data:`RAIL_RECOVERY_S` after the gyro
+  :data:`MOVING_ACTIVITY_G`) or the hand moves it to and fro (a large departure from the low-pass above
+  :data:`TRANSLATION_HIGHPASS_HZ`: :data:`TRANSLATION_G`); for :data:`RAIL_RECOVERY_S` after the gyro
   railed (the integrated angle is lost there) the tilt correction is at least
-  :data:`RAIL_RECOVERY_GAIN_PER_S`; once it has railed for :data:`RAIL_LOST_S` without a break, its own
-  NED low-passes (not the flight detector's) start again on the force as it reads (what they held was
-  measured in a frame that is gone).
+  :data:`RAIL_RECOVERY_GAIN_PER_S` and, before a still period, no bias is learnt; once it has
+  railed for :data:`RAIL_LOST_S` without a break, its own NED low-passes (not the flight
+  detector's) start again on the force as it reads (what they held was measured in a frame that
+  is gone).
 - Flight, told from the data (:class:`FlightDetector`): a rotor's thrust stays
   fixed in the body as it turns, gravity stays fixed in NED. In flight the raw
   force is no tilt measurement (thrust and rotor drag: on a real quadrotor a
@@ -141,6 +143,14 @@ COUPLING_S = 10.0               # before a still period: the thrust coupling's r
 COUPLING_TILT_DEG = 5.0         # … shrunk towards 0 where the tilt varies by less than this RMS (nothing to regress on)
 COUPLING_FLOOR = 0.05           # … less this: where the accelerometer tells the truth (hand-held rotation), the
                                 # estimate's own error, correlated with its tilt, gives up to 0.05
+TRANSLATION_HIGHPASS_HZ = 0.4   # before a still period: the raw NED force's departure from the low-pass counts as
+                                # translation only above this (1st-order; what is slower, the low-pass cannot reject),
+                                # through the two MOVING_LOWPASS_HZ stages (vibration out) …
+TRANSLATION_G = 0.12            # … and the RMS of that over ACTIVITY_WINDOW_S at which raw and low-passed force count
+                                # half each (a 4th-power knee: a hand's to-and-fro, 0.15–0.3 g at 0.3–2 Hz, goes
+                                # low-passed; the simulated flights' manoeuvres, 0.05–0.08 g there, stay raw)
+TRANSLATION_RAMP_S = 3.0        # … in full only from this long after the start: the low-pass, started again at
+                                # INITIAL_S on 1 g straight up, holds the start's tilt error for its first seconds
 RAIL_LOST_S = 0.15              # a gyro railed this long has lost tens of degrees (BROAD's fastest trials rail it
                                 # for up to 60 ms at a time, the simulated 900 °/s flip for 370 ms)
 FLIGHT_TOLD_S = 1.0 / STILL_LOWPASS_HZ + THRUST_TAU_S  # the detector's start transient and one average: told
@@ -211,6 +221,10 @@ class Helicopter:
         self._gyro_railed_s = 0.0           # how long the gyro has railed without a break
         self._activity_g2 = 0.0
         self._horizontal_g2 = 0.0           # mean square horizontal departure of the raw NED force from the low-pass
+        self.translation_share = 0.0        # before a still period: the low-pass's share for translation
+        self._departure_g = (0.0,) * 6      # … from the departure's high-pass state N, E, then its two
+                                            # MOVING_LOWPASS_HZ stages N, E (g), at the flight detector's steps
+        self._translation_g2 = 0.0          # … and the mean square of what comes out
         self._magnitude_lp1 = 0.0           # |f| − 1 g through the two MOVING_LOWPASS_HZ stages
         self._magnitude_lp2 = 0.0
         self._moving_g2 = 0.0               # the mean square of that over ACTIVITY_WINDOW_S
@@ -240,6 +254,11 @@ class Helicopter:
         self._coupling_c = dt_s / (COUPLING_S + dt_s)
         self._coupling_eps_rad2 = (COUPLING_TILT_DEG * _RAD) ** 2
         self._moving_c = 1.0 - math.exp(-2.0 * math.pi * MOVING_LOWPASS_HZ * dt_s)
+        step_s = self._flight_every * dt_s
+        self._translation_c = 1.0 - math.exp(-2.0 * math.pi * TRANSLATION_HIGHPASS_HZ * step_s)
+        self._translation_smooth_c = 1.0 - math.exp(-2.0 * math.pi * MOVING_LOWPASS_HZ * step_s)
+        self._translation_window_c = step_s / (ACTIVITY_WINDOW_S + step_s)
+        self._inv_translation_g2 = 1.0 / (TRANSLATION_G * TRANSLATION_G)
         self._half_dt_s = 0.5 * dt_s
         self._initial_end_s = INITIAL_S + dt_s
         self._inv_motion_rate2 = 1.0 / (MOTION_RATE_DPS * MOTION_RATE_DPS)
@@ -266,6 +285,41 @@ class Helicopter:
         self._coupling_var += c * (dn * dn + de * de - self._coupling_var)
         coupling = self._coupling_cov_g / (self._coupling_var + self._coupling_eps_rad2) - COUPLING_FLOOR
         self.thrust_coupling = 0.0 if coupling < 0.0 else 1.0 if coupling > 1.0 else coupling
+
+    def _step_translation(self, sums: list[float], turn: list[float], t_s: float, recovered: bool) -> None:
+        """Before a still period, at each flight-detector step: how much the hand moves the board to and fro.
+
+        The mean force since the last step (``sums``, not yet reset) departs from the low-pass (its state's
+        first stage: at accel_lowpass_hz it moves little within a step); only the part above
+        :data:`TRANSLATION_HIGHPASS_HZ`, without the vibration, counts. Its RMS against
+        :data:`TRANSLATION_G` (a 4th-power knee) gives the low-pass's share of the measurement, which costs
+        the lag (an unknown bias's σ_b times ~1 s) and is worth it only for a large, quick translation.
+        The low-pass turns with the corrections since (``turn``) as far as it counts, so that its lag closes
+        no loop.
+        """
+        share = self.translation_share
+        lowpass = self._lowpass
+        if share:
+            lowpass.turn(turn[0] * share, turn[1] * share)
+        inv = 1.0 / sums[4]
+        state = lowpass.state
+        dn, de = sums[0] * inv - state[0], sums[1] * inv - state[1]
+        hn, he, an, ae, bn, be = self._departure_g
+        hc, mc = self._translation_c, self._translation_smooth_c
+        hn += hc * (dn - hn)
+        he += hc * (de - he)
+        an += mc * (dn - hn - an)
+        ae += mc * (de - he - ae)
+        bn += mc * (an - bn)
+        be += mc * (ae - be)
+        self._departure_g = (hn, he, an, ae, bn, be)
+        # (not after a railed gyro sample: the attitude is lost there, and the departure is its tilt error)
+        h2 = bn * bn + be * be if recovered else 0.0
+        mean_g2 = self._translation_g2 = self._translation_g2 + self._translation_window_c * (h2 - self._translation_g2)
+        knee = mean_g2 * self._inv_translation_g2
+        knee *= knee
+        share = knee / (1.0 + knee)
+        self.translation_share = share * t_s * (1.0 / TRANSLATION_RAMP_S) if t_s < TRANSLATION_RAMP_S else share
 
     def _start(self, sample: Sequence[float], dt_s: float) -> Attitude:
         ax, ay, az = sample[0], sample[1], sample[2]
@@ -356,7 +410,10 @@ class Helicopter:
         acc[3] += dt_s
         acc[4] += 1
         settled = still and still_for >= STILL_CONFIRM_S
+        recovered = t_s >= self._recover_until_s
         if acc[4] >= self._flight_every:
+            if not from_still:
+                self._step_translation(acc, flight_mode.turn, t_s, recovered)
             flight_mode.step(detector.lp, settled, t_s)
         lowpass = self._lowpass
         if INITIAL_S <= t_s < self._initial_end_s:
@@ -381,7 +438,7 @@ class Helicopter:
             # translation: how far the raw force's direction departs from the low-pass's (its size hardly changes)
             dn, de = fn - ln, fe - le
             # (not after a railed gyro sample: the attitude is lost there, and the departure is its tilt error)
-            h2 = dn * dn + de * de if t_s >= self._recover_until_s else 0.0
+            h2 = dn * dn + de * de if recovered else 0.0
             self._horizontal_g2 += activity_c * (h2 - self._horizontal_g2)
             # the low-pass at VQF's 3 s, the measurement where the motion is strong
             sn, se, sd = self._slow.step(fn, fe, fd)
@@ -418,12 +475,15 @@ class Helicopter:
                     turning = self._moving_rate_dps2 * self._inv_moving_rate2
                     ratio = self._moving_g2 * self._inv_moving_g2 * (turning if turning < 1.0 else 1.0)
                     share = 1.0 / (1.0 + ratio * ratio)
+                    thrust_share = share
+                    # and the low-pass where the hand moves the board to and fro (_step_translation)
+                    share *= 1.0 - self.translation_share
                     # tan(tilt) grows without bound towards 90°: a steep attitude (past 73°) would swamp the
                     # regression; nor after a railed gyro sample (the re-levelling of a lost attitude follows the
                     # force, which reads as coupling) or a railed accelerometer one (its force is clipped)
-                    if r22 > 0.3 and t_s >= self._recover_until_s and not holding:
+                    if r22 > 0.3 and recovered and not holding:
                         self._regress_coupling(fn, fe, -r02 / r22, -r12 / r22)
-                    thrust_share = self.thrust_coupling * share
+                    thrust_share *= self.thrust_coupling
                 else:
                     # the low-pass follows the motion: with little translation (|f| near 1 g sample by sample)
                     # the raw force is as good and has no lag; the more translation, the more low-pass
@@ -466,10 +526,14 @@ class Helicopter:
                 floor = s.bias_gain_per_s2 * weight
                 if floor > bias_gain:
                     bias_gain = floor
-            if t_s < self._recover_until_s:
+            if not recovered:
                 floor = RAIL_RECOVERY_GAIN_PER_S * weight
                 if floor > gain:
                     gain = floor
+                if not from_still:
+                    # the re-levelling of the angle the rail lost is no bias (BROAD's fast trials started in
+                    # motion: 5 °/s learnt in 20 s); after a still period the integral stays near its mean
+                    bias_gain = 0.0
             flight = flight_mode.weight
             if flight:
                 # in flight the low-pass is the whole measurement: it averages the motion out, so the
@@ -521,8 +585,9 @@ class Helicopter:
             if from_still:
                 # the low-passes' memory turns with it: as if they ran in the gyro's own frame (VQF's
                 # almost-inertial one), so a correction is not fed back through their lag (that loop rings at a
-                # low corner and high gain). Not before a still period: turned there, the phones run with from
-                # the first sample are lost (tests/running_phone.py: 1.14 → 1.29 × VQF)
+                # low corner and high gain). Before a still period only as far as the translation's share counts
+                # (_step_translation): turned in full there, the phones run with from the first sample are lost
+                # (tests/running_phone.py: 1.14 → 1.29 × VQF)
                 lowpass.turn(turn_n, turn_e)
                 self._slow.turn(turn_n, turn_e)
 
