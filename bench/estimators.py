@@ -9,6 +9,8 @@ evaluate`` does):
   Robust Inertial Orientation Estimation", Data 6 (7), 2021,
   doi:10.3390/data6070072, CC BY 4.0), scored by inclination RMS over their
   movement phase; skipped, with the reason printed, where the folder is absent;
+- the same recordings from the end of their still start (``fusion.recordings.started_in_motion``), shown
+  beside them with no target: a recording that begins in motion;
 - the development flight ``../shared/datasets/blackbird/clover_5mps_last91s.csv`` (a real
   quadrotor, airborne throughout, Vicon truth; Blackbird, A. Antonini et al., IJRR 2020, MIT),
   scored by inclination RMS after a 5 s warm-up, whole and over its first and last 30 s;
@@ -74,6 +76,7 @@ from fusion.recordings import (
     ReferenceTrial,
     read_blackbird,
     read_broad,
+    started_in_motion,
 )
 from fusion.sim import SCENARIOS
 from fusion.trials import (
@@ -107,7 +110,7 @@ class TrialSpec(NamedTuple):
     """How to make one trial (picklable, for the worker processes)."""
 
     scenario: str        # the row it is scored in
-    kind: str            # broad | blackbird | flight | broadband | flip | clip | swing
+    kind: str            # broad | broad-moving | blackbird | flight | broadband | flip | clip | swing
     arg: str             # file, scenario or style name
     seconds: float
     rate_hz: float
@@ -118,6 +121,8 @@ class TrialSpec(NamedTuple):
 def make_trial(spec: TrialSpec) -> ReferenceTrial:
     if spec.kind == "broad":
         return read_broad(spec.arg)
+    if spec.kind == "broad-moving":
+        return started_in_motion(read_broad(spec.arg))
     if spec.kind == "blackbird":
         return read_blackbird(spec.arg)
     if spec.kind == "swing":
@@ -143,6 +148,7 @@ def trial_specs(quick: bool) -> tuple[list[TrialSpec], str | None]:
         for path in sorted(BROAD_DIR.glob("*.mat")):
             if not quick or path.name[:2] in QUICK_BROAD:
                 specs.append(TrialSpec(path.stem, "broad", str(path), 0.0, 0.0, 0))
+                specs.append(TrialSpec(f"{path.stem} in motion", "broad-moving", str(path), 0.0, 0.0, 0))
     else:
         skipped = f"BROAD trials skipped: {BROAD_DIR} not found"
     if FLIGHT.exists():
@@ -261,6 +267,25 @@ def report(results: list[tuple[TrialSpec, list[Score], Windows]], names: list[st
         out.append("")
         if gm > MARGIN:
             failures.append(f"BROAD geometric mean of {DEFAULT_ESTIMATOR} ÷ best peer {gm:.2f} > {MARGIN}")
+    moving = [sc for sc in rows if kinds[sc] == "broad-moving"]
+    shown: dict[str, str] = {}
+    if moving:
+        out += [f"**BROAD started in motion** — the same recordings from the end of their still start, scored after "
+                f"{FLIGHT_WARMUP_S:g} s: no still period gives the gyro bias first, as in a recording that begins "
+                "moving. Inclination RMS (°); shown, not a target.", "",
+                "| trial | " + " | ".join(short[n] for n in names) + f" | best peer | {vs} |",
+                "|---|" + "---:|" * (len(names) + 2)]
+        to_vqf = {}
+        for sc in moving:
+            s = rows[sc]
+            peer, _ = _best_peer(s, "inclination_rms_deg")
+            to_vqf[sc] = s[DEFAULT_ESTIMATOR].inclination_rms_deg / s[YARDSTICK].inclination_rms_deg
+            out.append(f"| {sc.removesuffix(' in motion')} | " + " | ".join(
+                f"{s[n].inclination_rms_deg:.2f}" for n in names) + f" | {peer} | {to_vqf[sc]:.2f} |")
+        gms = [_gm([rows[sc][n].inclination_rms_deg for sc in moving]) for n in names]
+        shown["BROAD started in motion"] = f"{_gm(list(to_vqf.values())):.2f}"
+        out += ["| *geometric mean* | " + " | ".join(f"*{v:.2f}*" for v in gms)
+                + f" | | *{shown['BROAD started in motion']}* |", ""]
     for sc in [sc for sc in rows if kinds[sc] == "blackbird"]:
         s, w = rows[sc], windows.get(sc, {})
         out += [f"**Development flight** `{sc}`: a real quadrotor flight, airborne throughout (no still moment), "
@@ -284,7 +309,7 @@ def report(results: list[tuple[TrialSpec, list[Score], Windows]], names: list[st
         if last > first:
             failures.append(f"development flight: {DEFAULT_ESTIMATOR}'s error grows, {first:.2f}° in the first "
                             f"{WINDOW_S:g} s, {last:.2f}° in the last")
-    sims = [sc for sc in rows if kinds[sc] not in ("broad", "blackbird", "swing")]
+    sims = [sc for sc in rows if kinds[sc] not in ("broad", "broad-moving", "blackbird", "swing")]
     out += ["**Simulated flights** (`fusion.sim`, not any estimator's model) — roll / pitch RMS (°); "
             f"the last column: inclination RMS, {vs}.", "",
             "| scenario | " + " | ".join(short[n] for n in names)
@@ -322,7 +347,8 @@ def report(results: list[tuple[TrialSpec, list[Score], Windows]], names: list[st
     out += ["", "Median cost of one `update()` (µs, this machine, Python): "
             + ", ".join(f"{n} {costs[n]:.1f}" for n in names) + "."]
     out += ["", f"**{DEFAULT_ESTIMATOR} ÷ {YARDSTICK}**, geometric mean of inclination RMS per group: "
-            + ", ".join(f"{g} {r}" for g, r in group_ratios.items()) + "."]
+            + ", ".join(f"{g} {r}" for g, r in group_ratios.items())
+            + "".join(f"; {g} {r} (shown, not a target)" for g, r in shown.items()) + "."]
     if costs[DEFAULT_ESTIMATOR] > MAX_COST_US:
         failures.append(f"{DEFAULT_ESTIMATOR} costs {costs[DEFAULT_ESTIMATOR]:.1f} µs per sample (> {MAX_COST_US})")
     return "\n".join(out) + "\n", failures

@@ -46,6 +46,8 @@ def _tune_trials() -> list[tuple[TrialSpec, ReferenceTrial]]:
         print(skipped)
     out = []
     for spec in specs:
+        if spec.kind == "broad-moving":
+            continue        # shown in the benchmark, not tuned on (the peers' tuning stays what it was)
         if spec.kind == "broad" and spec.arg and Path(spec.arg).name[:2] not in TUNE_BROAD:
             continue
         trial = make_trial(spec)
