@@ -343,7 +343,8 @@ def report(results: list[tuple[TrialSpec, list[Score], Windows]], names: list[st
             out.append(f"| {sc} | " + " | ".join(f"{s[n].inclination_rms_deg:.2f}" for n in names)
                        + f" | {swung[sc]:.2f} |")
         group_ratios["swung"] = _vqf_checks("swung", swung, failures, SWING_MARGIN, None)
-    costs = {n: float(np.median([r.cost_us for scores in rows.values() for r in [scores[n]]])) for n in names}
+    # (over the benchmark's own trials: the ones shown started in motion would weigh BROAD twice)
+    costs = {n: float(np.median([rows[sc][n].cost_us for sc in rows if kinds[sc] != "broad-moving"])) for n in names}
     out += ["", "Median cost of one `update()` (µs, this machine, Python): "
             + ", ".join(f"{n} {costs[n]:.1f}" for n in names) + "."]
     out += ["", f"**{DEFAULT_ESTIMATOR} ÷ {YARDSTICK}**, geometric mean of inclination RMS per group: "

@@ -56,6 +56,11 @@ class NedLowpass:
         c1, c2 = 1.0 - self._b0, self._b0 - self._a2
         self.state = (c1 * fn, c1 * fe, c1 * fd, c2 * fn, c2 * fe, c2 * fd)
 
+    def output(self, fn: float, fe: float) -> tuple[float, float]:
+        """The north and east output a step on this input would give (g), without stepping."""
+        b0, state = self._b0, self.state
+        return b0 * fn + state[0], b0 * fe + state[1]
+
     def step(self, fn: float, fe: float, fd: float) -> tuple[float, float, float]:
         """One sample in (g), the low-passed vector out."""
         b0, b0_2, a1, a2 = self._b0, self._b0_2, self._a1, self._a2

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import csv
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Callable, TypeVar
 
@@ -105,9 +105,10 @@ def started_in_motion(trial: ReferenceTrial) -> ReferenceTrial:
     begins in motion, with no still period to give the gyro bias first (BROAD's trials all start still)."""
     keep = trial.t_s >= trial.still_s
     t_s = trial.t_s[keep] - trial.t_s[keep][0]
-    return ReferenceTrial(f"{trial.name} started in motion", trial.rate_hz, t_s, trial.accel_g[keep],
-                          trial.gyro_dps[keep], trial.down_body[keep], trial.yaw_deg[keep],
-                          trial.scored[keep] & (t_s >= FLIGHT_WARMUP_S), 0.0, trial.source)
+    return replace(trial, name=f"{trial.name} started in motion", t_s=t_s, accel_g=trial.accel_g[keep],
+                               gyro_dps=trial.gyro_dps[keep], down_body=trial.down_body[keep],
+                               yaw_deg=trial.yaw_deg[keep], scored=trial.scored[keep] & (t_s >= FLIGHT_WARMUP_S),
+                               still_s=0.0)
 
 
 def tilt_from_down(down_body: np.ndarray) -> np.ndarray:

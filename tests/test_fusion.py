@@ -385,15 +385,17 @@ def test_in_hand_held_motion_the_bias_of_a_still_period_is_not_walked_away():
 
 
 BROAD = BROAD_MAGNET.parent
+BROAD_VIGOROUS = BROAD / "29_disturbed_stationary_magnet_B.mat"
 
 
-@pytest.mark.skipif(not BROAD.exists(), reason=f"{BROAD} not found: the shared BROAD trials are not on this machine")
+@pytest.mark.skipif(not BROAD_VIGOROUS.exists(), reason=f"{BROAD_VIGOROUS} not found: the shared BROAD trials are "
+                                                        "not on this machine")
 @pytest.mark.slow(seconds=2)
 def test_started_in_motion_the_re_levelling_after_a_railed_gyro_is_not_learnt_as_bias():
     """BROAD 29 from the end of its still start (``started_in_motion``): fast hand-held motion that rails the
     gyro again and again before the first still period. The tilt the rail lost, corrected afterwards, is no
     bias: the integral took it for 6.6 °/s (the still periods say 0.2 °/s)."""
-    trial = started_in_motion(read_broad(BROAD / "29_disturbed_stationary_magnet_B.mat"))
+    trial = started_in_motion(read_broad(BROAD_VIGOROUS))
     fed = replay_through_gateway(trial, CAL).fed
     estimator, largest_dps = Helicopter(), 0.0
     for sample, dt_s, railed in zip(fed.samples.tolist(), fed.dt_s.tolist(), fed.railed.tolist(), strict=True):
@@ -405,14 +407,16 @@ def test_started_in_motion_the_re_levelling_after_a_railed_gyro_is_not_learnt_as
     assert largest_dps < 1.0
 
 
-@pytest.mark.skipif(not BROAD.exists(), reason=f"{BROAD} not found: the shared BROAD trials are not on this machine")
 @pytest.mark.slow(seconds=3)
 @pytest.mark.parametrize("name", ["10_undisturbed_slow_translation_A", "25_disturbed_tapping_B"])
 def test_started_in_motion_a_hand_moving_the_board_to_and_fro_is_not_followed(name):
     """BROAD 10 and 25 from the end of their still start: the hand translates the board at 0.3–2 Hz before the
     first still period, where the correction an unknown bias needs ran on the raw force: 6.0 and 4.1 × VQF.
     The low-pass is the measurement there now; still short of VQF, whose bias starts small."""
-    trial = started_in_motion(read_broad(BROAD / f"{name}.mat"))
+    path = BROAD / f"{name}.mat"
+    if not path.exists():
+        pytest.skip(f"{path} not found: the shared BROAD trials are not on this machine")
+    trial = started_in_motion(read_broad(path))
     fed = replay_through_gateway(trial, CAL).fed
     default = score(run(DEFAULT_ESTIMATOR, trial, fed), trial).inclination_rms_deg
     vqf = score(run("vqf", trial, fed), trial).inclination_rms_deg

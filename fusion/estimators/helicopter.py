@@ -25,7 +25,8 @@ docs/estimator.md):
   1 / (1 + (Δ|f| / motion_g)² + (|ω| / MOTION_RATE_DPS)²).
 - Once a still period has given the bias: the NED low-passes' states turn
   with every correction (they run as in the gyro's own frame, so the loop
-  does not ring through their lag); where the motion is strong
+  does not ring through their lag; before, only as far as the translation
+  share counts); where the motion is strong
   (:data:`STRONG_MOTION_G`) a second low-pass at VQF's 3 s is the
   measurement; the blend counts translation from the force's direction as
   well as its size (:data:`HORIZONTAL_ACTIVITY_SHARE`); and the tilt gain
@@ -109,7 +110,8 @@ BIAS_WALK_DPS2_PER_S = 4e-4     # the variance's growth: a gyro bias's random wa
 STILL_BIAS_SIGMA_DPS = 0.1      # the bias's uncertainty after a still period's mean
 BIAS_MOTION_G = 0.03            # before a still period the bias integral's weight halves where the low-passed |f|
                                 # is this far from 1 g: thrust in a climb or a turn's centripetal pull is not bias
-RAIL_RECOVERY_GAIN_PER_S = 1.0  # … and for RAIL_RECOVERY_S after a railed gyro sample (bias learning stays slow)
+RAIL_RECOVERY_GAIN_PER_S = 1.0  # … and for RAIL_RECOVERY_S after a railed gyro sample (no bias learnt then before
+                                # a still period, slowly after one)
 MOTION_RATE_DPS = 250.0         # body rate at which the tilt correction halves (centripetal and lever-arm acceleration)
 STILL_CONFIRM_S = 0.3           # still this long before the still re-levelling starts
 BLEND_ACTIVITY_G = 0.05         # RMS of |f| − 1 g at which raw and low-passed force count half each (once a
@@ -148,7 +150,8 @@ TRANSLATION_HIGHPASS_HZ = 0.4   # before a still period: the raw NED force's dep
                                 # through the two MOVING_LOWPASS_HZ stages (vibration out) …
 TRANSLATION_G = 0.12            # … and the RMS of that over ACTIVITY_WINDOW_S at which raw and low-passed force count
                                 # half each (a 4th-power knee: a hand's to-and-fro, 0.15–0.3 g at 0.3–2 Hz, goes
-                                # low-passed; the simulated flights' manoeuvres, 0.05–0.08 g there, stay raw)
+                                # low-passed; the simulated flights' manoeuvres, 0.05–0.08 g there, stay raw; rotor
+                                # vibration aliased to 1–3 Hz, as at 100 and 200 Hz unfiltered, reads as the hand's)
 TRANSLATION_RAMP_S = 3.0        # … in full only from this long after the start: the low-pass, started again at
                                 # INITIAL_S on 1 g straight up, holds the start's tilt error for its first seconds
 RAIL_LOST_S = 0.15              # a gyro railed this long has lost tens of degrees (BROAD's fastest trials rail it
@@ -222,8 +225,9 @@ class Helicopter:
         self._activity_g2 = 0.0
         self._horizontal_g2 = 0.0           # mean square horizontal departure of the raw NED force from the low-pass
         self.translation_share = 0.0        # before a still period: the low-pass's share for translation
-        self._departure_g = (0.0,) * 6      # … from the departure's high-pass state N, E, then its two
-                                            # MOVING_LOWPASS_HZ stages N, E (g), at the flight detector's steps
+        self._departure_g = (0.0,) * 6      # … from the departure through a 1st-order low-pass at
+                                            # TRANSLATION_HIGHPASS_HZ (N, E: what is left is the high-pass), then
+                                            # two MOVING_LOWPASS_HZ stages N, E (g), at the flight detector's steps
         self._translation_g2 = 0.0          # … and the mean square of what comes out
         self._magnitude_lp1 = 0.0           # |f| − 1 g through the two MOVING_LOWPASS_HZ stages
         self._magnitude_lp2 = 0.0
@@ -289,8 +293,8 @@ class Helicopter:
     def _step_translation(self, sums: list[float], turn: list[float], t_s: float, recovered: bool) -> None:
         """Before a still period, at each flight-detector step: how much the hand moves the board to and fro.
 
-        The mean force since the last step (``sums``, not yet reset) departs from the low-pass (its state's
-        first stage: at accel_lowpass_hz it moves little within a step); only the part above
+        The mean force since the last step (``sums``, not yet reset) departs from what the low-pass would make
+        of it; only the part above
         :data:`TRANSLATION_HIGHPASS_HZ`, without the vibration, counts. Its RMS against
         :data:`TRANSLATION_G` (a 4th-power knee) gives the low-pass's share of the measurement, which costs
         the lag (an unknown bias's σ_b times ~1 s) and is worth it only for a large, quick translation.
@@ -302,8 +306,9 @@ class Helicopter:
         if share:
             lowpass.turn(turn[0] * share, turn[1] * share)
         inv = 1.0 / sums[4]
-        state = lowpass.state
-        dn, de = sums[0] * inv - state[0], sums[1] * inv - state[1]
+        mean_n, mean_e = sums[0] * inv, sums[1] * inv
+        ln, le = lowpass.output(mean_n, mean_e)
+        dn, de = mean_n - ln, mean_e - le
         hn, he, an, ae, bn, be = self._departure_g
         hc, mc = self._translation_c, self._translation_smooth_c
         hn += hc * (dn - hn)
@@ -503,8 +508,12 @@ class Helicopter:
             # k_I = k² / 4 at every weight, critically damped (with k_I ∝ w the loop rings where the weight
             # is low, and takes thrust and centripetal acceleration for bias there)
             # until the flight detector has seen THRUST_TAU_S, no bias is learnt in motion (the force may be thrust)
+            # nor after a railed gyro sample before a still period: the re-levelling of the angle the rail lost
+            # is no bias (BROAD's fast trials started in motion learnt 5 °/s in 20 s from it; after a still period
+            # the integral stays near that period's mean). The variance falls only where the integral learns
             told = from_still or t_s > FLIGHT_TOLD_S
-            var = self.bias_var_dps2 = bias_variance_step(self.bias_var_dps2, weight if told else 0.0, dt_s)
+            learns = told and (recovered or from_still)
+            var = self.bias_var_dps2 = bias_variance_step(self.bias_var_dps2, weight if learns else 0.0, dt_s)
             bias_rate = sqrt(var) * self._bias_rate_per_sigma
             if thrust_share:
                 # where thrust tilts the force with the body, a tilt error shows in the accelerometer at only
@@ -520,7 +529,7 @@ class Helicopter:
             gain = tilt_gain * weight
             bias_dev = excess_g / BIAS_MOTION_G
             bias_weight = 1.0 / (1.0 + bias_dev * bias_dev + rate_sq)
-            bias_gain = 0.25 * bias_rate * bias_rate * bias_weight * bias_weight if told else 0.0
+            bias_gain = 0.25 * bias_rate * bias_rate * bias_weight * bias_weight if learns else 0.0
             if from_still:
                 # a still period's bias is good to ~0.1 °/s: the integral in motion only tracks its drift
                 floor = s.bias_gain_per_s2 * weight
@@ -530,10 +539,6 @@ class Helicopter:
                 floor = RAIL_RECOVERY_GAIN_PER_S * weight
                 if floor > gain:
                     gain = floor
-                if not from_still:
-                    # the re-levelling of the angle the rail lost is no bias (BROAD's fast trials started in
-                    # motion: 5 °/s learnt in 20 s); after a still period the integral stays near its mean
-                    bias_gain = 0.0
             flight = flight_mode.weight
             if flight:
                 # in flight the low-pass is the whole measurement: it averages the motion out, so the
