@@ -204,6 +204,12 @@ def test_a_gyro_offset_that_moves_while_the_board_lies_still_is_the_bias_of_the_
     assert estimator.gyro_bias_dps == pytest.approx([0.45, 0.2, 0.35], abs=0.06)
 
 
+def default_and_vqf_deg(trial, fed) -> tuple[float, float]:
+    """The default's and VQF's inclination RMS (°) on one trial."""
+    default, vqf = (score(run(name, trial, fed), trial).inclination_rms_deg for name in (DEFAULT_ESTIMATOR, "vqf"))
+    return default, vqf
+
+
 def tilt_errors(name: str, trial, fed) -> np.ndarray:
     """N×2 roll and pitch errors (°)."""
     return errors(run(name, trial, fed), trial)[:, 1:]
@@ -418,8 +424,7 @@ def test_started_in_motion_a_hand_moving_the_board_to_and_fro_is_not_followed(na
         pytest.skip(f"{path} not found: the shared BROAD trials are not on this machine")
     trial = started_in_motion(read_broad(path))
     fed = replay_through_gateway(trial, CAL).fed
-    default = score(run(DEFAULT_ESTIMATOR, trial, fed), trial).inclination_rms_deg
-    vqf = score(run("vqf", trial, fed), trial).inclination_rms_deg
+    default, vqf = default_and_vqf_deg(trial, fed)
     print(f"\n{trial.name}: inclination RMS {default:.2f}° (vqf {vqf:.2f}°)")
     assert default <= 2.0 * vqf
 
@@ -431,8 +436,7 @@ def test_a_hand_translating_the_board_from_the_first_sample_is_not_followed():
     style = dataclasses.replace(BROADBAND_STYLES["handheld"], still_start_s=0.0, gyro_bias_dps=0.5)
     trial = broadband_trial(style, 60.0, 286.0, seed=6)
     fed = fed_from_calibration(trial, CAL)
-    default = score(run(DEFAULT_ESTIMATOR, trial, fed), trial).inclination_rms_deg
-    vqf = score(run("vqf", trial, fed), trial).inclination_rms_deg
+    default, vqf = default_and_vqf_deg(trial, fed)
     print(f"\nhand-held, translating from the first sample: inclination RMS {default:.2f}° (vqf {vqf:.2f}°)")
     assert default <= 1.6 * vqf
 
@@ -494,8 +498,7 @@ def test_swung_at_the_end_of_an_arm_within_vqf_and_never_taking_the_swing_for_bi
     """fusion.trials.swinging_arm_trial: 2–4 g of centripetal and footfall acceleration for 25 s."""
     trial = swinging_arm_trial(rate_hz, seed)
     fed = replay_through_gateway(trial, CAL).fed
-    default = score(run(DEFAULT_ESTIMATOR, trial, fed), trial).inclination_rms_deg
-    vqf = score(run("vqf", trial, fed), trial).inclination_rms_deg
+    default, vqf = default_and_vqf_deg(trial, fed)
     print(f"\nswinging arm {rate_hz:g} Hz: inclination RMS {default:.2f}° (vqf {vqf:.2f}°)")
     assert default <= 1.5 * vqf
     assert default < 1.5
@@ -509,7 +512,6 @@ def test_run_with_or_swung_from_the_first_sample_within_vqf(style, rate_hz, seed
     raw force there (the default was 4.9× and 6.2× VQF on these two)."""
     trial = running_phone_trial(rate_hz, seed, style=style)
     fed = replay_through_gateway(trial, CAL).fed
-    default = score(run(DEFAULT_ESTIMATOR, trial, fed), trial).inclination_rms_deg
-    vqf = score(run("vqf", trial, fed), trial).inclination_rms_deg
+    default, vqf = default_and_vqf_deg(trial, fed)
     print(f"\n{style} phone {rate_hz:g} Hz: inclination RMS {default:.2f}° (vqf {vqf:.2f}°)")
     assert default <= 1.5 * vqf
