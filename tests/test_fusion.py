@@ -18,7 +18,7 @@ from fusion.boards import load_board
 from fusion.estimators import DEFAULT_ESTIMATOR, ESTIMATORS, make_estimator
 from fusion.estimators.helicopter import Helicopter, HelicopterSettings
 from fusion.evaluation import Run, errors, fed_from_calibration, first_and_last_rms_deg, run, score, settled_after_s
-from fusion.recordings import FLIGHT_WARMUP_S, read_blackbird, read_broad
+from fusion.recordings import FLIGHT_WARMUP_S, read_blackbird, read_broad, started_in_motion
 from fusion.sim import SCENARIOS, FlightSimulator
 from fusion.trials import (
     BROADBAND_STYLES,
@@ -204,6 +204,12 @@ def test_a_gyro_offset_that_moves_while_the_board_lies_still_is_the_bias_of_the_
     assert estimator.gyro_bias_dps == pytest.approx([0.45, 0.2, 0.35], abs=0.06)
 
 
+def default_and_vqf_deg(trial, fed) -> tuple[float, float]:
+    """The default's and VQF's inclination RMS (°) on one trial."""
+    default, vqf = (score(run(name, trial, fed), trial).inclination_rms_deg for name in (DEFAULT_ESTIMATOR, "vqf"))
+    return default, vqf
+
+
 def tilt_errors(name: str, trial, fed) -> np.ndarray:
     """N×2 roll and pitch errors (°)."""
     return errors(run(name, trial, fed), trial)[:, 1:]
@@ -384,6 +390,57 @@ def test_in_hand_held_motion_the_bias_of_a_still_period_is_not_walked_away():
     assert default <= vqf
 
 
+BROAD = BROAD_MAGNET.parent
+BROAD_VIGOROUS = BROAD / "29_disturbed_stationary_magnet_B.mat"
+
+
+@pytest.mark.skipif(not BROAD_VIGOROUS.exists(), reason=f"{BROAD_VIGOROUS} not found: the shared BROAD trials are "
+                                                        "not on this machine")
+@pytest.mark.slow(seconds=2)
+def test_started_in_motion_the_re_levelling_after_a_railed_gyro_is_not_learnt_as_bias():
+    """BROAD 29 from the end of its still start (``started_in_motion``): fast hand-held motion that rails the
+    gyro again and again before the first still period. The tilt the rail lost, corrected afterwards, is no
+    bias: the integral took it for 6.6 °/s (the still periods say 0.2 °/s)."""
+    trial = started_in_motion(read_broad(BROAD_VIGOROUS))
+    fed = replay_through_gateway(trial, CAL).fed
+    estimator, largest_dps = Helicopter(), 0.0
+    for sample, dt_s, railed in zip(fed.samples.tolist(), fed.dt_s.tolist(), fed.railed.tolist(), strict=True):
+        estimator.update(tuple(sample), dt_s, railed)
+        if estimator.bias_from_still:
+            break
+        largest_dps = max(largest_dps, *map(abs, estimator.gyro_bias_dps))
+    assert estimator.bias_from_still
+    assert largest_dps < 1.0
+
+
+@pytest.mark.slow(seconds=3)
+@pytest.mark.parametrize("name", ["10_undisturbed_slow_translation_A", "25_disturbed_tapping_B"])
+def test_started_in_motion_a_hand_moving_the_board_to_and_fro_is_not_followed(name):
+    """BROAD 10 and 25 from the end of their still start: the hand translates the board at 0.3–2 Hz before the
+    first still period, where the correction an unknown bias needs ran on the raw force: 6.0 and 4.1 × VQF.
+    The low-pass is the measurement there now; still short of VQF, whose bias starts small."""
+    path = BROAD / f"{name}.mat"
+    if not path.exists():
+        pytest.skip(f"{path} not found: the shared BROAD trials are not on this machine")
+    trial = started_in_motion(read_broad(path))
+    fed = replay_through_gateway(trial, CAL).fed
+    default, vqf = default_and_vqf_deg(trial, fed)
+    print(f"\n{trial.name}: inclination RMS {default:.2f}° (vqf {vqf:.2f}°)")
+    assert default <= 2.0 * vqf
+
+
+@pytest.mark.slow(seconds=2)
+def test_a_hand_translating_the_board_from_the_first_sample_is_not_followed():
+    """``fusion.trials``' hand-held style moving from the first sample, 0.25 m RMS to and fro, a 0.5 °/s bias:
+    the raw force's translation went into the tilt (2.0 × VQF); the low-pass takes it out (1.4 ×)."""
+    style = dataclasses.replace(BROADBAND_STYLES["handheld"], still_start_s=0.0, gyro_bias_dps=0.5)
+    trial = broadband_trial(style, 60.0, 286.0, seed=6)
+    fed = fed_from_calibration(trial, CAL)
+    default, vqf = default_and_vqf_deg(trial, fed)
+    print(f"\nhand-held, translating from the first sample: inclination RMS {default:.2f}° (vqf {vqf:.2f}°)")
+    assert default <= 1.6 * vqf
+
+
 @pytest.mark.slow(seconds=5)
 def test_in_a_helicopters_thrust_coupled_flight_no_worse_than_vqf():
     """Airborne from the first sample: thrust tilts the force with the body, so the accelerometer shows 40 % of
@@ -441,8 +498,7 @@ def test_swung_at_the_end_of_an_arm_within_vqf_and_never_taking_the_swing_for_bi
     """fusion.trials.swinging_arm_trial: 2–4 g of centripetal and footfall acceleration for 25 s."""
     trial = swinging_arm_trial(rate_hz, seed)
     fed = replay_through_gateway(trial, CAL).fed
-    default = score(run(DEFAULT_ESTIMATOR, trial, fed), trial).inclination_rms_deg
-    vqf = score(run("vqf", trial, fed), trial).inclination_rms_deg
+    default, vqf = default_and_vqf_deg(trial, fed)
     print(f"\nswinging arm {rate_hz:g} Hz: inclination RMS {default:.2f}° (vqf {vqf:.2f}°)")
     assert default <= 1.5 * vqf
     assert default < 1.5
@@ -456,7 +512,6 @@ def test_run_with_or_swung_from_the_first_sample_within_vqf(style, rate_hz, seed
     raw force there (the default was 4.9× and 6.2× VQF on these two)."""
     trial = running_phone_trial(rate_hz, seed, style=style)
     fed = replay_through_gateway(trial, CAL).fed
-    default = score(run(DEFAULT_ESTIMATOR, trial, fed), trial).inclination_rms_deg
-    vqf = score(run("vqf", trial, fed), trial).inclination_rms_deg
+    default, vqf = default_and_vqf_deg(trial, fed)
     print(f"\n{style} phone {rate_hz:g} Hz: inclination RMS {default:.2f}° (vqf {vqf:.2f}°)")
     assert default <= 1.5 * vqf

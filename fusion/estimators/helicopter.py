@@ -25,7 +25,8 @@ docs/estimator.md):
   1 / (1 + (Δ|f| / motion_g)² + (|ω| / MOTION_RATE_DPS)²).
 - Once a still period has given the bias: the NED low-passes' states turn
   with every correction (they run as in the gyro's own frame, so the loop
-  does not ring through their lag); where the motion is strong
+  does not ring through their lag; before, only as far as the translation
+  share counts); where the motion is strong
   (:data:`STRONG_MOTION_G`) a second low-pass at VQF's 3 s is the
   measurement; the blend counts translation from the force's direction as
   well as its size (:data:`HORIZONTAL_ACTIVITY_SHARE`); and the tilt gain
@@ -50,11 +51,13 @@ docs/estimator.md):
   still period has given the bias, the correction stays on the unfiltered
   force (a moving start converges within seconds) unless the board is swung or run with
   (g's of centripetal and impact acceleration at 1–3 Hz, which no gain averages out:
-  :data:`MOVING_ACTIVITY_G`); for :data:`RAIL_RECOVERY_S` after the gyro
+  :data:`MOVING_ACTIVITY_G`) or the hand moves it to and fro (a large departure from the low-pass above
+  :data:`TRANSLATION_HIGHPASS_HZ`: :data:`TRANSLATION_G`); for :data:`RAIL_RECOVERY_S` after the gyro
   railed (the integrated angle is lost there) the tilt correction is at least
-  :data:`RAIL_RECOVERY_GAIN_PER_S`; once it has railed for :data:`RAIL_LOST_S` without a break, its own
-  NED low-passes (not the flight detector's) start again on the force as it reads (what they held was
-  measured in a frame that is gone).
+  :data:`RAIL_RECOVERY_GAIN_PER_S` and, before a still period, no bias is learnt; once it has
+  railed for :data:`RAIL_LOST_S` without a break, its own NED low-passes (not the flight
+  detector's) start again on the force as it reads (what they held was measured in a frame that
+  is gone).
 - Flight, told from the data (:class:`FlightDetector`): a rotor's thrust stays
   fixed in the body as it turns, gravity stays fixed in NED. In flight the raw
   force is no tilt measurement (thrust and rotor drag: on a real quadrotor a
@@ -107,7 +110,8 @@ BIAS_WALK_DPS2_PER_S = 4e-4     # the variance's growth: a gyro bias's random wa
 STILL_BIAS_SIGMA_DPS = 0.1      # the bias's uncertainty after a still period's mean
 BIAS_MOTION_G = 0.03            # before a still period the bias integral's weight halves where the low-passed |f|
                                 # is this far from 1 g: thrust in a climb or a turn's centripetal pull is not bias
-RAIL_RECOVERY_GAIN_PER_S = 1.0  # … and for RAIL_RECOVERY_S after a railed gyro sample (bias learning stays slow)
+RAIL_RECOVERY_GAIN_PER_S = 1.0  # … and for RAIL_RECOVERY_S after a railed gyro sample (no bias learnt then before
+                                # a still period, slowly after one)
 MOTION_RATE_DPS = 250.0         # body rate at which the tilt correction halves (centripetal and lever-arm acceleration)
 STILL_CONFIRM_S = 0.3           # still this long before the still re-levelling starts
 BLEND_ACTIVITY_G = 0.05         # RMS of |f| − 1 g at which raw and low-passed force count half each (once a
@@ -141,6 +145,15 @@ COUPLING_S = 10.0               # before a still period: the thrust coupling's r
 COUPLING_TILT_DEG = 5.0         # … shrunk towards 0 where the tilt varies by less than this RMS (nothing to regress on)
 COUPLING_FLOOR = 0.05           # … less this: where the accelerometer tells the truth (hand-held rotation), the
                                 # estimate's own error, correlated with its tilt, gives up to 0.05
+TRANSLATION_HIGHPASS_HZ = 0.4   # before a still period: the raw NED force's departure from the low-pass counts as
+                                # translation only above this (1st-order; what is slower, the low-pass cannot reject),
+                                # through the two MOVING_LOWPASS_HZ stages (vibration out) …
+TRANSLATION_G = 0.12            # … and the RMS of that over ACTIVITY_WINDOW_S at which raw and low-passed force count
+                                # half each (a 4th-power knee: a hand's to-and-fro, 0.15–0.3 g at 0.3–2 Hz, goes
+                                # low-passed; the simulated flights' manoeuvres, 0.05–0.08 g there, stay raw; rotor
+                                # vibration aliased to 1–3 Hz, as at 100 and 200 Hz unfiltered, reads as the hand's)
+TRANSLATION_RAMP_S = 3.0        # … in full only from this long after the start: the low-pass, started again at
+                                # INITIAL_S on 1 g straight up, holds the start's tilt error for its first seconds
 RAIL_LOST_S = 0.15              # a gyro railed this long has lost tens of degrees (BROAD's fastest trials rail it
                                 # for up to 60 ms at a time, the simulated 900 °/s flip for 370 ms)
 FLIGHT_TOLD_S = 1.0 / STILL_LOWPASS_HZ + THRUST_TAU_S  # the detector's start transient and one average: told
@@ -211,6 +224,11 @@ class Helicopter:
         self._gyro_railed_s = 0.0           # how long the gyro has railed without a break
         self._activity_g2 = 0.0
         self._horizontal_g2 = 0.0           # mean square horizontal departure of the raw NED force from the low-pass
+        self.translation_share = 0.0        # before a still period: the low-pass's share for translation
+        self._departure_g = (0.0,) * 6      # … from the departure through a 1st-order low-pass at
+                                            # TRANSLATION_HIGHPASS_HZ (N, E: what is left is the high-pass), then
+                                            # two MOVING_LOWPASS_HZ stages N, E (g), at the flight detector's steps
+        self._translation_g2 = 0.0          # … and the mean square of what comes out
         self._magnitude_lp1 = 0.0           # |f| − 1 g through the two MOVING_LOWPASS_HZ stages
         self._magnitude_lp2 = 0.0
         self._moving_g2 = 0.0               # the mean square of that over ACTIVITY_WINDOW_S
@@ -240,6 +258,11 @@ class Helicopter:
         self._coupling_c = dt_s / (COUPLING_S + dt_s)
         self._coupling_eps_rad2 = (COUPLING_TILT_DEG * _RAD) ** 2
         self._moving_c = 1.0 - math.exp(-2.0 * math.pi * MOVING_LOWPASS_HZ * dt_s)
+        step_s = self._flight_every * dt_s
+        self._translation_c = 1.0 - math.exp(-2.0 * math.pi * TRANSLATION_HIGHPASS_HZ * step_s)
+        self._translation_smooth_c = 1.0 - math.exp(-2.0 * math.pi * MOVING_LOWPASS_HZ * step_s)
+        self._translation_window_c = step_s / (ACTIVITY_WINDOW_S + step_s)
+        self._inv_translation_g2 = 1.0 / (TRANSLATION_G * TRANSLATION_G)
         self._half_dt_s = 0.5 * dt_s
         self._initial_end_s = INITIAL_S + dt_s
         self._inv_motion_rate2 = 1.0 / (MOTION_RATE_DPS * MOTION_RATE_DPS)
@@ -266,6 +289,42 @@ class Helicopter:
         self._coupling_var += c * (dn * dn + de * de - self._coupling_var)
         coupling = self._coupling_cov_g / (self._coupling_var + self._coupling_eps_rad2) - COUPLING_FLOOR
         self.thrust_coupling = 0.0 if coupling < 0.0 else 1.0 if coupling > 1.0 else coupling
+
+    def _step_translation(self, sums: list[float], turn: list[float], t_s: float, recovered: bool) -> None:
+        """Before a still period, at each flight-detector step: how much the hand moves the board to and fro.
+
+        The mean force since the last step (``sums``, not yet reset) departs from what the low-pass would make
+        of it; only the part above
+        :data:`TRANSLATION_HIGHPASS_HZ`, without the vibration, counts. Its RMS against
+        :data:`TRANSLATION_G` (a 4th-power knee) gives the low-pass's share of the measurement, which costs
+        the lag (an unknown bias's σ_b times ~1 s) and is worth it only for a large, quick translation.
+        The low-pass turns with the corrections since (``turn``) as far as it counts, so that its lag closes
+        no loop.
+        """
+        share = self.translation_share
+        lowpass = self._lowpass
+        if share:
+            lowpass.turn(turn[0] * share, turn[1] * share)
+        inv = 1.0 / sums[4]
+        mean_n, mean_e = sums[0] * inv, sums[1] * inv
+        ln, le = lowpass.output(mean_n, mean_e)
+        dn, de = mean_n - ln, mean_e - le
+        hn, he, an, ae, bn, be = self._departure_g
+        hc, mc = self._translation_c, self._translation_smooth_c
+        hn += hc * (dn - hn)
+        he += hc * (de - he)
+        an += mc * (dn - hn - an)
+        ae += mc * (de - he - ae)
+        bn += mc * (an - bn)
+        be += mc * (ae - be)
+        self._departure_g = (hn, he, an, ae, bn, be)
+        # (not after a railed gyro sample: the attitude is lost there, and the departure is its tilt error)
+        h2 = bn * bn + be * be if recovered else 0.0
+        mean_g2 = self._translation_g2 = self._translation_g2 + self._translation_window_c * (h2 - self._translation_g2)
+        knee = mean_g2 * self._inv_translation_g2
+        knee *= knee
+        share = knee / (1.0 + knee)
+        self.translation_share = share * t_s * (1.0 / TRANSLATION_RAMP_S) if t_s < TRANSLATION_RAMP_S else share
 
     def _start(self, sample: Sequence[float], dt_s: float) -> Attitude:
         ax, ay, az = sample[0], sample[1], sample[2]
@@ -356,7 +415,10 @@ class Helicopter:
         acc[3] += dt_s
         acc[4] += 1
         settled = still and still_for >= STILL_CONFIRM_S
+        recovered = t_s >= self._recover_until_s
         if acc[4] >= self._flight_every:
+            if not from_still:
+                self._step_translation(acc, flight_mode.turn, t_s, recovered)
             flight_mode.step(detector.lp, settled, t_s)
         lowpass = self._lowpass
         if INITIAL_S <= t_s < self._initial_end_s:
@@ -381,7 +443,7 @@ class Helicopter:
             # translation: how far the raw force's direction departs from the low-pass's (its size hardly changes)
             dn, de = fn - ln, fe - le
             # (not after a railed gyro sample: the attitude is lost there, and the departure is its tilt error)
-            h2 = dn * dn + de * de if t_s >= self._recover_until_s else 0.0
+            h2 = dn * dn + de * de if recovered else 0.0
             self._horizontal_g2 += activity_c * (h2 - self._horizontal_g2)
             # the low-pass at VQF's 3 s, the measurement where the motion is strong
             sn, se, sd = self._slow.step(fn, fe, fd)
@@ -418,12 +480,15 @@ class Helicopter:
                     turning = self._moving_rate_dps2 * self._inv_moving_rate2
                     ratio = self._moving_g2 * self._inv_moving_g2 * (turning if turning < 1.0 else 1.0)
                     share = 1.0 / (1.0 + ratio * ratio)
+                    thrust_share = share
+                    # and the low-pass where the hand moves the board to and fro (_step_translation)
+                    share *= 1.0 - self.translation_share
                     # tan(tilt) grows without bound towards 90°: a steep attitude (past 73°) would swamp the
                     # regression; nor after a railed gyro sample (the re-levelling of a lost attitude follows the
                     # force, which reads as coupling) or a railed accelerometer one (its force is clipped)
-                    if r22 > 0.3 and t_s >= self._recover_until_s and not holding:
+                    if r22 > 0.3 and recovered and not holding:
                         self._regress_coupling(fn, fe, -r02 / r22, -r12 / r22)
-                    thrust_share = self.thrust_coupling * share
+                    thrust_share *= self.thrust_coupling
                 else:
                     # the low-pass follows the motion: with little translation (|f| near 1 g sample by sample)
                     # the raw force is as good and has no lag; the more translation, the more low-pass
@@ -443,8 +508,12 @@ class Helicopter:
             # k_I = k² / 4 at every weight, critically damped (with k_I ∝ w the loop rings where the weight
             # is low, and takes thrust and centripetal acceleration for bias there)
             # until the flight detector has seen THRUST_TAU_S, no bias is learnt in motion (the force may be thrust)
+            # nor after a railed gyro sample before a still period: the re-levelling of the angle the rail lost
+            # is no bias (BROAD's fast trials started in motion learnt 5 °/s in 20 s from it; after a still period
+            # the integral stays near that period's mean). The variance falls only where the integral learns
             told = from_still or t_s > FLIGHT_TOLD_S
-            var = self.bias_var_dps2 = bias_variance_step(self.bias_var_dps2, weight if told else 0.0, dt_s)
+            learns = told and (recovered or from_still)
+            var = self.bias_var_dps2 = bias_variance_step(self.bias_var_dps2, weight if learns else 0.0, dt_s)
             bias_rate = sqrt(var) * self._bias_rate_per_sigma
             if thrust_share:
                 # where thrust tilts the force with the body, a tilt error shows in the accelerometer at only
@@ -460,13 +529,13 @@ class Helicopter:
             gain = tilt_gain * weight
             bias_dev = excess_g / BIAS_MOTION_G
             bias_weight = 1.0 / (1.0 + bias_dev * bias_dev + rate_sq)
-            bias_gain = 0.25 * bias_rate * bias_rate * bias_weight * bias_weight if told else 0.0
+            bias_gain = 0.25 * bias_rate * bias_rate * bias_weight * bias_weight if learns else 0.0
             if from_still:
                 # a still period's bias is good to ~0.1 °/s: the integral in motion only tracks its drift
                 floor = s.bias_gain_per_s2 * weight
                 if floor > bias_gain:
                     bias_gain = floor
-            if t_s < self._recover_until_s:
+            if not recovered:
                 floor = RAIL_RECOVERY_GAIN_PER_S * weight
                 if floor > gain:
                     gain = floor
@@ -521,8 +590,9 @@ class Helicopter:
             if from_still:
                 # the low-passes' memory turns with it: as if they ran in the gyro's own frame (VQF's
                 # almost-inertial one), so a correction is not fed back through their lag (that loop rings at a
-                # low corner and high gain). Not before a still period: turned there, the phones run with from
-                # the first sample are lost (tests/running_phone.py: 1.14 → 1.29 × VQF)
+                # low corner and high gain). Before a still period only as far as the translation's share counts
+                # (_step_translation): turned in full there, the phones run with from the first sample are lost
+                # (tests/running_phone.py: 1.14 → 1.29 × VQF)
                 lowpass.turn(turn_n, turn_e)
                 self._slow.turn(turn_n, turn_e)
 
