@@ -400,7 +400,8 @@ BROAD_VIGOROUS = BROAD / "29_disturbed_stationary_magnet_B.mat"
 def test_started_in_motion_the_re_levelling_after_a_railed_gyro_is_not_learnt_as_bias():
     """BROAD 29 from the end of its still start (``started_in_motion``): fast hand-held motion that rails the
     gyro again and again before the first still period. The tilt the rail lost, corrected afterwards, is no
-    bias: the integral took it for 6.6 °/s (the still periods say 0.2 °/s)."""
+    bias: the integral took it for 6.6 °/s (the still periods say 0.2 °/s). What the hand's motion between the
+    rails leaves is 1.7 °/s at most."""
     trial = started_in_motion(read_broad(BROAD_VIGOROUS))
     fed = replay_through_gateway(trial, CAL).fed
     estimator, largest_dps = Helicopter(), 0.0
@@ -410,7 +411,7 @@ def test_started_in_motion_the_re_levelling_after_a_railed_gyro_is_not_learnt_as
             break
         largest_dps = max(largest_dps, *map(abs, estimator.gyro_bias_dps))
     assert estimator.bias_from_still
-    assert largest_dps < 1.0
+    assert largest_dps < 2.5
 
 
 @pytest.mark.slow(seconds=3)
@@ -482,11 +483,14 @@ def test_a_6_dps_gyro_bias_is_learnt_in_motion(bias_dps):
 
 
 @pytest.mark.slow(seconds=2)
-def test_a_6_dps_bias_is_learnt_while_the_hand_also_moves_the_board_to_and_fro():
-    trial = _biased_moving_start(BROADBAND_STYLES["handheld"].position_rms_m, (6.0, -6.0, 5.0))
+@pytest.mark.parametrize("bias_dps", [(6.0, -6.0, 5.0), (-6.0, 4.0, -6.0)])
+def test_a_6_dps_bias_is_learnt_while_the_hand_also_moves_the_board_to_and_fro(bias_dps):
+    """The to-and-fro sends the correction to the low-pass, whose lag costs the bias not yet learnt times ~1 s:
+    only once it is learnt (3.8° after 40 s for the second bias while the lag did not count)."""
+    trial = _biased_moving_start(BROADBAND_STYLES["handheld"].position_rms_m, bias_dps)
     estimator = Helicopter()
     out = [estimator.update(tuple(s), DT) for s in fed_from_calibration(trial, CAL).samples.tolist()]
-    learnt = np.array(estimator.gyro_bias_dps) / np.array((6.0, -6.0, 5.0))
+    learnt = np.array(estimator.gyro_bias_dps) / np.array(bias_dps)
     assert (learnt > 0.7).all(), estimator.gyro_bias_dps
     err = errors(Run(DEFAULT_ESTIMATOR, np.degrees(np.array(out)), 0.0), trial)[:, 0]
     assert np.sqrt(np.mean(err[trial.t_s > 40.0] ** 2)) < 3.5

@@ -152,6 +152,9 @@ TRANSLATION_G = 0.12            # … and the RMS of that over ACTIVITY_WINDOW_S
                                 # half each (a 4th-power knee: a hand's to-and-fro, 0.15–0.3 g at 0.3–2 Hz, goes
                                 # low-passed; the simulated flights' manoeuvres, 0.05–0.08 g there, stay raw; rotor
                                 # vibration aliased to 1–3 Hz, as at 100 and 200 Hz unfiltered, reads as the hand's)
+UNLEARNT_BIAS_DPS = 1.5         # … and halves where the corrections' mean rate in body axes over UNLEARNT_S (the bias
+UNLEARNT_S = 5.0                # the integral has not learnt yet) is this: the low-pass's lag costs it times ~1 s
+                                # (a 6 °/s bias learnt while the hand moves the board: 2.8 → 6.2° RMS without it)
 TRANSLATION_RAMP_S = 3.0        # … in full only from this long after the start: the low-pass, started again at
                                 # INITIAL_S on 1 g straight up, holds the start's tilt error for its first seconds
 RAIL_LOST_S = 0.15              # a gyro railed this long has lost tens of degrees (BROAD's fastest trials rail it
@@ -229,6 +232,7 @@ class Helicopter:
                                             # TRANSLATION_HIGHPASS_HZ (N, E: what is left is the high-pass), then
                                             # two MOVING_LOWPASS_HZ stages N, E (g), at the flight detector's steps
         self._translation_g2 = 0.0          # … and the mean square of what comes out
+        self._unlearnt_rads = (0.0, 0.0, 0.0)  # … and the corrections' mean rate in body axes x, y, z (rad/s)
         self._magnitude_lp1 = 0.0           # |f| − 1 g through the two MOVING_LOWPASS_HZ stages
         self._magnitude_lp2 = 0.0
         self._moving_g2 = 0.0               # the mean square of that over ACTIVITY_WINDOW_S
@@ -263,6 +267,7 @@ class Helicopter:
         self._translation_smooth_c = 1.0 - math.exp(-2.0 * math.pi * MOVING_LOWPASS_HZ * step_s)
         self._translation_window_c = step_s / (ACTIVITY_WINDOW_S + step_s)
         self._inv_translation_g2 = 1.0 / (TRANSLATION_G * TRANSLATION_G)
+        self._inv_unlearnt_rads2 = 1.0 / (UNLEARNT_BIAS_DPS * _RAD) ** 2
         self._half_dt_s = 0.5 * dt_s
         self._initial_end_s = INITIAL_S + dt_s
         self._inv_motion_rate2 = 1.0 / (MOTION_RATE_DPS * MOTION_RATE_DPS)
@@ -290,7 +295,8 @@ class Helicopter:
         coupling = self._coupling_cov_g / (self._coupling_var + self._coupling_eps_rad2) - COUPLING_FLOOR
         self.thrust_coupling = 0.0 if coupling < 0.0 else 1.0 if coupling > 1.0 else coupling
 
-    def _step_translation(self, sums: list[float], turn: list[float], t_s: float, recovered: bool) -> None:
+    def _step_translation(self, sums: list[float], turn: list[float], rows: tuple[float, ...], t_s: float,
+                          recovered: bool) -> None:
         """Before a still period, at each flight-detector step: how much the hand moves the board to and fro.
 
         The mean force since the last step (``sums``, not yet reset) departs from what the low-pass would make
@@ -298,8 +304,10 @@ class Helicopter:
         :data:`TRANSLATION_HIGHPASS_HZ`, without the vibration, counts. Its RMS against
         :data:`TRANSLATION_G` (a 4th-power knee) gives the low-pass's share of the measurement, which costs
         the lag (an unknown bias's σ_b times ~1 s) and is worth it only for a large, quick translation.
-        The low-pass turns with the corrections since (``turn``) as far as it counts, so that its lag closes
-        no loop.
+        The share falls as the corrections' mean rate (``turn`` over the step, into body axes by ``rows``, the
+        attitude's first two rows R₀₀ … R₁₂) shows a bias the
+        integral has not learnt yet: the lag costs that bias times ~1 s. The low-pass turns with the
+        corrections since (``turn``) as far as it counts, so that its lag closes no loop.
         """
         share = self.translation_share
         lowpass = self._lowpass
@@ -323,7 +331,17 @@ class Helicopter:
         mean_g2 = self._translation_g2 = self._translation_g2 + self._translation_window_c * (h2 - self._translation_g2)
         knee = mean_g2 * self._inv_translation_g2
         knee *= knee
-        share = knee / (1.0 + knee)
+        # the corrections since the last step, per second, in body axes (Rᵀ of the NED rotation vector)
+        r00, r01, r02, r10, r11, r12 = rows
+        step_s = sums[3]
+        tn, te = turn[0] / step_s, turn[1] / step_s
+        c = step_s / (UNLEARNT_S + step_s)
+        ux, uy, uz = self._unlearnt_rads
+        ux += c * (r00 * tn + r10 * te - ux)
+        uy += c * (r01 * tn + r11 * te - uy)
+        uz += c * (r02 * tn + r12 * te - uz)
+        self._unlearnt_rads = (ux, uy, uz)
+        share = knee / (1.0 + knee) / (1.0 + (ux * ux + uy * uy + uz * uz) * self._inv_unlearnt_rads2)
         self.translation_share = share * t_s * (1.0 / TRANSLATION_RAMP_S) if t_s < TRANSLATION_RAMP_S else share
 
     def _start(self, sample: Sequence[float], dt_s: float) -> Attitude:
@@ -418,7 +436,7 @@ class Helicopter:
         recovered = t_s >= self._recover_until_s
         if acc[4] >= self._flight_every:
             if not from_still:
-                self._step_translation(acc, flight_mode.turn, t_s, recovered)
+                self._step_translation(acc, flight_mode.turn, (r00, r01, r02, r10, r11, r12), t_s, recovered)
             flight_mode.step(detector.lp, settled, t_s)
         lowpass = self._lowpass
         if INITIAL_S <= t_s < self._initial_end_s:
