@@ -299,15 +299,12 @@ class Helicopter:
                           recovered: bool) -> None:
         """Before a still period, at each flight-detector step: how much the hand moves the board to and fro.
 
-        The mean force since the last step (``sums``, not yet reset) departs from what the low-pass would make
-        of it; only the part above
-        :data:`TRANSLATION_HIGHPASS_HZ`, without the vibration, counts. Its RMS against
-        :data:`TRANSLATION_G` (a 4th-power knee) gives the low-pass's share of the measurement, which costs
-        the lag (an unknown bias's σ_b times ~1 s) and is worth it only for a large, quick translation.
-        The share falls as the corrections' mean rate (``turn`` over the step, into body axes by ``rows``, the
-        attitude's first two rows R₀₀ … R₁₂) shows a bias the
-        integral has not learnt yet: the lag costs that bias times ~1 s. The low-pass turns with the
-        corrections since (``turn``) as far as it counts, so that its lag closes no loop.
+        The mean force since the last step (``sums``, not yet reset) departs from what the low-pass makes of
+        it; only the part above :data:`TRANSLATION_HIGHPASS_HZ`, without the vibration, counts, its RMS against
+        :data:`TRANSLATION_G` (a 4th-power knee). The low-pass's lag costs the bias the integral has not learnt
+        yet times ~1 s, so the share also falls with the corrections' mean rate in body axes (``turn`` over
+        the step, through ``rows``, the attitude's R₀₀ … R₁₂) against :data:`UNLEARNT_BIAS_DPS`. The low-pass
+        turns with the corrections since (``turn``) as far as it counts, so that its lag closes no loop.
         """
         share = self.translation_share
         lowpass = self._lowpass
