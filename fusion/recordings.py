@@ -106,9 +106,8 @@ def started_in_motion(trial: ReferenceTrial) -> ReferenceTrial:
     keep = trial.t_s >= trial.still_s
     t_s = trial.t_s[keep] - trial.t_s[keep][0]
     return replace(trial, name=f"{trial.name} started in motion", t_s=t_s, accel_g=trial.accel_g[keep],
-                               gyro_dps=trial.gyro_dps[keep], down_body=trial.down_body[keep],
-                               yaw_deg=trial.yaw_deg[keep], scored=trial.scored[keep] & (t_s >= FLIGHT_WARMUP_S),
-                               still_s=0.0)
+                   gyro_dps=trial.gyro_dps[keep], down_body=trial.down_body[keep], yaw_deg=trial.yaw_deg[keep],
+                   scored=trial.scored[keep] & (t_s >= FLIGHT_WARMUP_S), still_s=0.0)
 
 
 def tilt_from_down(down_body: np.ndarray) -> np.ndarray:
