@@ -391,18 +391,23 @@ def test_in_hand_held_motion_the_bias_of_a_still_period_is_not_walked_away():
 
 
 BROAD = BROAD_MAGNET.parent
-BROAD_VIGOROUS = BROAD / "29_disturbed_stationary_magnet_B.mat"
 
 
-@pytest.mark.skipif(not BROAD_VIGOROUS.exists(), reason=f"{BROAD_VIGOROUS} not found: the shared BROAD trials are "
-                                                        "not on this machine")
 @pytest.mark.slow(seconds=2)
-def test_started_in_motion_the_re_levelling_after_a_railed_gyro_is_not_learnt_as_bias():
-    """BROAD 29 from the end of its still start (``started_in_motion``): fast hand-held motion that rails the
-    gyro again and again before the first still period. The tilt the rail lost, corrected afterwards, is no
-    bias: the integral took it for 6.6 °/s (the still periods say 0.2 °/s). What the hand's motion between the
-    rails leaves is 1.7 °/s at most."""
-    trial = started_in_motion(read_broad(BROAD_VIGOROUS))
+@pytest.mark.parametrize(("name", "limit_dps"), [("29_disturbed_stationary_magnet_B", 2.5),
+                                                 ("33_disturbed_attached_magnet_2cm", 2.0)])
+def test_started_in_motion_neither_a_railed_gyro_nor_the_hand_is_learnt_as_bias(name, limit_dps):
+    """BROAD 29 and 33 from the end of their still start (``started_in_motion``); their still periods say
+    0.2–0.3 °/s of bias.
+    - 29: fast hand-held motion that rails the gyro again and again. The tilt the rail lost, corrected
+      afterwards, is no bias: the integral took it for 6.6 °/s; what the hand's motion between the rails
+      leaves is 1.6 °/s at most.
+    - 33: the hand moves the board to and fro for 90 s. The integral on the raw force's share learnt 2.6 °/s
+      (6.0 × VQF); with the residual's translation share from the low-pass, 1.6 °/s."""
+    path = BROAD / f"{name}.mat"
+    if not path.exists():
+        pytest.skip(f"{path} not found: the shared BROAD trials are not on this machine")
+    trial = started_in_motion(read_broad(path))
     fed = replay_through_gateway(trial, CAL).fed
     estimator, largest_dps = Helicopter(), 0.0
     for sample, dt_s, railed in zip(fed.samples.tolist(), fed.dt_s.tolist(), fed.railed.tolist(), strict=True):
@@ -411,7 +416,8 @@ def test_started_in_motion_the_re_levelling_after_a_railed_gyro_is_not_learnt_as
             break
         largest_dps = max(largest_dps, *map(abs, estimator.gyro_bias_dps))
     assert estimator.bias_from_still
-    assert largest_dps < 2.5
+    print(f"\n{trial.name}: largest bias before the first still period {largest_dps:.2f} °/s")
+    assert largest_dps < limit_dps
 
 
 @pytest.mark.slow(seconds=3)

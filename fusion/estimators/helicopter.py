@@ -451,6 +451,7 @@ class Helicopter:
         else:
             self._gyro_railed_s = 0.0
         ln, le, ld = lowpass.step(fn, fe, fd)
+        lpn, lpe, lpd = ln, le, ld          # (before a still period, the bias integral's measurement in translation)
         # the motion weight's |f| always from the low-pass: one vibrating sample says nothing
         magnitude = sqrt(ln * ln + le * le + ld * ld)
         slow_share = strong_share = thrust_share = 0.0
@@ -566,6 +567,10 @@ class Helicopter:
                 le += flight * (ge - le)
                 ld += flight * (gd - ld)
                 horizontal = sqrt(ln * ln + le * le)
+                if not from_still:
+                    lpn += flight * (gn - lpn)
+                    lpe += flight * (ge - lpe)
+                    lpd += flight * (gd - lpd)
                 k = atan2(horizontal, -ld) / horizontal if horizontal > 1e-12 else 1.0
         if holding:
             gain = bias_gain = 0.0
@@ -588,6 +593,16 @@ class Helicopter:
                         centre, limit = self._still_bias_dps, BIAS_GATE_SIGMA * sqrt(self.bias_var_dps2)
                     else:
                         centre, limit = _NO_BIAS, BIAS_MAX_DPS
+                        tau = self.translation_share
+                        if tau:
+                            # where the hand moves the board to and fro, τ of the residual comes from the low-pass
+                            # alone: the raw force's share there follows the hand, whose tilt goes with its
+                            # acceleration, and walks the integral (BROAD 33 started in motion learnt 2.6 °/s of
+                            # a 0.2 °/s bias). Not all of it: the low-pass's lag slows the learning of a real bias
+                            lh = sqrt(lpn * lpn + lpe * lpe)
+                            lk = atan2(lh, -lpd) / lh if lh > 1e-12 else 1.0
+                            ex += tau * (-lpe * lk - ex)
+                            ey += tau * (lpn * lk - ey)
                     # each axis clamped to ± limit about the centre
                     value = bias_x - centre[0] + c * (r00 * ex + r10 * ey)
                     bias[0] = centre[0] + (limit if value > limit else -limit if value < -limit else value)
