@@ -439,7 +439,8 @@ def test_started_in_motion_a_hand_moving_the_board_to_and_fro_is_not_followed(na
 @pytest.mark.slow(seconds=2)
 def test_a_hand_translating_the_board_from_the_first_sample_is_not_followed():
     """``fusion.trials``' hand-held style moving from the first sample, 0.25 m RMS to and fro, a 0.5 °/s bias:
-    the raw force's translation went into the tilt (2.0 × VQF); the low-pass takes it out (1.4 ×)."""
+    the raw force's translation went into the tilt (2.0 × VQF); the low-pass takes it out (1.5 ×),
+    and the bias integral's residual from it as well (1.2 ×)."""
     style = dataclasses.replace(BROADBAND_STYLES["handheld"], still_start_s=0.0, gyro_bias_dps=0.5)
     trial = broadband_trial(style, 60.0, 286.0, seed=6)
     fed = fed_from_calibration(trial, CAL)
