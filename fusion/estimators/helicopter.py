@@ -596,9 +596,9 @@ class Helicopter:
                         tau = self.translation_share
                         if tau:
                             # where the hand moves the board to and fro, τ of the residual comes from the low-pass
-                            # alone: the raw force's share there follows the hand, whose tilt goes with its
-                            # acceleration, and walks the integral (BROAD 33 started in motion learnt 2.6 °/s of
-                            # a 0.2 °/s bias). Not all of it: the low-pass's lag slows the learning of a real bias
+                            # alone: the raw force's share carries the hand's acceleration, which the integral, in
+                            # body axes, does not average out (BROAD 33 started in motion learnt 2.6 °/s of a
+                            # 0.2 °/s bias). Not all of it: the low-pass's lag slows the learning of a real bias
                             lh = sqrt(lpn * lpn + lpe * lpe)
                             lk = atan2(lh, -lpd) / lh if lh > 1e-12 else 1.0
                             ex += tau * (-lpe * lk - ex)
