@@ -17,8 +17,17 @@ import pytest
 from fusion.boards import load_board
 from fusion.estimators import DEFAULT_ESTIMATOR, ESTIMATORS, make_estimator
 from fusion.estimators.helicopter import Helicopter, HelicopterSettings
-from fusion.evaluation import Run, errors, fed_from_calibration, first_and_last_rms_deg, run, score, settled_after_s
-from fusion.recordings import FLIGHT_WARMUP_S, read_blackbird, read_broad, started_in_motion
+from fusion.evaluation import (
+    Fed,
+    Run,
+    errors,
+    fed_from_calibration,
+    first_and_last_rms_deg,
+    run,
+    score,
+    settled_after_s,
+)
+from fusion.recordings import FLIGHT_WARMUP_S, ReferenceTrial, read_blackbird, read_broad, started_in_motion
 from fusion.sim import SCENARIOS, FlightSimulator
 from fusion.trials import (
     BROADBAND_STYLES,
@@ -393,6 +402,15 @@ def test_in_hand_held_motion_the_bias_of_a_still_period_is_not_walked_away():
 BROAD = BROAD_MAGNET.parent
 
 
+def _broad_started_in_motion(name: str) -> tuple[ReferenceTrial, Fed]:
+    """BROAD trial ``name`` from the end of its still start, through the gateway; skipped where it is absent."""
+    path = BROAD / f"{name}.mat"
+    if not path.exists():
+        pytest.skip(f"{path} not found: the shared BROAD trials are not on this machine")
+    trial = started_in_motion(read_broad(path))
+    return trial, replay_through_gateway(trial, CAL).fed
+
+
 @pytest.mark.slow(seconds=2)
 @pytest.mark.parametrize(("name", "limit_dps"), [("29_disturbed_stationary_magnet_B", 2.5),
                                                  ("33_disturbed_attached_magnet_2cm", 2.0)])
@@ -404,11 +422,7 @@ def test_started_in_motion_neither_a_railed_gyro_nor_the_hand_is_learnt_as_bias(
       leaves is 1.6 °/s at most.
     - 33: the hand moves the board to and fro for 90 s. The integral on the raw force's share learnt 2.6 °/s
       (6.0 × VQF); with the residual's translation share from the low-pass, 1.6 °/s."""
-    path = BROAD / f"{name}.mat"
-    if not path.exists():
-        pytest.skip(f"{path} not found: the shared BROAD trials are not on this machine")
-    trial = started_in_motion(read_broad(path))
-    fed = replay_through_gateway(trial, CAL).fed
+    trial, fed = _broad_started_in_motion(name)
     estimator, largest_dps = Helicopter(), 0.0
     for sample, dt_s, railed in zip(fed.samples.tolist(), fed.dt_s.tolist(), fed.railed.tolist(), strict=True):
         estimator.update(tuple(sample), dt_s, railed)
@@ -426,11 +440,7 @@ def test_started_in_motion_a_hand_moving_the_board_to_and_fro_is_not_followed(na
     """BROAD 10 and 25 from the end of their still start: the hand translates the board at 0.3–2 Hz before the
     first still period, where the correction an unknown bias needs ran on the raw force: 6.0 and 4.1 × VQF.
     The low-pass is the measurement there now; still short of VQF, whose bias starts small."""
-    path = BROAD / f"{name}.mat"
-    if not path.exists():
-        pytest.skip(f"{path} not found: the shared BROAD trials are not on this machine")
-    trial = started_in_motion(read_broad(path))
-    fed = replay_through_gateway(trial, CAL).fed
+    trial, fed = _broad_started_in_motion(name)
     default, vqf = default_and_vqf_deg(trial, fed)
     print(f"\n{trial.name}: inclination RMS {default:.2f}° (vqf {vqf:.2f}°)")
     assert default <= 2.0 * vqf
