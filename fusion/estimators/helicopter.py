@@ -52,7 +52,8 @@ docs/estimator.md):
   force (a moving start converges within seconds) unless the board is swung or run with
   (g's of centripetal and impact acceleration at 1–3 Hz, which no gain averages out:
   :data:`MOVING_ACTIVITY_G`) or the hand moves it to and fro (a large departure from the low-pass above
-  :data:`TRANSLATION_HIGHPASS_HZ`: :data:`TRANSLATION_G`); for :data:`RAIL_RECOVERY_S` after the gyro
+  :data:`TRANSLATION_HIGHPASS_HZ`: :data:`TRANSLATION_G`) or turns it fast about a point away from the
+  sensor (:data:`LEVER_RATE_DPS`, :data:`LEVER_G`); for :data:`RAIL_RECOVERY_S` after the gyro
   railed (the integrated angle is lost there) the tilt correction is at least
   :data:`RAIL_RECOVERY_GAIN_PER_S` and, before a still period, no bias is learnt; once it has
   railed for :data:`RAIL_LOST_S` without a break, its own NED low-passes (not the flight
@@ -152,6 +153,12 @@ TRANSLATION_G = 0.12            # … and the RMS of that over ACTIVITY_WINDOW_S
                                 # half each (a 4th-power knee: a hand's to-and-fro, 0.15–0.3 g at 0.3–2 Hz, goes
                                 # low-passed; the simulated flights' manoeuvres, 0.05–0.08 g there, stay raw; rotor
                                 # vibration aliased to 1–3 Hz, as at 100 and 200 Hz unfiltered, reads as the hand's)
+LEVER_RATE_DPS = 100.0          # … or the RMS body rate over ACTIVITY_WINDOW_S at which the low-pass's share for
+LEVER_G = 0.05                  # rotation is half, where the MOVING_LOWPASS_HZ |f| departs from 1 g by this RMS (both
+                                # 4th-power knees): a hand turns the board about a point away from the sensor, whose
+                                # centripetal and tangential acceleration (0.03 g at 100 °/s and 10 cm, 0.12 g at
+                                # 200 °/s) the raw force carries; a flight's manoeuvres, 55–75 °/s, and a rotation
+                                # about the sensor (|f| stays 1 g) keep the raw force
 UNLEARNT_BIAS_DPS = 1.5         # … and halves where the corrections' mean rate in body axes over UNLEARNT_S (the bias
 UNLEARNT_S = 5.0                # the integral has not learnt yet) is this: the low-pass's lag costs it times ~1 s
                                 # (a 6 °/s bias learnt while the hand moves the board: 2.8 → 6.2° RMS without it)
@@ -267,6 +274,8 @@ class Helicopter:
         self._translation_smooth_c = 1.0 - math.exp(-2.0 * math.pi * MOVING_LOWPASS_HZ * step_s)
         self._translation_window_c = step_s / (ACTIVITY_WINDOW_S + step_s)
         self._inv_translation_g2 = 1.0 / (TRANSLATION_G * TRANSLATION_G)
+        self._inv_lever_rate_dps2 = 1.0 / (LEVER_RATE_DPS * LEVER_RATE_DPS)
+        self._inv_lever_g2 = 1.0 / (LEVER_G * LEVER_G)
         self._inv_unlearnt_rads2 = 1.0 / (UNLEARNT_BIAS_DPS * _RAD) ** 2
         self._half_dt_s = 0.5 * dt_s
         self._initial_end_s = INITIAL_S + dt_s
@@ -301,7 +310,8 @@ class Helicopter:
 
         The mean force since the last step (``sums``, not yet reset) departs from what the low-pass makes of
         it; only the part above :data:`TRANSLATION_HIGHPASS_HZ`, without the vibration, counts, its RMS against
-        :data:`TRANSLATION_G` (a 4th-power knee). The low-pass's lag costs the bias the integral has not learnt
+        :data:`TRANSLATION_G` (a 4th-power knee). Or the hand turns the board about a point away from the
+        sensor: fast (:data:`LEVER_RATE_DPS`) with |f| off 1 g (:data:`LEVER_G`). The low-pass's lag costs the bias the integral has not learnt
         yet times ~1 s, so the share also falls with the corrections' mean rate in body axes (``turn`` over
         the step, through ``rows``, the attitude's R₀₀ … R₁₂) against :data:`UNLEARNT_BIAS_DPS`. The low-pass
         turns with the corrections since (``turn``) as far as it counts, so that its lag closes no loop.
@@ -338,7 +348,16 @@ class Helicopter:
         uy += c * (r01 * tn + r11 * te - uy)
         uz += c * (r02 * tn + r12 * te - uz)
         self._unlearnt_rads = (ux, uy, uz)
-        share = knee / (1.0 + knee) / (1.0 + (ux * ux + uy * uy + uz * uz) * self._inv_unlearnt_rads2)
+        share = knee / (1.0 + knee)
+        # or rotation about a point away from the sensor: fast, and |f| departs from 1 g
+        turning = self._moving_rate_dps2 * self._inv_lever_rate_dps2
+        turning *= turning
+        lever = self._moving_g2 * self._inv_lever_g2
+        lever *= lever
+        turning = turning / (1.0 + turning) * lever / (1.0 + lever)
+        if turning > share:
+            share = turning
+        share /= 1.0 + (ux * ux + uy * uy + uz * uz) * self._inv_unlearnt_rads2
         self.translation_share = share * t_s * (1.0 / TRANSLATION_RAMP_S) if t_s < TRANSLATION_RAMP_S else share
 
     def _start(self, sample: Sequence[float], dt_s: float) -> Attitude:
