@@ -22,7 +22,9 @@ evaluate`` does):
   gyro; accelerometer clipping under vibration bursts. Scored by roll and
   pitch RMS;
 - a board swung at the end of a runner's arm (``fusion.trials.swinging_arm_trial``,
-  rigid-body kinematics: centripetal and footfall acceleration of 2–4 g) at 200 and 510 Hz.
+  rigid-body kinematics: centripetal and footfall acceleration of 2–4 g) at 200 and 510 Hz;
+- a board turned about a grip 11 cm from the sensor (``fusion.trials``' ``gripped`` style, rigid-body
+  kinematics), moving from the first sample and after a 5 s still start, shown with no target.
 
 Peers get one tuning each for the whole benchmark (``fusion.peers.TUNED``,
 chosen by ``bench/peer_tuning.py``, a grid on the benchmark's own trials) and the
@@ -110,7 +112,7 @@ class TrialSpec(NamedTuple):
     """How to make one trial (picklable, for the worker processes)."""
 
     scenario: str        # the row it is scored in
-    kind: str            # broad | broad-moving | blackbird | flight | broadband | flip | clip | swing
+    kind: str            # broad | broad-moving | blackbird | flight | broadband | grip | flip | clip | swing
     arg: str             # file, scenario or style name
     seconds: float
     rate_hz: float
@@ -135,6 +137,9 @@ def make_trial(spec: TrialSpec) -> ReferenceTrial:
         return scenario_trial(scenario, spec.seconds, spec.rate_hz, spec.seed, spec.start_s)
     if spec.kind == "broadband":
         return broadband_trial(spec.arg, spec.seconds, spec.rate_hz, spec.seed, spec.start_s)
+    if spec.kind == "grip":
+        style = dataclasses.replace(BROADBAND_STYLES["gripped"], still_start_s=float(spec.arg))
+        return broadband_trial(style, spec.seconds, spec.rate_hz, spec.seed)
     if spec.kind == "flip":
         return railed_flip_trial(spec.rate_hz, spec.seed)
     return clipped_vibration_trial(spec.rate_hz, spec.seed)
@@ -167,6 +172,9 @@ def trial_specs(quick: bool) -> tuple[list[TrialSpec], str | None]:
                       seed, 20.0),
         ]
     specs += [TrialSpec("swinging arm 200 Hz", "swing", "", 30.0, 200.0, seed) for seed in seeds]
+    specs += [TrialSpec(name, "grip", still_s, 2 * seconds, 286.0, seed) for seed in seeds
+              for name, still_s in (("turned about a grip, moving from the first sample", "0"),
+                                    ("turned about a grip, after a 5 s still start", "5"))]
     specs += [TrialSpec("swinging arm 510 Hz", "swing", "", 30.0, 510.0, seed + 10) for seed in seeds]
     specs += [TrialSpec("railed gyro flip", "flip", "", 30.0, 510.0, 0),
               TrialSpec("accelerometer clipping under vibration", "clip", "", 40.0, 510.0, 0)]
@@ -309,7 +317,7 @@ def report(results: list[tuple[TrialSpec, list[Score], Windows]], names: list[st
         if last > first:
             failures.append(f"development flight: {DEFAULT_ESTIMATOR}'s error grows, {first:.2f}° in the first "
                             f"{WINDOW_S:g} s, {last:.2f}° in the last")
-    sims = [sc for sc in rows if kinds[sc] not in ("broad", "broad-moving", "blackbird", "swing")]
+    sims = [sc for sc in rows if kinds[sc] not in ("broad", "broad-moving", "blackbird", "swing", "grip")]
     out += ["**Simulated flights** (`fusion.sim`, not any estimator's model) — roll / pitch RMS (°); "
             f"the last column: inclination RMS, {vs}.", "",
             "| scenario | " + " | ".join(short[n] for n in names)
@@ -343,6 +351,20 @@ def report(results: list[tuple[TrialSpec, list[Score], Windows]], names: list[st
             out.append(f"| {sc} | " + " | ".join(f"{s[n].inclination_rms_deg:.2f}" for n in names)
                        + f" | {swung[sc]:.2f} |")
         group_ratios["swung"] = _vqf_checks("swung", swung, failures, SWING_MARGIN, None)
+    grips = [sc for sc in rows if kinds[sc] == "grip"]
+    if grips:
+        out += ["", "**Turned about a grip** (`fusion.trials`' `gripped` style: the sensor 11 cm from the point the "
+                "hand turns the board about, 0.1–0.3 g of centripetal and tangential acceleration, 286 Hz) — "
+                "inclination RMS (°); shown, not a target.", "",
+                "| scenario | " + " | ".join(short[n] for n in names) + f" | {vs} |",
+                "|---|" + "---:|" * (len(names) + 1)]
+        gripped = {}
+        for sc in grips:
+            s = rows[sc]
+            gripped[sc] = s[DEFAULT_ESTIMATOR].inclination_rms_deg / s[YARDSTICK].inclination_rms_deg
+            out.append(f"| {sc} | " + " | ".join(f"{s[n].inclination_rms_deg:.2f}" for n in names)
+                       + f" | {gripped[sc]:.2f} |")
+        shown["turned about a grip"] = f"{_gm(list(gripped.values())):.2f}"
     # (over the benchmark's own trials: the ones shown started in motion would weigh BROAD twice)
     costs = {n: float(np.median([rows[sc][n].cost_us for sc in rows if kinds[sc] != "broad-moving"])) for n in names}
     out += ["", "Median cost of one `update()` (µs, this machine, Python): "

@@ -43,6 +43,7 @@ class BroadbandStyle:
     vibration_gyro_dps: float
     gyro_bias_dps: float           # each axis uniform in ± this
     still_start_s: float           # still before the motion (0: moving from the first sample)
+    pivot_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the sensor from the point the board turns about (body FRD)
 
 
 BROADBAND_STYLES: dict[str, BroadbandStyle] = {
@@ -52,6 +53,11 @@ BROADBAND_STYLES: dict[str, BroadbandStyle] = {
                        position_rms_m=0.25, thrust_coupling=0.0, rotor_hz=0.0, vibration_g=0.0, vibration_gyro_dps=0.0,
                        gyro_bias_dps=3.0, still_start_s=5.0),
         # a scale helicopter: smaller tilts, accelerating by tilting, rotors vibrating, in the air at start
+        # held by a grip 11 cm from the sensor and turned about it (wrist and forearm): the sensor reads the
+        # turning's centripetal and tangential acceleration, 0.1–0.3 g
+        BroadbandStyle("gripped", tilt_rms_deg=20.0, yaw_rate_rms_dps=150.0, linear_accel_rms_g=0.0,
+                       position_rms_m=0.0, thrust_coupling=0.0, rotor_hz=0.0, vibration_g=0.0, vibration_gyro_dps=0.0,
+                       gyro_bias_dps=1.0, still_start_s=0.0, pivot_m=(0.1, 0.05, 0.0)),
         BroadbandStyle("helicopter", tilt_rms_deg=10.0, yaw_rate_rms_dps=25.0, linear_accel_rms_g=0.05,
                        position_rms_m=0.0, thrust_coupling=0.6, rotor_hz=27.0, vibration_g=0.4, vibration_gyro_dps=2.0,
                        gyro_bias_dps=3.0, still_start_s=0.0),
@@ -106,6 +112,11 @@ def broadband_trial(style: str | BroadbandStyle, seconds: float, rate_hz: float,
         thrust_dir = -dcm_body_to_ned(roll, pitch, yaw)[:, :, 2]
         accel_ned[:, :2] += s.thrust_coupling * thrust_dir[:, :2] / np.maximum(-thrust_dir[:, 2:], 0.1)
     accel_g = specific_force_body(roll, pitch, yaw, accel_ned)
+    if any(s.pivot_m):
+        # turned about a point fixed in space: the sensor, r from it, accelerates by ω̇ × r + ω × (ω × r)
+        rates_rads, pivot = rates_dps * _RAD, np.array(s.pivot_m)
+        turning = np.gradient(rates_rads, 1.0 / rate_hz, axis=0)
+        accel_g += (np.cross(turning, pivot) + np.cross(rates_rads, np.cross(rates_rads, pivot))) / G_MS2
     if s.rotor_hz:
         for freq, share in ((s.rotor_hz * rng.uniform(0.95, 1.05), 1.0), (4.6 * s.rotor_hz, 0.5)):
             gain = _anti_alias(freq, rate_hz) * share

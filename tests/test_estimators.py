@@ -138,3 +138,46 @@ def test_the_default_estimators_bias_variance_matches_filterpy(weight):
             assert var == pytest.approx(float(kf.P[0, 0]), rel=2e-3)
     assert var == pytest.approx(float(kf.P[0, 0]), rel=2e-3)
     assert var < 0.75 * helicopter.BIAS_SIGMA0_DPS ** 2    # it did fall: the bias was observed
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_the_lever_arms_ridge_solve_matches_numpy(seed):
+    """fusion.estimators.lever.solve_ridge (Cramer's rule, for the per-frame path) against numpy.linalg.solve."""
+    from fusion.estimators.lever import solve_ridge
+
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(3, 3))
+    m = a @ a.T
+    b = rng.normal(size=3)
+    upper = [m[0, 0], m[1, 1], m[2, 2], m[0, 1], m[0, 2], m[1, 2]]
+    expected = np.linalg.solve(m + 0.5 * np.eye(3), b)
+    assert solve_ridge(upper, list(b), 0.5, 1e9) == pytest.approx(expected, rel=1e-9, abs=1e-12)
+    clamped = solve_ridge(upper, list(b), 0.5, 0.1 * float(np.linalg.norm(expected)))
+    assert clamped == pytest.approx(0.1 * expected, rel=1e-9, abs=1e-12)
+
+
+@pytest.mark.parametrize("pivot_m", [(0.1, 0.05, 0.0), (0.0, -0.12, 0.04), (0.0, 0.0, 0.0)])
+def test_the_lever_arm_is_found_from_the_rotation_and_the_force(pivot_m):
+    """A board turned about a point fixed in space (fusion.trials' gripped style, its gravity known): the
+    regression finds the sensor's offset from it in 30 s, within the fifth its ridge pulls it towards none plus
+    5 mm, and none where there is none."""
+    import dataclasses
+
+    from fusion.estimators.lever import LEVER_STEP_S, LeverArm
+    from fusion.frames import RAD_PER_DEG
+    from fusion.trials import BROADBAND_STYLES, broadband_trial
+
+    style = dataclasses.replace(BROADBAND_STYLES["gripped"], gyro_bias_dps=0.0, pivot_m=pivot_m)
+    trial = broadband_trial(style, 30.0, 500.0, 7)
+    every = round(LEVER_STEP_S * 500.0)
+    lever = LeverArm()
+    for i, (accel, gyro, down) in enumerate(zip(trial.accel_g, trial.gyro_dps * RAD_PER_DEG, trial.down_body,
+                                                strict=True)):
+        sums = lever.sums
+        for axis in range(3):
+            sums[axis] += gyro[axis]
+            sums[3 + axis] += accel[axis] + down[axis]     # the force less gravity (down is gravity's direction)
+        sums[6] += 1
+        if (i + 1) % every == 0:
+            lever.step(every / 500.0, 1.0)
+    assert np.linalg.norm(np.array(lever.r_m) - pivot_m) < 0.2 * np.linalg.norm(pivot_m) + 0.005, lever.r_m

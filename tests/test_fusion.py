@@ -446,6 +446,37 @@ def test_started_in_motion_a_hand_moving_the_board_to_and_fro_is_not_followed(na
     assert default <= 2.0 * vqf
 
 
+@pytest.mark.slow(seconds=3)
+@pytest.mark.parametrize("name", ["06_undisturbed_fast_rotation_A", "33_disturbed_attached_magnet_2cm"])
+def test_started_in_motion_a_hand_turning_the_board_fast_about_its_grip_is_not_followed(name):
+    """BROAD 06 and 33 from the end of their still start: the hand turns the board at 100–400 °/s about a
+    point 6–17 cm from the sensor, whose centripetal pull the raw force carries (2.4 and 3.8 × VQF). The
+    low-pass is the measurement there now, and the lever's acceleration comes out of the force."""
+    trial, fed = _broad_started_in_motion(name)
+    default, vqf = default_and_vqf_deg(trial, fed)
+    print(f"\n{trial.name}: inclination RMS {default:.2f}° (vqf {vqf:.2f}°)")
+    assert default <= 1.5 * vqf
+
+
+@pytest.mark.slow(seconds=6)
+@pytest.mark.parametrize(("still_s", "limit"), [(0.0, 1.0), (5.0, 0.9)])
+def test_a_board_turned_about_a_grip_is_within_vqf(still_s, limit):
+    """``fusion.trials``' gripped style (rigid-body kinematics: the sensor 11 cm from the point it is turned
+    about, seeds the benchmark does not use, 100 and 286 Hz), moving from the first sample and after a still
+    start. With the raw force's centripetal pull taken for tilt, 2.7 and 1.1 × VQF."""
+    style = dataclasses.replace(BROADBAND_STYLES["gripped"], still_start_s=still_s)
+    defaults, vqfs = [], []
+    for rate_hz in (100.0, 286.0):
+        for seed in (2, 3, 4, 5):
+            trial = broadband_trial(style, 60.0, rate_hz, seed)
+            default, vqf = default_and_vqf_deg(trial, fed_from_calibration(trial, CAL))
+            defaults.append(default)
+            vqfs.append(vqf)
+    default, vqf = math.sqrt(np.mean(np.square(defaults))), math.sqrt(np.mean(np.square(vqfs)))
+    print(f"\nturned about a grip, still for {still_s:g} s: inclination RMS {default:.2f}° (vqf {vqf:.2f}°)")
+    assert default <= limit * vqf
+
+
 @pytest.mark.slow(seconds=2)
 def test_a_hand_translating_the_board_from_the_first_sample_is_not_followed():
     """``fusion.trials``' hand-held style moving from the first sample, 0.25 m RMS to and fro, a 0.5 °/s bias:

@@ -92,6 +92,7 @@ from fusion.estimators.detectors import (
     FlightDetector,
     StillDetector,
 )
+from fusion.estimators.lever import LEVER_RATE_DPS, LEVER_STEP_S, LeverArm
 from fusion.filters import NedLowpass
 from fusion.frames import DEG_PER_RAD as _DEG
 from fusion.frames import RAD_PER_DEG as _RAD
@@ -153,12 +154,13 @@ TRANSLATION_G = 0.12            # … and the RMS of that over ACTIVITY_WINDOW_S
                                 # half each (a 4th-power knee: a hand's to-and-fro, 0.15–0.3 g at 0.3–2 Hz, goes
                                 # low-passed; the simulated flights' manoeuvres, 0.05–0.08 g there, stay raw; rotor
                                 # vibration aliased to 1–3 Hz, as at 100 and 200 Hz unfiltered, reads as the hand's)
-LEVER_RATE_DPS = 100.0          # … or the RMS body rate over ACTIVITY_WINDOW_S at which the low-pass's share for
-LEVER_G = 0.05                  # rotation is half, where the MOVING_LOWPASS_HZ |f| departs from 1 g by this RMS (both
-                                # 4th-power knees): a hand turns the board about a point away from the sensor, whose
-                                # centripetal and tangential acceleration (0.03 g at 100 °/s and 10 cm, 0.12 g at
-                                # 200 °/s) the raw force carries; a flight's manoeuvres, 55–75 °/s, and a rotation
-                                # about the sensor (|f| stays 1 g) keep the raw force
+LEVER_G = 0.05                  # … or, where the RMS body rate over ACTIVITY_WINDOW_S reaches LEVER_RATE_DPS, the
+                                # MOVING_LOWPASS_HZ |f|'s RMS departure from 1 g at which the low-pass's share for
+                                # rotation is half (both 4th-power knees): a hand turns the board about a point away
+                                # from the sensor, whose centripetal and tangential acceleration (0.03 g at 100 °/s
+                                # and 10 cm, 0.12 g at 200 °/s) the raw force carries as far as the lever's model
+                                # (fusion.estimators.lever) misses it; a flight's manoeuvres, 55–75 °/s, and a
+                                # rotation about the sensor (|f| stays 1 g) keep the raw force
 UNLEARNT_BIAS_DPS = 1.5         # … and halves where the corrections' mean rate in body axes over UNLEARNT_S (the bias
 UNLEARNT_S = 5.0                # the integral has not learnt yet) is this: the low-pass's lag costs it times ~1 s
                                 # (a 6 °/s bias learnt while the hand moves the board: 2.8 → 6.2° RMS without it)
@@ -246,6 +248,7 @@ class Helicopter:
         self._moving_rate_dps2 = 0.0        # the mean square body rate over ACTIVITY_WINDOW_S
         self._logged_bias_dps = (math.inf, math.inf, math.inf)  # the bias last logged
         self.flight = FlightDetector()
+        self.lever = LeverArm()
         self.thrust_coupling = 0.0          # share of the NED horizontal force that follows the tilt (pre-still)
         self._tilt_mean = [0.0, 0.0]        # the regression's means over COUPLING_S: tan-tilt N, E (–) …
         self._force_mean_g = [0.0, 0.0]     # … and the NED force N, E
@@ -265,6 +268,7 @@ class Helicopter:
         self._inv_strong_g2 = 1.0 / (STRONG_MOTION_G * STRONG_MOTION_G)
         self._inv_rotation_gain_dps = 1.0 / ROTATION_GAIN_DPS
         self._flight_every = max(1, round(FLIGHT_STEP_S / dt_s))   # samples per step of the flight detector
+        self._lever_every = max(1, round(LEVER_STEP_S / dt_s))     # … and of the lever's regression
         self._activity_c = dt_s / (ACTIVITY_WINDOW_S + dt_s)
         self._coupling_c = dt_s / (COUPLING_S + dt_s)
         self._coupling_eps_rad2 = (COUPLING_TILT_DEG * _RAD) ** 2
@@ -311,10 +315,11 @@ class Helicopter:
         The mean force since the last step (``sums``, not yet reset) departs from what the low-pass makes of
         it; only the part above :data:`TRANSLATION_HIGHPASS_HZ`, without the vibration, counts, its RMS against
         :data:`TRANSLATION_G` (a 4th-power knee). Or the hand turns the board about a point away from the
-        sensor: fast (:data:`LEVER_RATE_DPS`) with |f| off 1 g (:data:`LEVER_G`). The low-pass's lag costs the bias the integral has not learnt
-        yet times ~1 s, so the share also falls with the corrections' mean rate in body axes (``turn`` over
-        the step, through ``rows``, the attitude's R₀₀ … R₁₂) against :data:`UNLEARNT_BIAS_DPS`. The low-pass
-        turns with the corrections since (``turn``) as far as it counts, so that its lag closes no loop.
+        sensor: fast (:data:`LEVER_RATE_DPS`) with |f| off 1 g (:data:`LEVER_G`). The low-pass's lag costs
+        the bias the integral has not learnt yet times ~1 s, so the share also falls with the corrections'
+        mean rate in body axes (``turn`` over the step, through ``rows``, the attitude's R₀₀ … R₁₂) against
+        :data:`UNLEARNT_BIAS_DPS`. The low-pass turns with the corrections since (``turn``) as far as it
+        counts, so that its lag closes no loop.
         """
         share = self.translation_share
         lowpass = self._lowpass
@@ -420,8 +425,26 @@ class Helicopter:
         p = (gx - bias_x) * _RAD
         q = (gy - bias_y) * _RAD
         r = (gz - bias_z) * _RAD
-        # how much the board translates (or vibrates): every sample counts, a railed one too (it read at least this)
+        # the lever's acceleration out of the force (the raw force into its regression, and into how much
+        # the board moves: that is what the gates below weigh)
+        lever = self.lever
+        sums = lever.sums
+        sums[0] += p
+        sums[1] += q
+        sums[2] += r
+        sums[3] += ax + r20
+        sums[4] += ay + r21
+        sums[5] += az + r22
+        sums[6] += 1
+        if railed:
+            sums[7] += 1
+        if sums[6] >= self._lever_every:
+            # not until the flight detector has had its say, nor in flight: thrust and drag follow the rotation
+            lever.step(self._lever_every * dt_s, 0.0 if t_s < FLIGHT_TOLD_S else 1.0 - self.flight.weight)
         raw = sqrt(ax * ax + ay * ay + az * az) - 1.0
+        la = lever.accel_g
+        ax, ay, az = ax - la[0], ay - la[1], az - la[2]
+        # how much the board translates (or vibrates): every sample counts, a railed one too (it read at least this)
         rate2_dps2 = gx * gx + gy * gy + gz * gz
         activity_c = self._activity_c
         self._activity_g2 += activity_c * (raw * raw - self._activity_g2)
