@@ -236,6 +236,26 @@ def _vqf_checks(group: str, ratios: dict[str, float], failures: list[str], limit
     return f"{gm:.2f}"
 
 
+def _short_names(names: list[str]) -> dict[str, str]:
+    """Column headers: the long estimator names shortened."""
+    return {n: n.replace("angular-kalman", "ang.-kalman").replace("complementary", "compl.") for n in names}
+
+
+def _to_yardstick_table(out: list[str], rows: dict[str, dict[str, Score]], names: list[str], scenarios: list[str],
+                        title: str) -> dict[str, float]:
+    """Append one inclination table with its default ÷ VQF column to ``out``; those ratios per scenario."""
+    short = _short_names(names)
+    out += ["", title, "", "| scenario | " + " | ".join(short[n] for n in names) + f" | default ÷ {YARDSTICK} |",
+            "|---|" + "---:|" * (len(names) + 1)]
+    ratios = {}
+    for sc in scenarios:
+        s = rows[sc]
+        ratios[sc] = s[DEFAULT_ESTIMATOR].inclination_rms_deg / s[YARDSTICK].inclination_rms_deg
+        out.append(f"| {sc} | " + " | ".join(f"{s[n].inclination_rms_deg:.2f}" for n in names)
+                   + f" | {ratios[sc]:.2f} |")
+    return ratios
+
+
 def report(results: list[tuple[TrialSpec, list[Score], Windows]], names: list[str], skipped: str | None
            ) -> tuple[str, list[str]]:
     """The markdown tables and the failed checks."""
@@ -243,7 +263,7 @@ def report(results: list[tuple[TrialSpec, list[Score], Windows]], names: list[st
     kinds = {spec.scenario: spec.kind for spec, _, _ in results}
     windows = {spec.scenario: w for spec, _, w in results if w}
     failures: list[str] = []
-    short = {n: n.replace("angular-kalman", "ang.-kalman").replace("complementary", "compl.") for n in names}
+    short = _short_names(names)
     out = []
     if skipped:
         out += [f"*{skipped}*", ""]
@@ -339,31 +359,18 @@ def report(results: list[tuple[TrialSpec, list[Score], Windows]], names: list[st
         group_ratios["simulated flights"] = _vqf_checks("simulated", to_vqf, failures)
     swings = [sc for sc in rows if kinds[sc] == "swing"]
     if swings:
-        out += ["", f"**Swung at the end of an arm** (`fusion.trials.swinging_arm_trial`: a runner's arm, 2–4 g of "
-                f"centripetal and footfall acceleration) — inclination RMS (°); target ≤ {SWING_MARGIN:g} × "
-                f"{YARDSTICK}.", "",
-                "| scenario | " + " | ".join(short[n] for n in names) + f" | {vs} |",
-                "|---|" + "---:|" * (len(names) + 1)]
-        swung = {}
-        for sc in swings:
-            s = rows[sc]
-            swung[sc] = s[DEFAULT_ESTIMATOR].inclination_rms_deg / s[YARDSTICK].inclination_rms_deg
-            out.append(f"| {sc} | " + " | ".join(f"{s[n].inclination_rms_deg:.2f}" for n in names)
-                       + f" | {swung[sc]:.2f} |")
+        swung = _to_yardstick_table(
+            out, rows, names, swings,
+            f"**Swung at the end of an arm** (`fusion.trials.swinging_arm_trial`: a runner's arm, 2–4 g of "
+            f"centripetal and footfall acceleration) — inclination RMS (°); target ≤ {SWING_MARGIN:g} × {YARDSTICK}.")
         group_ratios["swung"] = _vqf_checks("swung", swung, failures, SWING_MARGIN, None)
     grips = [sc for sc in rows if kinds[sc] == "grip"]
     if grips:
-        out += ["", "**Turned about a grip** (`fusion.trials`' `gripped` style: the sensor 11 cm from the point the "
-                "hand turns the board about, 0.1–0.3 g of centripetal and tangential acceleration, 286 Hz) — "
-                "inclination RMS (°); shown, not a target.", "",
-                "| scenario | " + " | ".join(short[n] for n in names) + f" | {vs} |",
-                "|---|" + "---:|" * (len(names) + 1)]
-        gripped = {}
-        for sc in grips:
-            s = rows[sc]
-            gripped[sc] = s[DEFAULT_ESTIMATOR].inclination_rms_deg / s[YARDSTICK].inclination_rms_deg
-            out.append(f"| {sc} | " + " | ".join(f"{s[n].inclination_rms_deg:.2f}" for n in names)
-                       + f" | {gripped[sc]:.2f} |")
+        gripped = _to_yardstick_table(
+            out, rows, names, grips,
+            "**Turned about a grip** (`fusion.trials`' `gripped` style: the sensor 11 cm from the point the hand "
+            "turns the board about, 0.1–0.3 g of centripetal and tangential acceleration, 286 Hz) — inclination "
+            "RMS (°); shown, not a target.")
         shown["turned about a grip"] = f"{_gm(list(gripped.values())):.2f}"
     # (over the benchmark's own trials: the ones shown started in motion would weigh BROAD twice)
     costs = {n: float(np.median([rows[sc][n].cost_us for sc in rows if kinds[sc] != "broad-moving"])) for n in names}

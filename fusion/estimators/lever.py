@@ -46,8 +46,8 @@ class LeverArm:
         self.accel_g = (0.0, 0.0, 0.0)
         self._started = False
         self._rates = (0.0, 0.0, 0.0)   # the last block's mean rates
-        self._lp1 = (0.0,) * 6          # rates and force through the two low-pass stages …
-        self._lp2 = (0.0,) * 6
+        self._lp1 = [0.0] * 6           # rates and force through the two low-pass stages …
+        self._lp2 = [0.0] * 6
         self._lp_rates = (0.0, 0.0, 0.0)  # … the last block's band-limited rates
         self._slow = [0.0] * 12         # the high-pass's low-passed inputs: the 9 regressors and the 3 forces
         self._normal = [0.0] * 6        # the normal equations' matrix (upper triangle: xx yy zz xy xz yz) …
@@ -83,7 +83,7 @@ class LeverArm:
         rates, self._rates = self._rates, (p, q, r)
         if not self._started:
             self._started = True
-            self._lp1 = self._lp2 = (p, q, r, *force)
+            self._lp1 = self._lp2 = [p, q, r, *force]
             self._lp_rates = (p, q, r)
             self._slow = list(_regressors(p, q, r, 0.0, 0.0, 0.0)) + list(force)
             return
@@ -99,22 +99,9 @@ class LeverArm:
 
         # the regression on the band: rates and force low-passed, the regressors from those, both high-passed
         c = self._lp_c
-        u0, u1, u2, u3, u4, u5 = self._lp1
-        v0, v1, v2, v3, v4, v5 = self._lp2
-        u0 += c * (p - u0)
-        u1 += c * (q - u1)
-        u2 += c * (r - u2)
-        u3 += c * (force[0] - u3)
-        u4 += c * (force[1] - u4)
-        u5 += c * (force[2] - u5)
-        v0 += c * (u0 - v0)
-        v1 += c * (u1 - v1)
-        v2 += c * (u2 - v2)
-        v3 += c * (u3 - v3)
-        v4 += c * (u4 - v4)
-        v5 += c * (u5 - v5)
-        self._lp1 = (u0, u1, u2, u3, u4, u5)
-        self._lp2 = (v0, v1, v2, v3, v4, v5)
+        lp1 = self._lp1 = [a + c * (x - a) for a, x in zip(self._lp1, (p, q, r, *force), strict=True)]
+        lp2 = self._lp2 = [b + c * (a - b) for b, a in zip(self._lp2, lp1, strict=True)]
+        v0, v1, v2, v3, v4, v5 = lp2
         b0, b1, b2 = self._lp_rates
         self._lp_rates = (v0, v1, v2)
         self._railed += railed
