@@ -268,7 +268,7 @@ class Helicopter:
         self._inv_strong_g2 = 1.0 / (STRONG_MOTION_G * STRONG_MOTION_G)
         self._inv_rotation_gain_dps = 1.0 / ROTATION_GAIN_DPS
         self._flight_every = max(1, round(FLIGHT_STEP_S / dt_s))   # samples per step of the flight detector
-        self._lever_every = max(1, round(LEVER_STEP_S / dt_s))     # … and of the lever's regression
+        self._lever_every = max(1, round(LEVER_STEP_S / dt_s))     # … and of the lever arm's blocks
         self._activity_c = dt_s / (ACTIVITY_WINDOW_S + dt_s)
         self._coupling_c = dt_s / (COUPLING_S + dt_s)
         self._coupling_eps_rad2 = (COUPLING_TILT_DEG * _RAD) ** 2
@@ -357,9 +357,9 @@ class Helicopter:
         # or rotation about a point away from the sensor: fast, and |f| departs from 1 g
         turning = self._moving_rate_dps2 * self._inv_lever_rate_dps2
         turning *= turning
-        lever = self._moving_g2 * self._inv_lever_g2
-        lever *= lever
-        turning = turning / (1.0 + turning) * lever / (1.0 + lever)
+        pull = self._moving_g2 * self._inv_lever_g2
+        pull *= pull
+        turning = turning / (1.0 + turning) * pull / (1.0 + pull)
         if turning > share:
             share = turning
         share /= 1.0 + (ux * ux + uy * uy + uz * uz) * self._inv_unlearnt_rads2
@@ -441,6 +441,7 @@ class Helicopter:
         if sums[6] >= self._lever_every:
             # not until the flight detector has had its say, nor in flight: thrust and drag follow the rotation
             lever.step(self._lever_every * dt_s, 0.0 if t_s < FLIGHT_TOLD_S else 1.0 - self.flight.weight)
+        # how much the board translates (or vibrates): every sample counts, a railed one too (it read at least this)
         raw = sqrt(ax * ax + ay * ay + az * az) - 1.0
         la = lever.accel_g
         ax, ay, az = ax - la[0], ay - la[1], az - la[2]
