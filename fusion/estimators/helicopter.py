@@ -84,6 +84,7 @@ from math import atan2, sqrt
 from typing import Sequence
 
 from fusion.estimators.base import Attitude, Settings, setting
+from fusion.estimators.coupling import CouplingCompensation
 from fusion.estimators.detectors import (
     FLIGHT_LOWPASS_HZ,
     FLIGHT_STEP_S,
@@ -147,6 +148,8 @@ COUPLING_S = 10.0               # before a still period: the thrust coupling's r
 COUPLING_TILT_DEG = 5.0         # … shrunk towards 0 where the tilt varies by less than this RMS (nothing to regress on)
 COUPLING_FLOOR = 0.05           # … less this: where the accelerometer tells the truth (hand-held rotation), the
                                 # estimate's own error, correlated with its tilt, gives up to 0.05
+COMPENSATED_R22 = 0.8           # … and the coupling taken out of the force only within 37° of level (tan grows
+                                # steeply beyond; fusion.estimators.coupling)
 TRANSLATION_HIGHPASS_HZ = 0.4   # before a still period: the raw NED force's departure from the low-pass counts as
                                 # translation only above this (1st-order; what is slower, the low-pass cannot reject),
                                 # through the two MOVING_LOWPASS_HZ stages (vibration out) …
@@ -249,6 +252,7 @@ class Helicopter:
         self._logged_bias_dps = (math.inf, math.inf, math.inf)  # the bias last logged
         self.flight = FlightDetector()
         self.lever = LeverArm()
+        self.compensation = CouplingCompensation()
         self.thrust_coupling = 0.0          # share of the NED horizontal force that follows the tilt (pre-still)
         self._tilt_mean = [0.0, 0.0]        # the regression's means over COUPLING_S: tan-tilt N, E (–) …
         self._force_mean_g = [0.0, 0.0]     # … and the NED force N, E
@@ -477,6 +481,11 @@ class Helicopter:
         if acc[4] >= self._flight_every:
             if not from_still:
                 self._step_translation(acc, flight_mode.turn, (r00, r01, r02, r10, r11, r12), t_s, recovered)
+                if r22 > 0.3:
+                    inv = 1.0 / acc[4]
+                    ex, ey = flight_mode.turn
+                    self.compensation.step(self._flight_every * dt_s, (acc[0] * inv, acc[1] * inv), (r02, r12, r22),
+                                           (ex, ey), recovered and not holding, t_s)
             flight_mode.step(detector.lp, settled, t_s)
         lowpass = self._lowpass
         if INITIAL_S <= t_s < self._initial_end_s:
@@ -497,7 +506,7 @@ class Helicopter:
         lpn, lpe, lpd = ln, le, ld          # (before a still period, the bias integral's measurement in translation)
         # the motion weight's |f| always from the low-pass: one vibrating sample says nothing
         magnitude = sqrt(ln * ln + le * le + ld * ld)
-        slow_share = strong_share = thrust_share = 0.0
+        slow_share = strong_share = thrust_share = compensated = 0.0
         if from_still:
             # translation: how far the raw force's direction departs from the low-pass's (its size hardly changes)
             dn, de = fn - ln, fe - le
@@ -547,7 +556,14 @@ class Helicopter:
                     # force, which reads as coupling) or a railed accelerometer one (its force is clipped)
                     if r22 > 0.3 and recovered and not holding:
                         self._regress_coupling(fn, fe, -r02 / r22, -r12 / r22)
-                    thrust_share *= self.thrust_coupling
+                    compensation = self.compensation
+                    if compensation.share and r22 > COMPENSATED_R22:
+                        compensated = compensation.share
+                        # what is not taken out still tilts the force with the body
+                        thrust_share *= self.thrust_coupling * (1.0 - compensation.taken) / (1.0 - compensated)
+                    else:
+                        compensated = 0.0
+                        thrust_share *= self.thrust_coupling
                 else:
                     # the low-pass follows the motion: with little translation (|f| near 1 g sample by sample)
                     # the raw force is as good and has no lag; the more translation, the more low-pass
@@ -556,6 +572,13 @@ class Helicopter:
                 ln += share * (fn - ln)
                 le += share * (fe - le)
                 ld += share * (fd - ld)
+                if compensated:
+                    # the force that follows the estimate's tilt (κ tan(tilt) |f|) out, the rest scaled back
+                    # to the tilt error's full size (fusion.estimators.coupling)
+                    lift = -compensated * ld / r22
+                    scale = 1.0 / (1.0 - compensated)
+                    ln = (ln + lift * r02) * scale
+                    le = (le + lift * r12) * scale
                 horizontal = sqrt(ln * ln + le * le)
             excess_g = magnitude - 1.0
             dev = excess_g / s.motion_g
