@@ -181,3 +181,31 @@ def test_the_lever_arm_is_found_from_the_rotation_and_the_force(pivot_m):
         if (i + 1) % every == 0:
             lever.step(every / 500.0, 1.0)
     assert np.linalg.norm(np.array(lever.r_m) - pivot_m) < 0.2 * np.linalg.norm(pivot_m) + 0.005, lever.r_m
+
+
+@pytest.mark.slow(seconds=3)
+@pytest.mark.parametrize("rate_hz", [100.0, 286.0, 510.0])
+def test_the_thrust_coupling_is_found_in_the_gyros_frame_and_only_where_there_is_one(rate_hz):
+    """``fusion.trials``' helicopter accelerates by 0.6 of its thrust's tilt: the default finds that share in 40 s,
+    within 0.1 (the accelerometer alone cannot: the estimate's own error follows the tilt as well). A board
+    waved or turned about a grip by hand has none, and at most 5 % of its tilt is taken out of its force."""
+    import dataclasses
+
+    from fusion.estimators.helicopter import Helicopter
+    from fusion.evaluation import fed_from_calibration
+    from fusion.trials import BROADBAND_STYLES, broadband_trial
+
+    calibration = load_board("ts2").calibration("4g")
+    handheld = dataclasses.replace(BROADBAND_STYLES["handheld"], still_start_s=0.0)
+    for style, seed in (("helicopter", 2), (handheld, 3), ("gripped", 3)):
+        trial = broadband_trial(style, 40.0, rate_hz, seed)
+        estimator, shares = Helicopter(), []
+        for sample in fed_from_calibration(trial, calibration).samples.tolist():
+            estimator.update(tuple(sample), 1.0 / rate_hz)
+            shares.append(estimator.compensation.share)
+        coupling = estimator.compensation.coupling
+        if style == "helicopter":
+            assert abs(coupling - 0.6) < 0.1, coupling
+            assert estimator.compensation.share > 0.3
+        else:
+            assert max(shares) < 0.05, (trial.name, coupling, max(shares))

@@ -491,19 +491,21 @@ def test_a_hand_translating_the_board_from_the_first_sample_is_not_followed():
 
 
 @pytest.mark.slow(seconds=5)
-def test_in_a_helicopters_thrust_coupled_flight_no_worse_than_vqf():
+@pytest.mark.parametrize("rate_hz", [100.0, RATE_HZ])
+def test_in_a_helicopters_thrust_coupled_flight_better_than_vqf(rate_hz):
     """Airborne from the first sample: thrust tilts the force with the body, so the accelerometer shows 40 % of
     each tilt (``fusion.trials``' helicopter style, seeds the benchmark does not use). The fast correction an
-    unknown bias needs learnt the manoeuvre as bias there: 1.03 × VQF before the thrust coupling was regressed."""
+    unknown bias needs learnt the manoeuvre as bias there: 1.03 × VQF before the thrust coupling was regressed,
+    0.96–0.97 × before it was taken out of the force (0.85–0.86 × since)."""
     defaults, vqfs = [], []
     for seed in (2, 3, 4, 5):
-        trial = broadband_trial("helicopter", 40.0, RATE_HZ, seed)
+        trial = broadband_trial("helicopter", 40.0, rate_hz, seed)
         fed = fed_from_calibration(trial, CAL)
         defaults.append(score(run(DEFAULT_ESTIMATOR, trial, fed), trial).inclination_rms_deg)
         vqfs.append(score(run("vqf", trial, fed), trial).inclination_rms_deg)
     default, vqf = math.sqrt(np.mean(np.square(defaults))), math.sqrt(np.mean(np.square(vqfs)))
-    print(f"\nhelicopter broadband, moving start: inclination RMS {default:.2f}° (vqf {vqf:.2f}°)")
-    assert default <= vqf
+    print(f"\nhelicopter broadband at {rate_hz:g} Hz, moving start: inclination RMS {default:.2f}° (vqf {vqf:.2f}°)")
+    assert default <= 0.92 * vqf
 
 
 def _biased_moving_start(position_rms_m: float, bias_dps: tuple[float, float, float], seconds: float = 60.0):
