@@ -46,6 +46,8 @@ docs/estimator.md):
 - Thrust coupling, before a still period: a rotorcraft accelerates by tilting its thrust, so the horizontal
   force follows the tilt and shows a tilt error at only part of its size. Its share is regressed on the
   estimate's own tilt (:meth:`Helicopter._regress_coupling`); the gain an unknown bias needs shrinks by it.
+  Regressed again in the gyro's own frame over 0.2–2 Hz, it is taken out of the force as far as that pays
+  against the noise it amplifies (:class:`fusion.estimators.coupling.CouplingCompensation`).
 - Every still period re-levels at ``still_gain_per_s``. The first
   :data:`INITIAL_S` level fast on the unfiltered specific force; until a
   still period has given the bias, the correction stays on the unfiltered
