@@ -75,8 +75,8 @@ class CouplingCompensation:
         ex, ey = turn
         dz = ex * ze - ey * zn
         cor = self._correction
-        cor[0] -= (ey * zd - tn * dz) / zd
-        cor[1] += (ex * zd + te * dz) / zd
+        cor[0] -= (ey * zd + tn * dz) / zd
+        cor[1] += (ex * zd - te * dz) / zd
         fn, fe = force_g
         lc, hc = self._lp_c, self._hp_c
         band = self._band
@@ -101,13 +101,13 @@ class CouplingCompensation:
             mean[i] += c * (slow[2 * i + 1] - mean[i])
             dev.append(slow[2 * i + 1] - mean[i])
         st = self._stats
-        for k, (a, b) in enumerate(((out[0] * out[2] + out[1] * out[3], out[2] * out[2] + out[3] * out[3]),
-                                    (dev[0] * dev[2] + dev[1] * dev[3], dev[2] * dev[2] + dev[3] * dev[3]))):
-            st[3 * k] += c * (a - st[3 * k])
-            st[3 * k + 1] += c * (b - st[3 * k + 1])
+        st[0] += c * (out[0] * out[2] + out[1] * out[3] - st[0])
+        st[1] += c * (out[2] * out[2] + out[3] * out[3] - st[1])
         st[2] += c * (out[0] * out[0] + out[1] * out[1] - st[2])
-        self._weight += c * (1.0 - self._weight)
+        st[3] += c * (dev[0] * dev[2] + dev[1] * dev[3] - st[3])
+        st[4] += c * (dev[2] * dev[2] + dev[3] * dev[3] - st[4])
         st[5] += c * (dev[0] * dev[0] + dev[1] * dev[1] - st[5])
+        self._weight += c * (1.0 - self._weight)
         band_var = st[1] + _TILT_EPS_RAD2
         kappa = st[0] / band_var
         kappa = 0.0 if kappa < 0.0 else COUPLING_MAX if kappa > COUPLING_MAX else kappa
