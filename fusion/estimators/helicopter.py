@@ -564,7 +564,6 @@ class Helicopter:
                         # what is not taken out still tilts the force with the body
                         thrust_share *= self.thrust_coupling * (1.0 - compensation.taken) / (1.0 - compensated)
                     else:
-                        compensated = 0.0
                         thrust_share *= self.thrust_coupling
                 else:
                     # the low-pass follows the motion: with little translation (|f| near 1 g sample by sample)
