@@ -449,9 +449,9 @@ class Helicopter:
             lever.step(self._lever_every * dt_s, 0.0 if t_s < FLIGHT_TOLD_S else 1.0 - self.flight.weight)
         # how much the board translates (or vibrates): every sample counts, a railed one too (it read at least this)
         raw = sqrt(ax * ax + ay * ay + az * az) - 1.0
+        # the tilt measurement from here on is the force less the lever's acceleration
         la = lever.accel_g
         ax, ay, az = ax - la[0], ay - la[1], az - la[2]
-        # how much the board translates (or vibrates): every sample counts, a railed one too (it read at least this)
         rate2_dps2 = gx * gx + gy * gy + gz * gz
         activity_c = self._activity_c
         self._activity_g2 += activity_c * (raw * raw - self._activity_g2)
