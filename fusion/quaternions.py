@@ -23,6 +23,12 @@ def quaternion_from_euler(roll_rad: float, pitch_rad: float, yaw_rad: float) -> 
             cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
 
 
+def north_east_rows(w: float, x: float, y: float, z: float) -> tuple[float, float, float, float, float, float]:
+    """The north and east rows of the body → NED rotation matrix, R₀₀ R₀₁ R₀₂ R₁₀ R₁₁ R₁₂."""
+    return (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y),
+            2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x))
+
+
 def quaternion_yaw(w: float, x: float, y: float, z: float) -> float:
     """ZYX yaw (rad) of a unit quaternion."""
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))

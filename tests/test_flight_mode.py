@@ -124,3 +124,28 @@ def test_the_shared_flight_is_told_from_its_data_and_levelled_within_vqf():
     vqf = score(run("vqf", trial, fed), trial).inclination_rms_deg
     print(f"\ndevelopment flight: inclination RMS {default:.2f}° (vqf {vqf:.2f}°)")
     assert default <= vqf
+
+
+@pytest.mark.slow(seconds=2)
+@pytest.mark.parametrize(("rate_hz", "seed"), [(100.0, 1), (510.0, 2)])
+def test_a_gyro_bias_in_a_yawing_flight_is_learnt_towards_the_truth_and_the_error_does_not_grow(rate_hz, seed):
+    """A rotorcraft yawing at 20–40 °/s with a (2, −2, 1) °/s gyro bias and no still period: in flight the bias comes
+    from the 3 s mean, which shows the tilt as it was over those seconds, so the integral maps it into body axes as
+    the body was then. Mapped as the body is now, the yaw turned it past 90°: the bias was learnt the wrong way
+    (−0.9, −0.4, 0.0 °/s at 100 Hz) and the error grew, 9.0° over the first 20 s and 10.2° over the last."""
+    bias_dps = np.array([2.0, -2.0, 1.0])
+    samples, down = rotorcraft_flight(rate_hz, 60.0, seed, tuple(bias_dps))
+    estimator = Helicopter()
+    out = [estimator.update(tuple(sample), 1.0 / rate_hz) for sample in samples.tolist()]
+    attitude = np.array(out)
+    err = inclination_error_deg(down, down_from_tilt(attitude[:, 0], attitude[:, 1]))
+    t = np.arange(len(samples)) / rate_hz
+    first = float(np.sqrt(np.mean(err[(t > FLIGHT_WARMUP_S) & (t <= FLIGHT_WARMUP_S + 20.0)] ** 2)))
+    last = float(np.sqrt(np.mean(err[t > 40.0] ** 2)))
+    learnt = np.array(estimator.gyro_bias_dps)
+    cos = float(learnt[:2] @ bias_dps[:2] / (np.linalg.norm(learnt[:2]) * np.linalg.norm(bias_dps[:2])))
+    print(f"\nbiased rotorcraft flight {rate_hz:g} Hz: first/last 20 s {first:.2f}/{last:.2f}°, "
+          f"bias learnt {np.round(learnt, 2)} °/s (cos {cos:.2f} to the truth)")
+    assert last <= first
+    assert cos > 0.5
+    assert np.linalg.norm(learnt[:2]) > 1.0

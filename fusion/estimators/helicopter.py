@@ -66,7 +66,9 @@ docs/estimator.md):
   force is no tilt measurement (thrust and rotor drag: on a real quadrotor a
   median 29° from true up); the correction goes onto the NED force averaged
   over VQF's 3 s instead, a low-pass turned with every correction so that it
-  runs as in the gyro's own frame, and the bias integral slows down.
+  runs as in the gyro's own frame; once the start is levelled (:data:`FLIGHT_START_S`) at ``tilt_gain_per_s``,
+  the bias integral critically damped with it and fed the 3 s mean through the attitude's rows low-passed alike
+  (VQF's motion bias: the mean shows the tilt as the body was over those seconds).
 - Railed accelerometer samples (the pipeline's mask) never reach the tilt:
   the correction pauses until :data:`RAIL_HOLD_S` after the last one. The
   low-pass still takes them: leaving clipped samples out biases its mean the
@@ -99,7 +101,7 @@ from fusion.estimators.lever import LEVER_RATE_DPS, LEVER_STEP_S, LeverArm
 from fusion.filters import NedLowpass
 from fusion.frames import DEG_PER_RAD as _DEG
 from fusion.frames import RAD_PER_DEG as _RAD
-from fusion.quaternions import quaternion_attitude, tilt_quaternion
+from fusion.quaternions import north_east_rows, quaternion_attitude, tilt_quaternion
 from fusion.saturation import ACCEL_MASK, GYRO_MASK
 
 log = logging.getLogger("imu-gateway")
@@ -174,8 +176,9 @@ TRANSLATION_RAMP_S = 3.0        # … in full only from this long after the star
 RAIL_LOST_S = 0.15              # a gyro railed this long has lost tens of degrees (BROAD's fastest trials rail it
                                 # for up to 60 ms at a time, the simulated 900 °/s flip for 370 ms)
 FLIGHT_TOLD_S = 1.0 / STILL_LOWPASS_HZ + THRUST_TAU_S  # the detector's start transient and one average: told
-FLIGHT_BIAS_GAIN_PER_S2 = 0.007 # in flight, the bias integral's gain: critically damped (k²/4) for a loop of 6 s,
-                                # twice the low-pass's 3 s
+FLIGHT_START_S = FLIGHT_TOLD_S + 5.0  # in flight before a still period, the gain an unknown bias needs holds this long:
+                                # the start's tilt error levelled (five of its ~1 s time constants once told); then
+                                # EST_TILT_GAIN, the bias integral critically damped with it
 
 
 @dataclass(frozen=True)
@@ -253,6 +256,9 @@ class Helicopter:
         self._moving_rate_dps2 = 0.0        # the mean square body rate over ACTIVITY_WINDOW_S
         self._logged_bias_dps = (math.inf, math.inf, math.inf)  # the bias last logged
         self.flight = FlightDetector()
+        self._rows_n = NedLowpass()         # R₀₀ R₀₁ R₀₂ and R₁₀ R₁₁ R₁₂ at FLIGHT_LOWPASS_HZ, at the flight steps
+        self._rows_e = NedLowpass()
+        self._rows_lp = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0)
         self.lever = LeverArm()
         self.compensation = CouplingCompensation()
         self.thrust_coupling = 0.0          # share of the NED horizontal force that follows the tilt (pre-still)
@@ -274,6 +280,8 @@ class Helicopter:
         self._inv_strong_g2 = 1.0 / (STRONG_MOTION_G * STRONG_MOTION_G)
         self._inv_rotation_gain_dps = 1.0 / ROTATION_GAIN_DPS
         self._flight_every = max(1, round(FLIGHT_STEP_S / dt_s))   # samples per step of the flight detector
+        self._rows_n.design(FLIGHT_LOWPASS_HZ, self._flight_every * dt_s)
+        self._rows_e.design(FLIGHT_LOWPASS_HZ, self._flight_every * dt_s)
         self._lever_every = max(1, round(LEVER_STEP_S / dt_s))     # … and of the lever arm's blocks
         self._activity_c = dt_s / (ACTIVITY_WINDOW_S + dt_s)
         self._coupling_c = dt_s / (COUPLING_S + dt_s)
@@ -378,6 +386,10 @@ class Helicopter:
         # the low-passes start in their steady state for 1 g straight up in NED (this sample may be vibrating)
         self._lowpass.settle()
         self._slow.settle()
+        rows = north_east_rows(*self.q)
+        self._rows_n.settle(*rows[:3])
+        self._rows_e.settle(*rows[3:])
+        self._rows_lp = rows
         self.flight.start(sample, self._flight_every * dt_s)
         self.still.start(sample)
         self._t_s = dt_s
@@ -489,6 +501,8 @@ class Helicopter:
                     self.compensation.step(self._flight_every * dt_s, (acc[0] * inv, acc[1] * inv), (r02, r12, r22),
                                            (ex, ey), recovered and not holding, t_s)
             flight_mode.step(detector.lp, settled, t_s)
+            # the attitude's rows R₀₀ … R₁₂ through the flight low-pass's filter, for the bias integral in flight
+            self._rows_lp = self._rows_n.step(r00, r01, r02) + self._rows_e.step(r10, r11, r12)
         lowpass = self._lowpass
         if INITIAL_S <= t_s < self._initial_end_s:
             # the first samples' fast levelling is done: what the low-pass holds from before it was measured
@@ -625,9 +639,12 @@ class Helicopter:
             flight = flight_mode.weight
             if flight:
                 # in flight the low-pass is the whole measurement: it averages the motion out, so the
-                # correction needs no motion weight
-                gain += flight * (tilt_gain - gain)
-                bias_gain += flight * (FLIGHT_BIAS_GAIN_PER_S2 - bias_gain)
+                # correction needs no motion weight; and, once the start is levelled, no gain for the bias's
+                # uncertainty either (the 3 s mean passes the thrust and drag it lets through, and the bias
+                # integral, critically damped with EST_TILT_GAIN, learns the bias)
+                flight_gain = tilt_gain if from_still or t_s < FLIGHT_START_S else s.tilt_gain_per_s
+                gain += flight * (flight_gain - gain)
+                bias_gain += flight * (0.25 * s.tilt_gain_per_s * s.tilt_gain_per_s - bias_gain)
                 # in flight the force is thrust: only its long NED mean is gravity's (VQF's correction)
                 gn, ge, gd = flight_mode.force_ned
                 ln += flight * (gn - ln)
@@ -670,12 +687,25 @@ class Helicopter:
                             lk = atan2(lh, -lpd) / lh if lh > 1e-12 else 1.0
                             ex += tau * (-lpe * lk - ex)
                             ey += tau * (lpn * lk - ey)
+                    b00, b01, b02, b10, b11, b12 = r00, r01, r02, r10, r11, r12
+                    flight = flight_mode.weight
+                    if flight:
+                        # in flight the measurement is the 3 s mean, as the body was over those seconds: into
+                        # body axes through the rows low-passed alike (VQF's motion bias). Through the rows of
+                        # now a yawing vehicle's bias is learnt turned by the low-pass's lag, past 90° the wrong way
+                        l00, l01, l02, l10, l11, l12 = self._rows_lp
+                        b00 += flight * (l00 - b00)
+                        b01 += flight * (l01 - b01)
+                        b02 += flight * (l02 - b02)
+                        b10 += flight * (l10 - b10)
+                        b11 += flight * (l11 - b11)
+                        b12 += flight * (l12 - b12)
                     # each axis clamped to ± limit about the centre
-                    value = bias_x - centre[0] + c * (r00 * ex + r10 * ey)
+                    value = bias_x - centre[0] + c * (b00 * ex + b10 * ey)
                     bias[0] = centre[0] + (limit if value > limit else -limit if value < -limit else value)
-                    value = bias_y - centre[1] + c * (r01 * ex + r11 * ey)
+                    value = bias_y - centre[1] + c * (b01 * ex + b11 * ey)
                     bias[1] = centre[1] + (limit if value > limit else -limit if value < -limit else value)
-                    value = bias_z - centre[2] + c * (r02 * ex + r12 * ey)
+                    value = bias_z - centre[2] + c * (b02 * ex + b12 * ey)
                     bias[2] = centre[2] + (limit if value > limit else -limit if value < -limit else value)
             else:
                 # exactly upside down: any horizontal axis will do
