@@ -302,6 +302,8 @@ class Helicopter:
         self._inv_moving_g2 = 1.0 / (MOVING_ACTIVITY_G * MOVING_ACTIVITY_G)
         self._inv_moving_rate2 = 1.0 / (MOVING_RATE_DPS * MOVING_RATE_DPS)
         self._bias_rate_per_sigma = _RAD / BIAS_TILT_RAD
+        # in flight, the bias integral critically damped (k²/4) with EST_TILT_GAIN
+        self._flight_bias_gain = 0.25 * self.settings.tilt_gain_per_s * self.settings.tilt_gain_per_s
 
     def _regress_coupling(self, fn: float, fe: float, tn: float, te: float) -> None:
         """The thrust coupling: the regression of the NED horizontal force (g) on the estimate's tan-tilt vector.
@@ -644,7 +646,7 @@ class Helicopter:
                 # integral, critically damped with EST_TILT_GAIN, learns the bias)
                 flight_gain = tilt_gain if from_still or t_s < FLIGHT_START_S else s.tilt_gain_per_s
                 gain += flight * (flight_gain - gain)
-                bias_gain += flight * (0.25 * s.tilt_gain_per_s * s.tilt_gain_per_s - bias_gain)
+                bias_gain += flight * (self._flight_bias_gain - bias_gain)
                 # in flight the force is thrust: only its long NED mean is gravity's (VQF's correction)
                 gn, ge, gd = flight_mode.force_ned
                 ln += flight * (gn - ln)
